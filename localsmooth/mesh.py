@@ -1,0 +1,287 @@
+"""Normalised mesh data: validate and convert user input once.
+
+A :class:`MeshModel` is built from a :class:`meshio.Mesh` or from ``(points, cells)``
+arrays. It holds the coordinates the smoother works on (``(n, 2)`` for planar meshes,
+also when stored with a constant ``z``), the smoothed cells concatenated block after
+block into one padded connectivity array with integer type codes, and enough
+bookkeeping to write the result back in the input's own layout: every other cell
+block (lines, vertices, surface facets of a volume mesh) is passed through
+unchanged, and so are point, cell and field data and cell sets.
+
+Orientation: the reference cells are positively oriented. For each cell type, if
+most cells of the mesh have a negative signed measure (a mesh written clockwise, or
+a format whose convention is mirrored), the internal vertex order of that type is
+reversed; the connectivity written back is never changed.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import InvalidMeshError, UnsupportedCellTypeError
+from .metric import cells as ct
+
+#: vertex permutations that reverse the orientation of each cell type
+_FLIP = {
+    ct.TRIANGLE: [0, 2, 1],
+    ct.QUAD: [0, 3, 2, 1],
+    ct.TETRA: [0, 2, 1, 3],
+    ct.HEX: [0, 3, 2, 1, 4, 7, 6, 5],
+    ct.HEX_BOUND: [0, 3, 2, 1, 4, 7, 6, 5],
+    ct.WEDGE: [0, 2, 1, 3, 5, 4],
+    ct.PYRAMID: [0, 3, 2, 1, 4],
+}
+
+_HIGHER_ORDER = {
+    "triangle6", "triangle7", "quad8", "quad9", "tetra10", "hexahedron20", "hexahedron24",
+    "hexahedron27", "wedge15", "wedge18", "pyramid13", "pyramid14",
+}
+
+_BY_NV_2D = {3: "triangle", 4: "quad"}
+_BY_NV_3D = {4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
+
+HEX_RULES = ("corner", "bound")
+
+
+@dataclass(frozen=True)
+class Block:
+    """One smoothed cell block: its position among the input blocks and its cells."""
+
+    index: int  # position in the input's list of cell blocks
+    cell_type: str  # meshio name
+    start: int  # first internal cell index
+    stop: int
+
+
+@dataclass(frozen=True, eq=False)
+class MeshModel:
+    """Validated mesh in the form the smoother uses."""
+
+    points: np.ndarray  # (n, dim) float64
+    dim: int
+    conn: np.ndarray  # (n_cells, max_v) int64, internal orientation, -1 padded
+    ctype: np.ndarray  # (n_cells,) int64 codes
+    blocks: tuple[Block, ...]
+    lower_dim_nodes: np.ndarray  # bool (n,): nodes of pass-through cells
+    source: Any = None  # the meshio.Mesh it came from, if any
+    z: np.ndarray | None = None  # z column of a planar mesh given with 3 coordinates
+    point_shape: tuple[int, int] = (0, 0)  # shape of the input points
+    flipped: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def n_points(self) -> int:
+        return self.points.shape[0]
+
+    @property
+    def n_cells(self) -> int:
+        return self.conn.shape[0]
+
+    def describe_cell(self, c: int) -> str:
+        """Readable name of internal cell ``c``: type, index within its block, block."""
+        for b in self.blocks:
+            if b.start <= c < b.stop:
+                return f"{b.cell_type} {c - b.start} (cell block {b.index})"
+        raise IndexError(c)
+
+    def full_points(self, points2: np.ndarray) -> np.ndarray:
+        """Coordinates in the input's layout (the constant ``z`` restored)."""
+        if self.dim == 2 and self.point_shape[1] == 3:
+            out = np.empty((points2.shape[0], 3))
+            out[:, :2] = points2
+            out[:, 2] = self.z
+            return out
+        return np.array(points2, dtype=float, copy=True)
+
+
+def _is_block(b) -> bool:
+    if hasattr(b, "type") and hasattr(b, "data"):
+        return True
+    return isinstance(b, (tuple, list)) and len(b) == 2 and isinstance(b[0], str)
+
+
+def _as_blocks(cells, dim_hint):
+    """Normalise the accepted forms of ``cells`` into a list of (type, array)."""
+    if isinstance(cells, dict):
+        return [(str(k), v) for k, v in cells.items()]
+    if isinstance(cells, (list, tuple)) and len(cells) > 0 and all(_is_block(b) for b in cells):
+        return [(str(b.type), b.data) if hasattr(b, "type") else (b[0], b[1]) for b in cells]
+    try:
+        arr = np.asarray(cells)
+    except ValueError:
+        arr = np.empty(0)
+    if arr.ndim != 2:
+        raise InvalidMeshError(
+            "cells must be a 2D integer array of one cell type, a dict {cell_type: array} or a "
+            f"list of (cell_type, array) blocks; got an array of shape {arr.shape}"
+        )
+    table = _BY_NV_2D if dim_hint == 2 else _BY_NV_3D
+    if arr.shape[1] not in table:
+        raise UnsupportedCellTypeError(
+            f"cannot infer the cell type of {arr.shape[1]}-vertex cells in {dim_hint}D; "
+            "pass cells as a dict {cell_type: array}"
+        )
+    return [(table[arr.shape[1]], arr)]
+
+
+def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: str | None = None) -> MeshModel:
+    """Validate ``points`` and ``cells`` and build a :class:`MeshModel`.
+
+    ``cells`` may be a 2D array of one cell type (inferred from its width), a dict
+    ``{meshio type: array}``, a list of ``(type, array)`` pairs or meshio CellBlocks.
+    ``name`` (a file name, say) prefixes error messages.
+    """
+    where = f"{name}: " if name else ""
+    if hex_rule not in HEX_RULES:
+        raise ValueError(f"hex_rule must be one of {HEX_RULES}, got {hex_rule!r}")
+    try:
+        pts = np.asarray(points, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidMeshError(f"{where}points are not numeric: {exc}") from None
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+        raise InvalidMeshError(f"{where}points must have shape (n, 2) or (n, 3), got {pts.shape}")
+    if pts.shape[0] == 0:
+        raise InvalidMeshError(f"{where}the mesh is empty: it has no points")
+    bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
+    if bad.size:
+        raise InvalidMeshError(
+            f"{where}{bad.size} point(s) have NaN or infinite coordinates, first: "
+            + ", ".join(f"node {i} {pts[i].tolist()}" for i in bad[:5])
+        )
+    n = pts.shape[0]
+    blocks = _as_blocks(cells, 3 if pts.shape[1] == 3 and not _planar(pts) else 2)
+    if not blocks or all(np.size(b[1]) == 0 for b in blocks):
+        raise InvalidMeshError(f"{where}the mesh is empty: it has no cells")
+    types_present = [t for t, _ in blocks]
+    for t in types_present:
+        if t in _HIGHER_ORDER:
+            raise UnsupportedCellTypeError(
+                f"{where}cell type {t!r} is higher order; only linear cells are smoothed "
+                f"({', '.join(ct.MESHIO_TYPES)})"
+            )
+    has3 = any(t in ("tetra", "hexahedron", "wedge", "pyramid") for t in types_present)
+    has2 = any(t in ("triangle", "quad") for t in types_present)
+    if not (has2 or has3):
+        raise UnsupportedCellTypeError(
+            f"{where}no cell type that can be smoothed: the mesh has {sorted(set(types_present))}; "
+            f"supported: {', '.join(ct.MESHIO_TYPES)}"
+        )
+    dim = 3 if has3 else 2
+    smooth_types = ("tetra", "hexahedron", "wedge", "pyramid") if dim == 3 else ("triangle", "quad")
+    msgs = []
+    z = None
+    if dim == 3 and pts.shape[1] != 3:
+        raise InvalidMeshError(f"{where}volume cells need 3D points, got shape {pts.shape}")
+    if dim == 2 and pts.shape[1] == 3:
+        if not _planar(pts):
+            zr = float(np.ptp(pts[:, 2]))
+            raise InvalidMeshError(
+                f"{where}the surface mesh is not planar (z varies by {zr:.3g}); only planar 2D "
+                "meshes (constant z) and volume meshes are smoothed"
+            )
+        z = pts[:, 2].copy()
+    xy = np.ascontiguousarray(pts[:, :dim]) if dim == 2 else np.ascontiguousarray(pts)
+
+    conn_parts, type_parts, refs = [], [], []
+    lower = np.zeros(n, bool)
+    start = 0
+    max_v = max(ct.N_VERTS[ct.MESHIO_TYPES[t]] for t in types_present if t in smooth_types)
+    for bi, (t, data) in enumerate(blocks):
+        arr = np.asarray(data)
+        if arr.size == 0:
+            continue
+        if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.integer):
+            if arr.ndim == 2 and np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)):
+                arr = arr.astype(np.int64)
+            else:
+                raise InvalidMeshError(
+                    f"{where}cell block {bi} ({t}) must be a 2D integer array, got {arr.dtype} {arr.shape}"
+                )
+        out_of_range = np.argwhere((arr < 0) | (arr >= n))
+        if out_of_range.size:
+            ci, k = out_of_range[0]
+            raise InvalidMeshError(
+                f"{where}{len(out_of_range)} node index(es) out of range [0, {n}) in cell block {bi} "
+                f"({t}); first: cell {ci} vertex {k} is {arr[ci, k]}"
+            )
+        if t not in smooth_types:
+            lower[arr.ravel()] = True
+            continue
+        code = ct.MESHIO_TYPES[t]
+        nv = ct.N_VERTS[code]
+        if arr.shape[1] != nv:
+            raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, expected {nv}")
+        srt = np.sort(arr, axis=1)
+        rep = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
+        if rep.size:
+            raise InvalidMeshError(
+                f"{where}{rep.size} degenerate {t} cell(s) repeat a node, first: "
+                + ", ".join(f"cell {c} {arr[c].tolist()}" for c in rep[:5])
+                + f" (cell block {bi})"
+            )
+        if code == ct.HEX and hex_rule == "bound":
+            code = ct.HEX_BOUND
+        c = np.full((arr.shape[0], max_v), -1, np.int64)
+        c[:, :nv] = arr
+        conn_parts.append(c)
+        type_parts.append(np.full(arr.shape[0], code, np.int64))
+        refs.append(Block(bi, t, start, start + arr.shape[0]))
+        start += arr.shape[0]
+    conn = np.ascontiguousarray(np.concatenate(conn_parts))
+    ctype = np.concatenate(type_parts)
+
+    used = np.zeros(n, bool)
+    used[conn[conn >= 0]] = True
+    n_unused = int(n - used.sum() - (lower & ~used).sum())
+    if n_unused > 0:
+        idx = np.flatnonzero(~used & ~lower)
+        msgs.append(f"{n_unused} point(s) are used by no cell and stay where they are, first: {idx[:5].tolist()}")
+    _, inv, cnt = np.unique(xy[used], axis=0, return_inverse=True, return_counts=True)
+    if np.any(cnt > 1):
+        ids = np.flatnonzero(used)[np.flatnonzero(cnt[inv.ravel()] > 1)]
+        msgs.append(f"{int((cnt > 1).sum())} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
+    for m in msgs:
+        warnings.warn(where + m, stacklevel=3)
+
+    conn, flipped = _orient(xy, conn, ctype, dim)
+    model = MeshModel(
+        points=xy, dim=dim, conn=conn, ctype=ctype, blocks=tuple(refs), lower_dim_nodes=lower,
+        source=source, z=z, point_shape=pts.shape,
+        flipped=tuple(flipped), warnings=tuple(msgs),
+    )
+    return model
+
+
+def _planar(pts) -> bool:
+    if pts.shape[1] == 2:
+        return True
+    z = pts[:, 2]
+    extent = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 1e-300)
+    return float(np.ptp(z)) <= 1e-10 * extent
+
+
+def _orient(xy, conn, ctype, dim):
+    """Reverse the vertex order of each cell type whose cells are mostly negative."""
+    from .quality import cell_measures
+
+    flipped = []
+    signed = cell_measures(xy, conn, ctype, dim)
+    conn = conn.copy()
+    for t in np.unique(ctype):
+        sel = ctype == t
+        if np.count_nonzero(signed[sel] < 0) > np.count_nonzero(signed[sel] > 0):
+            perm = _FLIP[int(t)]
+            sub = conn[sel]
+            sub[:, : len(perm)] = sub[:, perm]
+            conn[sel] = sub
+            flipped.append(ct.NAMES[int(t)])
+    return conn, flipped
+
+
+def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None) -> MeshModel:
+    """Build a :class:`MeshModel` from a :class:`meshio.Mesh`."""
+    return build_model(mesh.points, mesh.cells, hex_rule=hex_rule, source=mesh, name=name)

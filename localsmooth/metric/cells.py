@@ -1,0 +1,243 @@
+"""Cell types: reference cells and the Jacobians formed at their quadrature points.
+
+Every quadrature point ``q`` of a cell type is described by ``n`` columns, each the
+difference of two cell vertices (``head - tail``). The physical Jacobian at ``q`` is
+``J_q = [x[head_j] - x[tail_j]]_j`` and ``W_q`` is the same matrix formed from the
+vertices of the ideal reference cell, so that ``S_q = J_q W_q^{-1}`` is the identity
+on the ideal cell (paper, section 3; DESIGN.md section 1). Nothing else about a cell
+type is needed by the metric or the solver.
+
+Quadrature rules ("combinational matrices", paper section 3.2, Lemma 1):
+
+* triangle, tetrahedron: one point (``S`` is constant);
+* quadrilateral: the 4 corner Jacobians, which for a bilinear cell are also all the
+  combinational matrices, so their largest ``E_theta`` bounds ``E_theta`` everywhere
+  in the cell (maximum principle);
+* hexahedron, ``corner`` rule: the 8 corner Jacobians of the trilinear map;
+* hexahedron, ``bound`` rule: the 64 matrices whose column ``i`` is one of the 4
+  cell edges parallel to reference axis ``i`` (the set with the maximum principle);
+* wedge: the 6 corner triples (two base-triangle edges and the vertical edge);
+* pyramid: the 4 base-corner triples (two base edges and the edge to the apex), and
+  at the apex the 4 triples of edges from the apex to three consecutive base
+  vertices.
+
+Weights are ``sigma_q = |reference cell| / (number of points)``, so that cell types
+are weighed consistently in mixed meshes.
+
+The vertex numbering is meshio's (that of VTK) for every type. The orientation of
+each cell type in a mesh is normalised when the mesh is read (see
+:mod:`localsmooth.mesh`), so the reference orientation here is the positive one.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import numpy as np
+
+# integer codes used inside kernels
+TRIANGLE = 0
+QUAD = 1
+TETRA = 2
+HEX = 3  # corner rule
+HEX_BOUND = 4  # 64-matrix rule
+WEDGE = 5
+PYRAMID = 6
+N_TYPES = 7
+
+MAX_Q = 64
+MAX_V = 8
+
+#: meshio names of the cell types that are smoothed, with their code
+MESHIO_TYPES = {
+    "triangle": TRIANGLE,
+    "quad": QUAD,
+    "tetra": TETRA,
+    "hexahedron": HEX,
+    "wedge": WEDGE,
+    "pyramid": PYRAMID,
+}
+NAMES = {
+    TRIANGLE: "triangle",
+    QUAD: "quad",
+    TETRA: "tetra",
+    HEX: "hexahedron",
+    HEX_BOUND: "hexahedron",
+    WEDGE: "wedge",
+    PYRAMID: "pyramid",
+}
+DIM = np.array([2, 2, 3, 3, 3, 3, 3], dtype=np.int64)
+N_VERTS = np.array([3, 4, 4, 8, 8, 6, 5], dtype=np.int64)
+
+_S3 = np.sqrt(3.0)
+_S2 = np.sqrt(2.0)
+
+#: ideal reference cells with unit edges (vertex coordinates, meshio order)
+REFERENCE_VERTICES = {
+    TRIANGLE: np.array([[0.0, 0.0], [1.0, 0.0], [0.5, _S3 / 2]]),
+    QUAD: np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
+    TETRA: np.array(
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, _S3 / 2, 0.0], [0.5, _S3 / 6, np.sqrt(2.0 / 3.0)]]
+    ),
+    HEX: np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+        dtype=float,
+    ),
+    WEDGE: np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.5, _S3 / 2, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0],
+            [0.5, _S3 / 2, 1.0],
+        ]
+    ),
+    PYRAMID: np.array(
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 1 / _S2]]
+    ),
+}
+REFERENCE_VERTICES[HEX_BOUND] = REFERENCE_VERTICES[HEX]
+
+#: measure of each reference cell
+REFERENCE_MEASURE = {
+    TRIANGLE: _S3 / 4,
+    QUAD: 1.0,
+    TETRA: _S2 / 12,
+    HEX: 1.0,
+    HEX_BOUND: 1.0,
+    WEDGE: _S3 / 4,
+    PYRAMID: _S2 / 6,
+}
+
+# hexahedron edges parallel to each reference axis, as (tail, head)
+_HEX_EDGES = (
+    ((0, 1), (3, 2), (4, 5), (7, 6)),
+    ((0, 3), (1, 2), (4, 7), (5, 6)),
+    ((0, 4), (1, 5), (2, 6), (3, 7)),
+)
+
+
+def _corner_columns(nxt, prv):
+    return [((k, nxt[k]), (k, prv[k])) for k in range(len(nxt))]
+
+
+def quadrature_columns(code: int) -> list[list[tuple[int, int]]]:
+    """Columns ``(tail, head)`` of each quadrature point of a cell type."""
+    if code == TRIANGLE:
+        return [[(0, 1), (0, 2)]]
+    if code == TETRA:
+        return [[(0, 1), (0, 2), (0, 3)]]
+    if code == QUAD:
+        # corner k: the x-edge and the y-edge through it, along the reference axes
+        x_edge = {0: (0, 1), 1: (0, 1), 2: (3, 2), 3: (3, 2)}
+        y_edge = {0: (0, 3), 1: (1, 2), 2: (1, 2), 3: (0, 3)}
+        return [[x_edge[k], y_edge[k]] for k in range(4)]
+    if code == HEX:
+        ref = REFERENCE_VERTICES[HEX]
+        pts = []
+        for k in range(8):
+            cols = []
+            for axis in range(3):
+                (edge,) = [e for e in _HEX_EDGES[axis] if k in e]
+                cols.append(edge)
+            pts.append(cols)
+        del ref
+        return pts
+    if code == HEX_BOUND:
+        return [list(c) for c in itertools.product(*_HEX_EDGES)]
+    if code == WEDGE:
+        pts = []
+        for k in range(3):
+            a, b = (k + 1) % 3, (k + 2) % 3
+            pts.append([(k, a), (k, b), (k, k + 3)])
+        for k in range(3):
+            a, b = (k + 1) % 3, (k + 2) % 3
+            pts.append([(k + 3, a + 3), (k + 3, b + 3), (k, k + 3)])
+        return pts
+    if code == PYRAMID:
+        pts = []
+        for k in range(4):
+            pts.append([(k, (k + 1) % 4), (k, (k + 3) % 4), (k, 4)])
+        for k in range(4):
+            # apex: edges to three consecutive base vertices, ordered right-handed
+            pts.append([(4, (k + 1) % 4), (4, k), (4, (k + 2) % 4)])
+        return pts
+    raise ValueError(f"unknown cell code {code}")
+
+
+class CellTables(NamedTuple):
+    """Plain arrays describing every cell type, passed to the kernels.
+
+    Indexing is ``[type]``, ``[type, q]``, ``[type, q, column]`` or
+    ``[type, q, local vertex]``; unused slots are zero.
+    """
+
+    n_verts: np.ndarray  # (T,) vertices per cell
+    n_q: np.ndarray  # (T,) quadrature points per cell
+    sigma: np.ndarray  # (T,) weight of each point
+    col_head: np.ndarray  # (T, MAX_Q, 3) local vertex at the head of column j
+    col_tail: np.ndarray  # (T, MAX_Q, 3)
+    w_inv: np.ndarray  # (T, MAX_Q, 3, 3) inverse of the reference Jacobian W_q
+    h: np.ndarray  # (T, MAX_Q, MAX_V, 3) h = W_q^{-T} g for each local vertex
+    vq_count: np.ndarray  # (T, MAX_V) number of points whose S involves vertex k
+    vq_list: np.ndarray  # (T, MAX_V, MAX_Q) those points
+
+
+def _build_tables() -> CellTables:
+    n_verts = np.zeros(N_TYPES, np.int64)
+    n_q = np.zeros(N_TYPES, np.int64)
+    sigma = np.zeros(N_TYPES)
+    col_head = np.zeros((N_TYPES, MAX_Q, 3), np.int64)
+    col_tail = np.zeros((N_TYPES, MAX_Q, 3), np.int64)
+    w_inv = np.zeros((N_TYPES, MAX_Q, 3, 3))
+    h = np.zeros((N_TYPES, MAX_Q, MAX_V, 3))
+    vq_count = np.zeros((N_TYPES, MAX_V), np.int64)
+    vq_list = np.zeros((N_TYPES, MAX_V, MAX_Q), np.int64)
+    for t in range(N_TYPES):
+        ref = REFERENCE_VERTICES[t]
+        nv, n = ref.shape
+        pts = quadrature_columns(t)
+        n_verts[t] = nv
+        n_q[t] = len(pts)
+        sigma[t] = REFERENCE_MEASURE[t] / len(pts)
+        for q, cols in enumerate(pts):
+            W = np.stack([ref[hd] - ref[tl] for tl, hd in cols], axis=1)
+            detW = np.linalg.det(W)
+            if not detW > 1e-12:
+                raise AssertionError(f"reference Jacobian of type {t}, point {q} is not right-handed")
+            Wi = np.linalg.inv(W)
+            w_inv[t, q, :n, :n] = Wi
+            for j, (tl, hd) in enumerate(cols):
+                col_head[t, q, j] = hd
+                col_tail[t, q, j] = tl
+            for k in range(nv):
+                g = np.array([(1.0 if hd == k else 0.0) - (1.0 if tl == k else 0.0) for tl, hd in cols])
+                hk = Wi.T @ g
+                h[t, q, k, :n] = hk
+                if np.any(g != 0):
+                    vq_list[t, k, vq_count[t, k]] = q
+                    vq_count[t, k] += 1
+    return CellTables(n_verts, n_q, sigma, col_head, col_tail, w_inv, h, vq_count, vq_list)
+
+
+#: the tables of all cell types
+TABLES = _build_tables()
+
+
+def jacobians(points: np.ndarray, conn: np.ndarray, code: int) -> np.ndarray:
+    """Matrices ``S_q`` of every cell of one type: shape ``(n_cells, n_q, n, n)``.
+
+    A vectorised NumPy helper for tests, plots and reports on small meshes; the
+    kernels compute the same matrices on the fly.
+    """
+    pts = quadrature_columns(code)
+    n = points.shape[1]
+    ref = REFERENCE_VERTICES[code]
+    out = np.empty((conn.shape[0], len(pts), n, n))
+    for q, cols in enumerate(pts):
+        J = np.stack([points[conn[:, hd]] - points[conn[:, tl]] for tl, hd in cols], axis=2)
+        W = np.stack([ref[hd] - ref[tl] for tl, hd in cols], axis=1)
+        out[:, q] = J @ np.linalg.inv(W)
+    return out

@@ -1,0 +1,143 @@
+"""Quality of a mesh under the metric: per cell and for the whole mesh.
+
+``Q_theta = 1 / E_theta`` and ``Q_0 = 1 / beta`` at every quadrature point (0 where
+``det S <= 0``); a cell's quality is its worst point. The mesh statistics (minimum,
+mean and percentiles) are taken over the cells' worst values, so ``Q_min`` equals
+the paper's eq. (17), the minimum over all quadrature points. ``I_h`` is the
+functional of eq. (10), ``sum_c sum_q sigma_q E_theta(S_q)``, infinite while a
+point is inverted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .metric.cells import TABLES
+from .solve import kernels
+
+PERCENTILES = (1, 5, 25, 50)
+
+
+class CellValues(NamedTuple):
+    q_theta: np.ndarray
+    q_0: np.ndarray
+    det_min: np.ndarray
+    n_inverted: np.ndarray
+    energy: np.ndarray
+    det_sum: np.ndarray
+
+
+def evaluate(points, conn, ctype, dim, theta_c, v_c) -> CellValues:
+    """Run the evaluation kernel; arrays are per cell."""
+    m = conn.shape[0]
+    out = CellValues(
+        np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
+    )
+    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, theta_c, v_c, *out)
+    return out
+
+
+def cell_measures(points, conn, ctype, dim) -> np.ndarray:
+    """``sum_q sigma_q det S_q`` of every cell: its signed measure in reference units."""
+    m = conn.shape[0]
+    vals = evaluate(points, conn, ctype, dim, np.zeros(m), np.ones(m))
+    return vals.det_sum
+
+
+def cell_weights(ctype) -> np.ndarray:
+    """``sum_q sigma_q`` of every cell: the measure of its reference cell."""
+    return TABLES.sigma[ctype] * TABLES.n_q[ctype]
+
+
+@dataclass(frozen=True, eq=False)
+class QualityReport:
+    """Quality of one mesh state.
+
+    Statistics are over cells (each cell's worst quadrature point). ``cell_*``
+    arrays are in the internal cell order (smoothed blocks concatenated).
+    """
+
+    theta: float | None  # None when theta varies per cell
+    n_cells: int
+    n_quadrature_points: int
+    q_theta_min: float
+    q_theta_mean: float
+    q_theta_percentiles: dict
+    q0_min: float
+    q0_mean: float
+    q0_percentiles: dict
+    det_min: float
+    n_inverted_points: int
+    n_inverted_cells: int
+    energy: float
+    cell_q_theta: np.ndarray
+    cell_q0: np.ndarray
+    cell_det_min: np.ndarray
+    cell_inverted: np.ndarray
+
+    @classmethod
+    def from_values(cls, vals: CellValues, ctype, theta) -> "QualityReport":
+        qt, q0 = vals.q_theta, vals.q_0
+        pct = lambda a: {p: float(np.percentile(a, p)) for p in PERCENTILES}  # noqa: E731
+        return cls(
+            theta=theta,
+            n_cells=int(qt.size),
+            n_quadrature_points=int(TABLES.n_q[ctype].sum()),
+            q_theta_min=float(qt.min()),
+            q_theta_mean=float(qt.mean()),
+            q_theta_percentiles=pct(qt),
+            q0_min=float(q0.min()),
+            q0_mean=float(q0.mean()),
+            q0_percentiles=pct(q0),
+            det_min=float(vals.det_min.min()),
+            n_inverted_points=int(vals.n_inverted.sum()),
+            n_inverted_cells=int(np.count_nonzero(vals.n_inverted)),
+            energy=float(vals.energy.sum()),
+            cell_q_theta=qt,
+            cell_q0=q0,
+            cell_det_min=vals.det_min,
+            cell_inverted=vals.n_inverted,
+        )
+
+    def rows(self) -> list[tuple[str, str]]:
+        """``(label, value)`` rows of the summary table."""
+        th = "per cell" if self.theta is None else f"{self.theta:g}"
+        rows = [
+            ("cells", f"{self.n_cells}"),
+            ("quadrature points", f"{self.n_quadrature_points}"),
+            (f"Q_theta min (theta={th})", f"{self.q_theta_min:.6f}"),
+            ("Q_theta mean", f"{self.q_theta_mean:.6f}"),
+        ]
+        rows += [(f"Q_theta p{p}", f"{v:.6f}") for p, v in self.q_theta_percentiles.items()]
+        rows += [("Q_0 min", f"{self.q0_min:.6f}"), ("Q_0 mean", f"{self.q0_mean:.6f}")]
+        rows += [(f"Q_0 p{p}", f"{v:.6f}") for p, v in self.q0_percentiles.items()]
+        rows += [
+            ("min det S", f"{self.det_min:.6g}"),
+            ("inverted points", f"{self.n_inverted_points}"),
+            ("inverted cells", f"{self.n_inverted_cells}"),
+            ("I_h", f"{self.energy:.10g}"),
+        ]
+        return rows
+
+    def table(self, after: "QualityReport | None" = None) -> str:
+        """The summary as text; with ``after``, a before/after table."""
+        rows = self.rows()
+        width = max(len(r[0]) for r in rows)
+        if after is None:
+            return "\n".join(f"{k:<{width}}  {v:>16}" for k, v in rows)
+        rows2 = after.rows()
+        head = f"{'':<{width}}  {'before':>16}  {'after':>16}"
+        lines = [head] + [f"{k:<{width}}  {v:>16}  {w:>16}" for (k, v), (_, w) in zip(rows, rows2)]
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict:
+        """Scalar statistics as a plain dict."""
+        out = {k: getattr(self, k) for k in (
+            "theta", "n_cells", "n_quadrature_points", "q_theta_min", "q_theta_mean", "q0_min",
+            "q0_mean", "det_min", "n_inverted_points", "n_inverted_cells", "energy")}
+        out.update({f"q_theta_p{p}": v for p, v in self.q_theta_percentiles.items()})
+        out.update({f"q0_p{p}": v for p, v in self.q0_percentiles.items()})
+        return out

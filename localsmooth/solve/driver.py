@@ -1,0 +1,381 @@
+"""The smoothing driver: topology and colouring once, then sweeps under a monitor.
+
+:class:`Smoother` builds everything that depends only on the connectivity (CSR
+adjacency, boundary, colouring, buffers) once; :meth:`Smoother.smooth` can then be
+called many times on new point positions. :func:`smooth` is the one-call form.
+
+Stopping rules, checked after every sweep by the global monitor:
+
+* ``criterion='qmin'``: the paper's rule, ``|Q_min(k) - Q_min(k-1)| < tol``;
+* ``criterion='energy'``: ``I_h(k-1) - I_h(k) < energy_tol * I_h(k)``;
+* ``criterion='both'`` (default): both of the above hold;
+* a sweep in which no node moved (a fixed point) always stops;
+* ``max_sweeps`` stops without convergence (reported, not an error).
+
+``tol=0`` disables the convergence tests: exactly ``max_sweeps`` sweeps run.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numba
+import numpy as np
+
+from ..errors import InvalidMeshError, InvertedCellsError
+from ..mesh import MeshModel, build_model, from_meshio
+from ..metric.cells import TABLES
+from ..quality import QualityReport, cell_weights, evaluate
+from ..topology.adjacency import max_patch_points, node_adjacency
+from ..topology.boundary import boundary_nodes
+from ..topology.colouring import colour_classes, greedy_colouring
+from . import kernels
+
+CRITERIA = ("both", "qmin", "energy")
+TARGETS = ("mean", "initial")
+
+
+@dataclass(frozen=True)
+class SweepRecord:
+    """Monitor record after one sweep (sweep 0 is the input mesh)."""
+
+    sweep: int
+    q_min: float  # min Q_theta over all quadrature points, eq. (17)
+    q0_min: float  # min Q_0
+    det_min: float  # min det S
+    n_inverted: int  # inverted quadrature points
+    energy: float  # I_h, eq. (10)
+    moved: int  # nodes that moved in this sweep
+    seconds: float  # wall time of the sweep and its evaluation
+
+
+HISTORY_FIELDS = tuple(SweepRecord.__dataclass_fields__)
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothResult:
+    """Outcome of a smoothing run."""
+
+    points: np.ndarray  # smoothed coordinates, in the layout of the input points
+    history: tuple[SweepRecord, ...]
+    converged: bool
+    reason: str  # 'qmin', 'energy', 'both', 'stationary', 'max_sweeps', 'callback', 'interrupted', 'no_free_nodes'
+    before: QualityReport
+    after: QualityReport
+    mesh: object = None  # meshio.Mesh with the new points and quality cell data, for meshio input
+    model: MeshModel | None = None
+
+    @property
+    def sweeps(self) -> int:
+        return len(self.history) - 1
+
+    def history_arrays(self) -> dict:
+        """The history as a dict of NumPy arrays, one per field."""
+        return {f: np.array([getattr(r, f) for r in self.history]) for f in HISTORY_FIELDS}
+
+    def write_history(self, path) -> None:
+        """Write the history as CSV (one row per sweep, sweep 0 = input)."""
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(HISTORY_FIELDS)
+            for r in self.history:
+                w.writerow([repr(getattr(r, f)) if isinstance(getattr(r, f), float) else getattr(r, f)
+                            for f in HISTORY_FIELDS])
+
+
+@contextmanager
+def _threads(n):
+    if n is None:
+        yield
+        return
+    n = int(n)
+    if not 1 <= n <= numba.config.NUMBA_NUM_THREADS:
+        raise ValueError(f"threads must be between 1 and {numba.config.NUMBA_NUM_THREADS}, got {n}")
+    old = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
+def _node_mask(spec, n, what) -> np.ndarray:
+    mask = np.zeros(n, bool)
+    if spec is None:
+        return mask
+    arr = np.asarray(spec)
+    if arr.dtype == bool:
+        if arr.shape != (n,):
+            raise InvalidMeshError(f"{what} mask must have shape ({n},), got {arr.shape}")
+        return arr.copy()
+    if arr.size and not np.issubdtype(arr.dtype, np.integer):
+        raise InvalidMeshError(f"{what} must be node indices or a boolean mask")
+    arr = arr.ravel().astype(np.int64)
+    bad = arr[(arr < 0) | (arr >= n)]
+    if bad.size:
+        raise InvalidMeshError(f"{what} node index {int(bad[0])} out of range [0, {n})")
+    mask[arr] = True
+    return mask
+
+
+class Smoother:
+    """Reusable node-local variational smoother for one connectivity.
+
+    Parameters
+    ----------
+    mesh_or_points
+        A :class:`meshio.Mesh`, a :class:`~localsmooth.mesh.MeshModel`, or the point
+        coordinates ``(n, 2)`` / ``(n, 3)`` (then ``cells`` is required).
+    cells
+        Cells in any form :func:`localsmooth.mesh.build_model` accepts.
+    fixed
+        Extra nodes held fixed (indices or boolean mask), besides the boundary.
+    hex_rule
+        ``'corner'`` or ``'bound'`` quadrature for hexahedra.
+    fix_lower_dim
+        Hold the nodes of pass-through cells (lines and vertices of a 2D mesh,
+        facets of a volume mesh) fixed, so embedded curves and surfaces keep
+        their shape (default ``True``).
+    """
+
+    def __init__(self, mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner",
+                 fix_lower_dim: bool = True, name: str | None = None):
+        if isinstance(mesh_or_points, MeshModel):
+            model = mesh_or_points
+        elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
+            model = from_meshio(mesh_or_points, hex_rule=hex_rule, name=name)
+        else:
+            if cells is None:
+                raise TypeError("cells are required when points are given as an array")
+            model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name)
+        self.model = model
+        n = model.n_points
+        ptr, ncell, ncorner = node_adjacency(model.conn, model.ctype, n)
+        self.topology = kernels.Topology(model.conn, model.ctype, ptr, ncell, ncorner)
+        self.boundary = boundary_nodes(model.conn, model.ctype, n)
+        fixed_mask = self.boundary | _node_mask(fixed, n, "fixed")
+        if fix_lower_dim:
+            fixed_mask |= model.lower_dim_nodes
+        self.fixed = fixed_mask
+        self.free = (np.diff(ptr) > 0) & ~fixed_mask
+        nv_cell = TABLES.n_verts[model.ctype]
+        self.colour = greedy_colouring(model.conn, nv_cell, ptr, ncell, self.free)
+        self.colour_ptr, self.colour_nodes = colour_classes(self.colour)
+        self._max_pts = max_patch_points(model.conn, model.ctype, ptr, ncell, ncorner)
+        self._weights = cell_weights(model.ctype)
+
+    # ------------------------------------------------------------------
+    @property
+    def n_colours(self) -> int:
+        return self.colour_ptr.size - 1
+
+    def _points(self, points) -> np.ndarray:
+        m = self.model
+        if points is None:
+            return np.array(m.points, dtype=np.float64, order="C", copy=True)
+        arr = np.asarray(points, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] < m.dim:
+            raise InvalidMeshError(f"points must have shape ({m.n_points}, {m.dim}), got {arr.shape}")
+        bad = np.flatnonzero(~np.all(np.isfinite(arr[:, : m.dim]), axis=1))
+        if bad.size:
+            raise InvalidMeshError(f"{bad.size} point(s) have NaN or infinite coordinates, first nodes: {bad[:5].tolist()}")
+        return np.array(arr[:, : m.dim], dtype=np.float64, order="C", copy=True)
+
+    def _theta(self, theta) -> tuple[np.ndarray, float | None]:
+        m = self.model.n_cells
+        th = np.asarray(theta, dtype=float)
+        if th.ndim == 0:
+            arr = np.full(m, float(th))
+            scalar = float(th)
+        elif th.shape == (m,):
+            arr = np.ascontiguousarray(th)
+            scalar = None
+        else:
+            raise InvalidMeshError(f"theta must be a scalar or have one value per cell ({m}), got shape {th.shape}")
+        if not np.all((arr >= 0.0) & (arr < 1.0)):
+            raise InvalidMeshError("theta must lie in [0, 1)")
+        return arr, scalar
+
+    def target_sizes(self, points, target) -> np.ndarray:
+        """Per-cell target size ``v`` for ``target`` = 'mean', 'initial', a number or an array."""
+        m = self.model
+        if isinstance(target, str):
+            if target not in TARGETS:
+                raise ValueError(f"target must be one of {TARGETS}, a positive number or an array, got {target!r}")
+            vals = evaluate(points, m.conn, m.ctype, m.dim, np.zeros(m.n_cells), np.ones(m.n_cells))
+            mean = float(vals.det_sum.sum() / self._weights.sum())
+            if target == "mean":
+                v = np.full(m.n_cells, mean)
+            else:
+                v = vals.det_sum / self._weights
+                v = np.where(v > 0, v, mean)
+            if not mean > 0:
+                raise InvalidMeshError("the mean cell size of the mesh is not positive")
+            return v
+        arr = np.asarray(target, dtype=float)
+        v = np.full(m.n_cells, float(arr)) if arr.ndim == 0 else np.ascontiguousarray(arr)
+        if v.shape != (m.n_cells,):
+            raise InvalidMeshError(f"target sizes must be a scalar or one per cell ({m.n_cells}), got shape {arr.shape}")
+        if not np.all(np.isfinite(v) & (v > 0)):
+            raise InvalidMeshError("target sizes must be positive and finite")
+        return v
+
+    def quality(self, points=None, *, theta=0.5, target="mean") -> QualityReport:
+        """Quality report of ``points`` (default: the model's own points)."""
+        x = self._points(points)
+        th, th_scalar = self._theta(theta)
+        v = self.target_sizes(x, target)
+        m = self.model
+        return QualityReport.from_values(evaluate(x, m.conn, m.ctype, m.dim, th, v), m.ctype, th_scalar)
+
+    def inverted_error(self, report: QualityReport) -> InvertedCellsError:
+        bad = np.flatnonzero(report.cell_inverted)
+        where = tuple(self.model.describe_cell(int(c)) for c in bad[:10])
+        return InvertedCellsError(
+            f"{bad.size} cell(s) are inverted or degenerate (det S <= 0 at "
+            f"{report.n_inverted_points} quadrature point(s)); first: " + "; ".join(where),
+            cells=bad, where=where,
+        )
+
+    def smooth(
+        self,
+        points=None,
+        *,
+        theta=0.5,
+        target="mean",
+        max_sweeps: int = 100,
+        tol: float = 1e-4,
+        energy_tol: float = 1e-6,
+        criterion: str = "both",
+        threads: int | None = None,
+        callback: Callable[[SweepRecord], object] | None = None,
+        safety: float = 0.9,
+    ) -> SmoothResult:
+        """Smooth ``points`` (default: the model's points) and return a :class:`SmoothResult`.
+
+        The input array is never modified. ``callback(record)`` is called after every
+        sweep; returning ``False`` stops the run.
+        """
+        if criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+        if int(max_sweeps) < 0:
+            raise ValueError("max_sweeps must be >= 0")
+        if tol < 0 or energy_tol < 0:
+            raise ValueError("tolerances must be >= 0")
+        if not 0 < safety < 1:
+            raise ValueError("safety must lie in (0, 1)")
+        m = self.model
+        x = self._points(points)
+        th, th_scalar = self._theta(theta)
+        v = self.target_sizes(x, target)
+        vals = evaluate(x, m.conn, m.ctype, m.dim, th, v)
+        before = QualityReport.from_values(vals, m.ctype, th_scalar)
+        if before.n_inverted_points:
+            raise self.inverted_error(before)
+        history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
+                               before.n_inverted_points, before.energy, 0, 0.0)]
+        prm = kernels.SweepParams(float(safety), 1e-4, 30)
+        reason = "max_sweeps"
+        converged = False
+        if self.colour_nodes.size == 0:
+            reason, converged, max_sweeps = "no_free_nodes", True, 0
+        with _threads(threads):
+            n_chunks = max(8, 4 * numba.get_num_threads())
+            scratch = np.empty((n_chunks, self._max_pts, kernels.N_TERMS))
+            moved = np.zeros(n_chunks, np.int64)
+            try:
+                for k in range(1, int(max_sweeps) + 1):
+                    t0 = time.perf_counter()
+                    kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
+                                  th, v, prm, scratch, moved)
+                    vals = evaluate(x, m.conn, m.ctype, m.dim, th, v)
+                    rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
+                                      float(vals.det_min.min()), int(vals.n_inverted.sum()),
+                                      float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0)
+                    history.append(rec)
+                    if callback is not None and callback(rec) is False:
+                        reason = "callback"
+                        break
+                    stop = self._converged(history, criterion, tol, energy_tol)
+                    if stop:
+                        reason, converged = stop, True
+                        break
+            except KeyboardInterrupt:
+                reason = "interrupted"
+        after = QualityReport.from_values(evaluate(x, m.conn, m.ctype, m.dim, th, v), m.ctype, th_scalar)
+        out_points = m.full_points(x) if points is None else _restore_layout(points, x)
+        mesh = _result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
+        return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m)
+
+    @staticmethod
+    def _converged(history: Sequence[SweepRecord], criterion, tol, energy_tol):
+        cur, prev = history[-1], history[-2]
+        if cur.moved == 0:
+            return "stationary"
+        if tol == 0:
+            return None
+        q_ok = abs(cur.q_min - prev.q_min) < tol
+        e_ok = (prev.energy - cur.energy) < energy_tol * abs(cur.energy)
+        if criterion == "qmin" and q_ok:
+            return "qmin"
+        if criterion == "energy" and e_ok:
+            return "energy"
+        if criterion == "both" and q_ok and e_ok:
+            return "both"
+        return None
+
+
+def _restore_layout(points, x):
+    arr = np.asarray(points, dtype=np.float64)
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out[:, : x.shape[1]] = x
+    return out
+
+
+def cell_data_arrays(model: MeshModel, values: np.ndarray, fill=np.nan) -> list:
+    """Per-block list of arrays (meshio ``cell_data`` layout) from internal per-cell values."""
+    src = model.source
+    out = []
+    by_index = {b.index: b for b in model.blocks}
+    for i, blk in enumerate(src.cells):
+        b = by_index.get(i)
+        if b is None:
+            out.append(np.full(len(blk.data), fill, dtype=np.asarray(values).dtype if fill is not np.nan else float))
+        else:
+            out.append(np.asarray(values[b.start:b.stop]))
+    return out
+
+
+def _result_mesh(model: MeshModel, points, report: QualityReport):
+    import meshio
+
+    src = model.source
+    cell_data = {k: list(v) for k, v in src.cell_data.items()}
+    cell_data["quality"] = cell_data_arrays(model, report.cell_q_theta)
+    cell_data["quality_shape"] = cell_data_arrays(model, report.cell_q0)
+    cell_data["det_min"] = cell_data_arrays(model, report.cell_det_min)
+    return meshio.Mesh(
+        points,
+        [meshio.CellBlock(b.type, b.data.copy()) for b in src.cells],
+        point_data={k: np.array(v, copy=True) for k, v in src.point_data.items()},
+        cell_data=cell_data,
+        field_data=dict(src.field_data),
+        point_sets={k: np.array(v, copy=True) for k, v in getattr(src, "point_sets", {}).items()},
+        cell_sets={k: [np.array(a, copy=True) for a in v] for k, v in getattr(src, "cell_sets", {}).items()},
+    )
+
+
+def smooth(mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner", **options) -> SmoothResult:
+    """Smooth a mesh in one call.
+
+    ``mesh_or_points`` is a :class:`meshio.Mesh` (the result then carries a new
+    ``mesh`` with the smoothed points and ``quality``, ``quality_shape`` and
+    ``det_min`` cell data) or an array of points with ``cells``. ``options`` are
+    those of :meth:`Smoother.smooth`.
+    """
+    sm = Smoother(mesh_or_points, cells, fixed=fixed, hex_rule=hex_rule)
+    return sm.smooth(**options)

@@ -1,0 +1,39 @@
+"""Node-to-(cell, corner) adjacency in CSR form."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..metric.cells import TABLES
+
+
+def node_adjacency(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
+    """CSR arrays ``(node_ptr, node_cell, node_corner)`` of the incidences of each node.
+
+    For node ``i``, ``node_cell[node_ptr[i]:node_ptr[i+1]]`` are the cells that use it
+    (ascending) and ``node_corner`` its local vertex number in each.
+    """
+    nv = TABLES.n_verts[ctype]
+    max_v = conn.shape[1]
+    mask = np.arange(max_v)[None, :] < nv[:, None]
+    cell_idx = np.broadcast_to(np.arange(conn.shape[0])[:, None], conn.shape)[mask]
+    corner = np.broadcast_to(np.arange(max_v)[None, :], conn.shape)[mask]
+    nodes = conn[mask]
+    order = np.argsort(nodes, kind="stable")
+    counts = np.bincount(nodes, minlength=n_nodes)
+    node_ptr = np.zeros(n_nodes + 1, np.int64)
+    np.cumsum(counts, out=node_ptr[1:])
+    return (
+        node_ptr,
+        np.ascontiguousarray(cell_idx[order], dtype=np.int64),
+        np.ascontiguousarray(corner[order], dtype=np.int64),
+    )
+
+
+def max_patch_points(conn, ctype, node_ptr, node_cell, node_corner) -> int:
+    """Largest number of quadrature points involving one node (size of the sweep buffer)."""
+    if node_cell.size == 0:
+        return 1
+    per = TABLES.vq_count[ctype[node_cell], node_corner]
+    node_of = np.repeat(np.arange(node_ptr.size - 1), np.diff(node_ptr))
+    return max(1, int(np.bincount(node_of, weights=per).max()))
