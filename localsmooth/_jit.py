@@ -13,8 +13,13 @@ import numba
 FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
 #: decorator for serial kernels
-njit = numba.njit(cache=True, fastmath=FASTMATH, nogil=True)
+njit = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy")
 
 def njit_parallel(fn):
     """Decorator for kernels whose outer loop is a ``numba.prange``."""
-    return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, parallel=True)(fn)
+    return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", parallel=True)(fn)
+
+
+#: decorator for helpers that take arrays and are called in hot loops: inlined at
+#: the Numba IR level, so that no reference counting happens per call
+njit_inline = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", inline="always")

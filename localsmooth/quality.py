@@ -36,7 +36,7 @@ def evaluate(points, conn, ctype, dim, theta_c, v_c) -> CellValues:
     out = CellValues(
         np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
     )
-    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, theta_c, v_c, *out)
+    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, kernels.cell_params(theta_c, v_c, TABLES.sigma[ctype]), *out)
     return out
 
 

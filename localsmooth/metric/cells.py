@@ -183,6 +183,12 @@ class CellTables(NamedTuple):
     h: np.ndarray  # (T, MAX_Q, MAX_V, 3) h = W_q^{-T} g for each local vertex
     vq_count: np.ndarray  # (T, MAX_V) number of points whose S involves vertex k
     vq_list: np.ndarray  # (T, MAX_V, MAX_Q) those points
+    # flat forms for the kernels' inner loops
+    q_cols: np.ndarray  # (T * MAX_Q, 6) head0, tail0, head1, tail1, head2, tail2 of point (t, q)
+    q_winv: np.ndarray  # (T * MAX_Q, 9) W_q^{-1}, row-major
+    inc_ptr: np.ndarray  # (T * MAX_V + 1,) rows of the points involving vertex k of type t
+    inc_cols: np.ndarray  # (R, 6) columns of each such point
+    inc_data: np.ndarray  # (R, 12) h (3 values) then W_q^{-1} (9 values, row-major)
 
 
 def _build_tables() -> CellTables:
@@ -219,7 +225,23 @@ def _build_tables() -> CellTables:
                 if np.any(g != 0):
                     vq_list[t, k, vq_count[t, k]] = q
                     vq_count[t, k] += 1
-    return CellTables(n_verts, n_q, sigma, col_head, col_tail, w_inv, h, vq_count, vq_list)
+    q_cols = np.zeros((N_TYPES * MAX_Q, 6), np.int64)
+    q_cols[:, 0::2] = col_head.reshape(-1, 3)
+    q_cols[:, 1::2] = col_tail.reshape(-1, 3)
+    q_winv = w_inv.reshape(-1, 9).copy()
+    inc_ptr = np.zeros(N_TYPES * MAX_V + 1, np.int64)
+    inc_cols, inc_data = [], []
+    for t in range(N_TYPES):
+        for k in range(MAX_V):
+            for s in range(vq_count[t, k]):
+                q = vq_list[t, k, s]
+                inc_cols.append(q_cols[t * MAX_Q + q])
+                inc_data.append(np.concatenate([h[t, q, k], q_winv[t * MAX_Q + q]]))
+            inc_ptr[t * MAX_V + k + 1] = len(inc_cols)
+    return CellTables(
+        n_verts, n_q, sigma, col_head, col_tail, w_inv, h, vq_count, vq_list,
+        q_cols, q_winv, inc_ptr, np.array(inc_cols, np.int64), np.array(inc_data),
+    )
 
 
 #: the tables of all cell types

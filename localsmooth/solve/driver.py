@@ -279,6 +279,7 @@ class Smoother:
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, before.energy, 0, 0.0)]
         prm = kernels.SweepParams(float(safety), 1e-4, 30)
+        cp = kernels.cell_params(th, v, TABLES.sigma[m.ctype])
         reason = "max_sweeps"
         converged = False
         if self.colour_nodes.size == 0:
@@ -291,7 +292,7 @@ class Smoother:
                 for k in range(1, int(max_sweeps) + 1):
                     t0 = time.perf_counter()
                     kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
-                                  th, v, prm, scratch, moved)
+                                  cp, prm, scratch, moved)
                     vals = evaluate(x, m.conn, m.ctype, m.dim, th, v)
                     rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
                                       float(vals.det_min.min()), int(vals.n_inverted.sum()),

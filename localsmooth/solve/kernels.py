@@ -30,11 +30,17 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from .._jit import njit, njit_parallel
-from ..metric.local import point_derivs_2d, point_derivs_3d, point_distortion, point_energy
+from .._jit import njit_inline, njit_parallel
+from ..metric.local import (
+    point_distortion,
+    point_energy,
+    weighted_derivs_2d,
+    weighted_derivs_3d,
+    weighted_energy,
+)
 
 # columns of the per-point term buffer
-_W, _A, _B0, _B1, _B2, _GAM, _D, _C0, _C1, _C2, _TH, _V = range(12)
+_CA, _CK, _CL, _A, _B0, _B1, _B2, _GAM, _D, _C0, _C1, _C2 = range(12)
 N_TERMS = 12
 
 
@@ -48,6 +54,24 @@ class Topology(NamedTuple):
     node_corner: np.ndarray  # (nnz,) int64 local vertex of the node in that cell
 
 
+class CellParams(NamedTuple):
+    """Per-cell metric parameters: ``theta``, ``v`` and the coefficients of the
+    weighted point energy ``sigma E = ca beta + ck / det S + cl det S``."""
+
+    theta: np.ndarray  # (n_cells,) weight of the dilation term
+    v: np.ndarray  # (n_cells,) target size
+    ca: np.ndarray  # sigma (1 - theta)
+    ck: np.ndarray  # sigma theta v / 2
+    cl: np.ndarray  # sigma theta / (2 v)
+
+
+def cell_params(theta, v, sigma) -> CellParams:
+    """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each cell."""
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    return CellParams(theta, v, sigma * (1.0 - theta), 0.5 * sigma * theta * v, 0.5 * sigma * theta / v)
+
+
 class SweepParams(NamedTuple):
     safety: float  # first trial step is at most safety * t_max
     armijo: float  # sufficient decrease constant
@@ -55,40 +79,37 @@ class SweepParams(NamedTuple):
 
 
 # ----------------------------------------------------------------------------
-# evaluation of the whole mesh
+# matrices S of one quadrature point
 
 
-@njit
-def _cell_s_2d(x, conn, c, t, q, tab):
-    hd = tab.col_head[t, q]
-    tl = tab.col_tail[t, q]
-    W = tab.w_inv[t, q]
-    a0 = conn[c, hd[0]]
-    z0 = conn[c, tl[0]]
-    a1 = conn[c, hd[1]]
-    z1 = conn[c, tl[1]]
+@njit_inline
+def _s_2d(x, conn, c, cols, wd, r, wo):
+    """``S = J W^{-1}`` of cell ``c`` for the point described by row ``r`` of ``cols``
+    (vertex pairs) and ``wd`` (``W^{-1}`` row-major from column ``wo``)."""
+    a0 = conn[c, cols[r, 0]]
+    z0 = conn[c, cols[r, 1]]
+    a1 = conn[c, cols[r, 2]]
+    z1 = conn[c, cols[r, 3]]
     j00 = x[a0, 0] - x[z0, 0]
     j10 = x[a0, 1] - x[z0, 1]
     j01 = x[a1, 0] - x[z1, 0]
     j11 = x[a1, 1] - x[z1, 1]
-    s00 = j00 * W[0, 0] + j01 * W[1, 0]
-    s01 = j00 * W[0, 1] + j01 * W[1, 1]
-    s10 = j10 * W[0, 0] + j11 * W[1, 0]
-    s11 = j10 * W[0, 1] + j11 * W[1, 1]
-    return s00, s01, s10, s11
+    w00 = wd[r, wo]
+    w01 = wd[r, wo + 1]
+    w10 = wd[r, wo + 3]
+    w11 = wd[r, wo + 4]
+    return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
 
 
-@njit
-def _cell_s_3d(x, conn, c, t, q, tab):
-    hd = tab.col_head[t, q]
-    tl = tab.col_tail[t, q]
-    W = tab.w_inv[t, q]
-    a0 = conn[c, hd[0]]
-    z0 = conn[c, tl[0]]
-    a1 = conn[c, hd[1]]
-    z1 = conn[c, tl[1]]
-    a2 = conn[c, hd[2]]
-    z2 = conn[c, tl[2]]
+@njit_inline
+def _s_3d(x, conn, c, cols, wd, r, wo):
+    """3D form of :func:`_s_2d`."""
+    a0 = conn[c, cols[r, 0]]
+    z0 = conn[c, cols[r, 1]]
+    a1 = conn[c, cols[r, 2]]
+    z1 = conn[c, cols[r, 3]]
+    a2 = conn[c, cols[r, 4]]
+    z2 = conn[c, cols[r, 5]]
     j00 = x[a0, 0] - x[z0, 0]
     j10 = x[a0, 1] - x[z0, 1]
     j20 = x[a0, 2] - x[z0, 2]
@@ -98,26 +119,36 @@ def _cell_s_3d(x, conn, c, t, q, tab):
     j02 = x[a2, 0] - x[z2, 0]
     j12 = x[a2, 1] - x[z2, 1]
     j22 = x[a2, 2] - x[z2, 2]
-    s00 = j00 * W[0, 0] + j01 * W[1, 0] + j02 * W[2, 0]
-    s01 = j00 * W[0, 1] + j01 * W[1, 1] + j02 * W[2, 1]
-    s02 = j00 * W[0, 2] + j01 * W[1, 2] + j02 * W[2, 2]
-    s10 = j10 * W[0, 0] + j11 * W[1, 0] + j12 * W[2, 0]
-    s11 = j10 * W[0, 1] + j11 * W[1, 1] + j12 * W[2, 1]
-    s12 = j10 * W[0, 2] + j11 * W[1, 2] + j12 * W[2, 2]
-    s20 = j20 * W[0, 0] + j21 * W[1, 0] + j22 * W[2, 0]
-    s21 = j20 * W[0, 1] + j21 * W[1, 1] + j22 * W[2, 1]
-    s22 = j20 * W[0, 2] + j21 * W[1, 2] + j22 * W[2, 2]
-    return s00, s01, s02, s10, s11, s12, s20, s21, s22
+    w00 = wd[r, wo]
+    w01 = wd[r, wo + 1]
+    w02 = wd[r, wo + 2]
+    w10 = wd[r, wo + 3]
+    w11 = wd[r, wo + 4]
+    w12 = wd[r, wo + 5]
+    w20 = wd[r, wo + 6]
+    w21 = wd[r, wo + 7]
+    w22 = wd[r, wo + 8]
+    return (
+        j00 * w00 + j01 * w10 + j02 * w20,
+        j00 * w01 + j01 * w11 + j02 * w21,
+        j00 * w02 + j01 * w12 + j02 * w22,
+        j10 * w00 + j11 * w10 + j12 * w20,
+        j10 * w01 + j11 * w11 + j12 * w21,
+        j10 * w02 + j11 * w12 + j12 * w22,
+        j20 * w00 + j21 * w10 + j22 * w20,
+        j20 * w01 + j21 * w11 + j22 * w21,
+        j20 * w02 + j21 * w12 + j22 * w22,
+    )
 
 
-@njit
-def _point_tr_det(x, conn, c, t, q, tab, dim):
+@njit_inline
+def _point_tr_det(x, conn, c, r, tab, dim):
     if dim == 2:
-        s00, s01, s10, s11 = _cell_s_2d(x, conn, c, t, q, tab)
+        s00, s01, s10, s11 = _s_2d(x, conn, c, tab.q_cols, tab.q_winv, r, 0)
         tr = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
         d = s00 * s11 - s01 * s10
     else:
-        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _cell_s_3d(x, conn, c, t, q, tab)
+        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab.q_cols, tab.q_winv, r, 0)
         tr = (
             s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
             + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
@@ -130,18 +161,23 @@ def _point_tr_det(x, conn, c, t, q, tab, dim):
     return tr, d
 
 
+# ----------------------------------------------------------------------------
+# evaluation of the whole mesh
+
+
 @njit_parallel
-def evaluate_cells(x, conn, ctype, tab, dim, theta_c, v_c, q_theta, q_0, det_min, n_inv, energy, det_sum):
+def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, energy, det_sum):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
     ``sum_q sigma_q E_theta`` (``inf`` if a point is inverted) and ``sum_q sigma_q det S``.
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
+    max_q = tab.col_head.shape[1]
     for c in prange(conn.shape[0]):
         t = ctype[c]
         w = tab.sigma[t]
-        th = theta_c[c]
-        v = v_c[c]
+        th = cp.theta[c]
+        v = cp.v[c]
         emax = 0.0
         bmax = 0.0
         dmin = np.inf
@@ -149,7 +185,7 @@ def evaluate_cells(x, conn, ctype, tab, dim, theta_c, v_c, q_theta, q_0, det_min
         esum = 0.0
         dsum = 0.0
         for q in range(tab.n_q[t]):
-            tr, d = _point_tr_det(x, conn, c, t, q, tab, dim)
+            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
             dsum += w * d
             if d < dmin:
                 dmin = d
@@ -180,54 +216,88 @@ def evaluate_cells(x, conn, ctype, tab, dim, theta_c, v_c, q_theta, q_0, det_min
 # the node-local update
 
 
-@njit
-def _terms_2d(i, x, topo, tab, theta_c, v_c, buf):
-    m = 0
+@njit_inline
+def node_terms_2d(i, x, topo, tab, cp, buf):
+    """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
+    ``(m, E, g0, g1, h00, h01, h11)``; ``m = -1`` if a point is not valid."""
     conn = topo.conn
+    max_v = tab.h.shape[2]
+    m = 0
+    e0 = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    h00 = 0.0
+    h01 = 0.0
+    h11 = 0.0
     for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
         t = topo.ctype[c]
-        w = tab.sigma[t]
-        th = theta_c[c]
-        v = v_c[c]
-        for s in range(tab.vq_count[t, k]):
-            q = tab.vq_list[t, k, s]
-            s00, s01, s10, s11 = _cell_s_2d(x, conn, c, t, q, tab)
-            hx = tab.h[t, q, k, 0]
-            hy = tab.h[t, q, k, 1]
-            row = buf[m]
-            row[_W] = w
-            row[_A] = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
-            row[_B0] = s00 * hx + s01 * hy
-            row[_B1] = s10 * hx + s11 * hy
-            row[_GAM] = hx * hx + hy * hy
-            row[_D] = s00 * s11 - s01 * s10
-            row[_C0] = s11 * hx - s10 * hy
-            row[_C1] = s00 * hy - s01 * hx
-            row[_TH] = th
-            row[_V] = v
+        ca = cp.ca[c]
+        ck = cp.ck[c]
+        cl = cp.cl[c]
+        for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
+            s00, s01, s10, s11 = _s_2d(x, conn, c, tab.inc_cols, tab.inc_data, r, 3)
+            hx = tab.inc_data[r, 0]
+            hy = tab.inc_data[r, 1]
+            a = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
+            b0 = s00 * hx + s01 * hy
+            b1 = s10 * hx + s11 * hy
+            gam = hx * hx + hy * hy
+            d = s00 * s11 - s01 * s10
+            c0 = s11 * hx - s10 * hy
+            c1 = s00 * hy - s01 * hx
+            if not d > 0.0:
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            buf[m, _CA] = ca
+            buf[m, _CK] = ck
+            buf[m, _CL] = cl
+            buf[m, _A] = a
+            buf[m, _B0] = b0
+            buf[m, _B1] = b1
+            buf[m, _GAM] = gam
+            buf[m, _D] = d
+            buf[m, _C0] = c0
+            buf[m, _C1] = c1
             m += 1
-    return m
+            pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
+            e0 += pe
+            g0 += p0
+            g1 += p1
+            h00 += q00
+            h01 += q01
+            h11 += q11
+    return m, e0, g0, g1, h00, h01, h11
 
 
-@njit
-def _terms_3d(i, x, topo, tab, theta_c, v_c, buf):
-    m = 0
+@njit_inline
+def node_terms_3d(i, x, topo, tab, cp, buf):
+    """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``."""
     conn = topo.conn
+    max_v = tab.h.shape[2]
+    m = 0
+    e0 = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    h00 = 0.0
+    h01 = 0.0
+    h02 = 0.0
+    h11 = 0.0
+    h12 = 0.0
+    h22 = 0.0
     for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
         t = topo.ctype[c]
-        w = tab.sigma[t]
-        th = theta_c[c]
-        v = v_c[c]
-        for s in range(tab.vq_count[t, k]):
-            q = tab.vq_list[t, k, s]
-            s00, s01, s02, s10, s11, s12, s20, s21, s22 = _cell_s_3d(x, conn, c, t, q, tab)
-            hx = tab.h[t, q, k, 0]
-            hy = tab.h[t, q, k, 1]
-            hz = tab.h[t, q, k, 2]
+        ca = cp.ca[c]
+        ck = cp.ck[c]
+        cl = cp.cl[c]
+        for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
+            s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab.inc_cols, tab.inc_data, r, 3)
+            hx = tab.inc_data[r, 0]
+            hy = tab.inc_data[r, 1]
+            hz = tab.inc_data[r, 2]
             # cofactor matrix of S
             k00 = s11 * s22 - s12 * s21
             k01 = s12 * s20 - s10 * s22
@@ -238,64 +308,82 @@ def _terms_3d(i, x, topo, tab, theta_c, v_c, buf):
             k20 = s01 * s12 - s02 * s11
             k21 = s02 * s10 - s00 * s12
             k22 = s00 * s11 - s01 * s10
-            row = buf[m]
-            row[_W] = w
-            row[_A] = (
+            a = (
                 s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
                 + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
             )
-            row[_B0] = s00 * hx + s01 * hy + s02 * hz
-            row[_B1] = s10 * hx + s11 * hy + s12 * hz
-            row[_B2] = s20 * hx + s21 * hy + s22 * hz
-            row[_GAM] = hx * hx + hy * hy + hz * hz
-            row[_D] = s00 * k00 + s01 * k01 + s02 * k02
-            row[_C0] = k00 * hx + k01 * hy + k02 * hz
-            row[_C1] = k10 * hx + k11 * hy + k12 * hz
-            row[_C2] = k20 * hx + k21 * hy + k22 * hz
-            row[_TH] = th
-            row[_V] = v
+            b0 = s00 * hx + s01 * hy + s02 * hz
+            b1 = s10 * hx + s11 * hy + s12 * hz
+            b2 = s20 * hx + s21 * hy + s22 * hz
+            gam = hx * hx + hy * hy + hz * hz
+            d = s00 * k00 + s01 * k01 + s02 * k02
+            c0 = k00 * hx + k01 * hy + k02 * hz
+            c1 = k10 * hx + k11 * hy + k12 * hz
+            c2 = k20 * hx + k21 * hy + k22 * hz
+            if not d > 0.0:
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            buf[m, _CA] = ca
+            buf[m, _CK] = ck
+            buf[m, _CL] = cl
+            buf[m, _A] = a
+            buf[m, _B0] = b0
+            buf[m, _B1] = b1
+            buf[m, _B2] = b2
+            buf[m, _GAM] = gam
+            buf[m, _D] = d
+            buf[m, _C0] = c0
+            buf[m, _C1] = c1
+            buf[m, _C2] = c2
             m += 1
-    return m
+            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
+                a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl
+            )
+            e0 += pe
+            g0 += p0
+            g1 += p1
+            g2 += p2
+            h00 += q00
+            h01 += q01
+            h02 += q02
+            h11 += q11
+            h12 += q12
+            h22 += q22
+    return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
-@njit
+@njit_inline
 def patch_value(buf, m, dim, p0, p1, p2):
     """Exact weighted patch energy at displacement ``(p0, p1[, p2])``; ``inf`` if infeasible."""
     total = 0.0
     for r in range(m):
-        row = buf[r]
-        d = row[_D] + row[_C0] * p0 + row[_C1] * p1
-        bd = row[_B0] * p0 + row[_B1] * p1
+        d = buf[r, _D] + buf[r, _C0] * p0 + buf[r, _C1] * p1
+        bd = buf[r, _B0] * p0 + buf[r, _B1] * p1
         pp = p0 * p0 + p1 * p1
         if dim == 3:
-            d += row[_C2] * p2
-            bd += row[_B2] * p2
+            d += buf[r, _C2] * p2
+            bd += buf[r, _B2] * p2
             pp += p2 * p2
         if not d > 0.0:
             return np.inf
-        tr = row[_A] + 2.0 * bd + row[_GAM] * pp
-        total += row[_W] * point_energy(tr, d, dim, row[_TH], row[_V])
+        tr = buf[r, _A] + 2.0 * bd + buf[r, _GAM] * pp
+        total += weighted_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL])
     return total
 
 
-@njit
+@njit_inline
 def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     gp = g0 * p0 + g1 * p1 + g2 * p2
     if not gp < 0.0:
         return 0
-    tmax = np.inf
-    for r in range(m):
-        row = buf[r]
-        cp = row[_C0] * p0 + row[_C1] * p1
-        if dim == 3:
-            cp += row[_C2] * p2
-        if cp < 0.0:
-            tq = row[_D] / (-cp)
-            if tq < tmax:
-                tmax = tq
+    # exact feasibility cap: det S_q(t p) = d_q + t c_q.p > 0 for t < d_q / (-c_q.p);
+    # the first trial step is min(1, safety * t_max)
     t = 1.0
-    if prm.safety * tmax < t:
-        t = prm.safety * tmax
+    for r in range(m):
+        cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
+        if dim == 3:
+            cq += buf[r, _C2] * p2
+        if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
+            t = prm.safety * buf[r, _D] / (-cq)
     for _ in range(prm.max_backtracks):
         et = patch_value(buf, m, dim, t * p0, t * p1, t * p2)
         if et < e0 and et <= e0 + prm.armijo * t * gp:
@@ -308,35 +396,19 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     return 0
 
 
-@njit
-def update_node_2d(i, x, topo, tab, theta_c, v_c, prm, buf):
+@njit_inline
+def update_node_2d(i, x, topo, tab, cp, prm, buf):
     """One damped Newton step for node ``i`` (2D). Returns 1 if it moved."""
-    m = _terms_2d(i, x, topo, tab, theta_c, v_c, buf)
-    e0 = 0.0
-    g0 = 0.0
-    g1 = 0.0
-    h00 = 0.0
-    h01 = 0.0
-    h11 = 0.0
-    for r in range(m):
-        row = buf[r]
-        e, a0, a1, b00, b01, b11 = point_derivs_2d(
-            row[_A], row[_B0], row[_B1], row[_GAM], row[_D], row[_C0], row[_C1], row[_TH], row[_V]
-        )
-        w = row[_W]
-        e0 += w * e
-        g0 += w * a0
-        g1 += w * a1
-        h00 += w * b00
-        h01 += w * b01
-        h11 += w * b11
+    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf)
+    if m <= 0:
+        return 0
     # Newton direction, with a diagonal shift if H is not positive definite
-    shift = 0.0
     tr = h00 + h11
     if not tr > 0.0:
         tr = 1.0
-    p0 = -g0
-    p1 = -g1
+    p0 = -g0 / tr
+    p1 = -g1 / tr
+    shift = 0.0
     for _ in range(8):
         a = h00 + shift
         c = h11 + shift
@@ -346,42 +418,15 @@ def update_node_2d(i, x, topo, tab, theta_c, v_c, prm, buf):
             p1 = -(a * g1 - h01 * g0) / det
             break
         shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
-        p0 = -g0 / tr
-        p1 = -g1 / tr
     return _line_search(i, x, buf, m, 2, e0, g0, g1, 0.0, p0, p1, 0.0, prm)
 
 
-@njit
-def update_node_3d(i, x, topo, tab, theta_c, v_c, prm, buf):
+@njit_inline
+def update_node_3d(i, x, topo, tab, cp, prm, buf):
     """One damped Newton step for node ``i`` (3D). Returns 1 if it moved."""
-    m = _terms_3d(i, x, topo, tab, theta_c, v_c, buf)
-    e0 = 0.0
-    g0 = 0.0
-    g1 = 0.0
-    g2 = 0.0
-    h00 = 0.0
-    h01 = 0.0
-    h02 = 0.0
-    h11 = 0.0
-    h12 = 0.0
-    h22 = 0.0
-    for r in range(m):
-        row = buf[r]
-        e, a0, a1, a2, b00, b01, b02, b11, b12, b22 = point_derivs_3d(
-            row[_A], row[_B0], row[_B1], row[_B2], row[_GAM], row[_D],
-            row[_C0], row[_C1], row[_C2], row[_TH], row[_V],
-        )
-        w = row[_W]
-        e0 += w * e
-        g0 += w * a0
-        g1 += w * a1
-        g2 += w * a2
-        h00 += w * b00
-        h01 += w * b01
-        h02 += w * b02
-        h11 += w * b11
-        h12 += w * b12
-        h22 += w * b22
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf)
+    if m <= 0:
+        return 0
     tr = h00 + h11 + h22
     if not tr > 0.0:
         tr = 1.0
@@ -416,7 +461,7 @@ def update_node_3d(i, x, topo, tab, theta_c, v_c, prm, buf):
 
 
 @njit_parallel
-def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, theta_c, v_c, prm, scratch, moved):
+def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, cp, prm, scratch, moved):
     """One Gauss-Seidel sweep over all colours; ``moved[chunk]`` counts moved nodes.
 
     ``scratch`` has shape ``(n_chunks, max_patch_points, N_TERMS)``; each colour is
@@ -436,9 +481,9 @@ def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, theta_c, v_c, prm, scratc
             for ii in range(lo, hi):
                 i = colour_nodes[ii]
                 if dim == 2:
-                    k += update_node_2d(i, x, topo, tab, theta_c, v_c, prm, buf)
+                    k += update_node_2d(i, x, topo, tab, cp, prm, buf)
                 else:
-                    k += update_node_3d(i, x, topo, tab, theta_c, v_c, prm, buf)
+                    k += update_node_3d(i, x, topo, tab, cp, prm, buf)
             moved[ch] += k
 
 
