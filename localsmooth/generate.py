@@ -76,3 +76,94 @@ def perturb(points: np.ndarray, amplitude: float, fixed: np.ndarray | None = Non
     if fixed is not None:
         d[fixed] = 0.0
     return out + d
+
+
+def plate_with_hole(n_around: int = 48, n_radial: int = 12, radius: float = 0.3, jitter: float = 0.35, seed: int = 7):
+    """Mixed triangle/quad mesh of the square ``[-1, 1]^2`` with a central circular hole.
+
+    Rings of ``n_around`` nodes run from the hole (``radius``) to the square; the inner
+    half of the rings is split into triangles, the outer half kept as quads. Interior
+    nodes are moved at random by up to ``jitter`` times the local spacing (seeded),
+    keeping every cell valid. Returns ``(points (n, 2), {'triangle': ..., 'quad': ...},
+    boundary lines (m, 2))``.
+    """
+    if n_around % 4:
+        raise ValueError("n_around must be a multiple of 4")
+    th = 2 * np.pi * np.arange(n_around) / n_around
+    circle = radius * np.column_stack([np.cos(th), np.sin(th)])
+    square = np.column_stack([np.cos(th), np.sin(th)]) / np.maximum(np.abs(np.cos(th)), np.abs(np.sin(th)))[:, None]
+    s = np.linspace(0.0, 1.0, n_radial + 1)
+    s = s ** 1.3  # finer near the hole
+    pts = np.concatenate([(1 - sj) * circle + sj * square for sj in s])
+    na = n_around
+    tris, quads = [], []
+    for j in range(n_radial):
+        for i in range(na):
+            a = j * na + i
+            b = j * na + (i + 1) % na
+            q = [a, b, b + na, a + na]  # counter-clockwise (radial out, then around)
+            if j < n_radial // 2:
+                if (i + j) % 2:
+                    tris += [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]
+                else:
+                    tris += [[q[0], q[1], q[3]], [q[1], q[2], q[3]]]
+            else:
+                quads.append(q)
+    tris = np.array(tris)
+    quads = np.array(quads)
+    # counter-clockwise: check and fix the convention once
+    def area(c):
+        p = pts[c]
+        return 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    if area(tris).mean() < 0:
+        tris = tris[:, [0, 2, 1]]
+    if area(quads[:, :3]).mean() < 0:
+        quads = quads[:, [0, 3, 2, 1]]
+    rng = np.random.default_rng(seed)
+    interior = np.arange(na, n_radial * na)
+    h = np.linalg.norm(pts[interior] - pts[interior - na], axis=1)
+    d = rng.uniform(-1, 1, (interior.size, 2)) * (jitter * h)[:, None]
+    base = pts.copy()
+    for _ in range(20):
+        pts[interior] = base[interior] + d
+        bad = _nonpositive_corners(pts, tris, quads)
+        if bad.size == 0:
+            break
+        shrink = np.isin(interior, bad)
+        d[shrink] *= 0.5
+    lines = np.concatenate([
+        np.column_stack([np.arange(na), (np.arange(na) + 1) % na]),
+        n_radial * na + np.column_stack([np.arange(na), (np.arange(na) + 1) % na]),
+    ])
+    return pts, {"triangle": tris, "quad": quads}, lines
+
+
+def _nonpositive_corners(pts, tris, quads):
+    """Nodes of triangles or quads with a non-positive corner determinant."""
+    bad = []
+    for c in (tris, quads):
+        k = c.shape[1]
+        for j in range(k):
+            p0, p1, p2 = pts[c[:, j]], pts[c[:, (j + 1) % k]], pts[c[:, (j - 1) % k]]
+            det = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (p1[:, 1] - p0[:, 1])
+            bad.append(c[det <= 0].ravel())
+    return np.unique(np.concatenate(bad))
+
+
+def demo_mesh():
+    """The mesh bundled as ``localsmooth/data/demo.vtu`` (a :class:`meshio.Mesh`)."""
+    import meshio
+
+    pts, cells, lines = plate_with_hole()
+    n_hole = lines.shape[0] // 2
+    pts3 = np.column_stack([pts, np.zeros(len(pts))])
+    mesh = meshio.Mesh(
+        pts3,
+        [("triangle", cells["triangle"]), ("quad", cells["quad"]), ("line", lines)],
+        point_data={"node_id": np.arange(len(pts), dtype=np.int64)},
+        cell_data={"region": [np.zeros(len(cells["triangle"]), np.int64),
+                              np.ones(len(cells["quad"]), np.int64),
+                              np.r_[np.full(n_hole, 10), np.full(n_hole, 11)].astype(np.int64)]},
+        field_data={"hole": np.array([10, 1]), "outer": np.array([11, 1])},
+    )
+    return mesh

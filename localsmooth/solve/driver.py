@@ -68,6 +68,7 @@ class SmoothResult:
     after: QualityReport
     mesh: object = None  # meshio.Mesh with the new points and quality cell data, for meshio input
     model: MeshModel | None = None
+    input_points: np.ndarray | None = None  # the coordinates smoothing started from (not a copy)
 
     @property
     def sweeps(self) -> int:
@@ -310,7 +311,8 @@ class Smoother:
         after = QualityReport.from_values(evaluate(x, m.conn, m.ctype, m.dim, th, v), m.ctype, th_scalar)
         out_points = m.full_points(x) if points is None else _restore_layout(points, x)
         mesh = _result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
-        return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m)
+        start = m.points if points is None else np.asarray(points)
+        return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m, start)
 
     @staticmethod
     def _converged(history: Sequence[SweepRecord], criterion, tol, energy_tol):

@@ -1,0 +1,229 @@
+"""Command-line interface: ``localsmooth smooth|quality|demo``.
+
+Exit codes: 0 success (also when ``--max-sweeps`` is reached: that is reported), 1
+unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid input
+mesh (empty, bad indices, non-finite coordinates, inverted cells, unsupported cell
+types), 5 output cannot be written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_USAGE = 2
+EXIT_READ = 3
+EXIT_INVALID = 4
+EXIT_WRITE = 5
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # usage errors exit with EXIT_USAGE and a short message
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _theta(text):
+    v = float(text)
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError("theta must lie in [0, 1)")
+    return v
+
+
+def _positive_int(text):
+    v = int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError("must be >= 0")
+    return v
+
+
+def _target(text):
+    if text in ("mean", "initial"):
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("target must be 'mean', 'initial' or a positive number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError("a target size must be positive")
+    return v
+
+
+def _add_metric_options(p):
+    p.add_argument("--theta", type=_theta, default=0.5, help="weight of the dilation (size) term, in [0, 1) (default 0.5)")
+    p.add_argument("--target", type=_target, default="mean",
+                   help="target cell size: 'mean' (global mean, default), 'initial' (each cell's own, keeps grading) or a number")
+    p.add_argument("--hex-rule", choices=("corner", "bound"), default="corner",
+                   help="hexahedron quadrature: 8 corners (default) or the 64-matrix bound rule")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = _Parser(prog="localsmooth", description="Node-local variational mesh smoothing (Branets-Carey metric).")
+    parser.add_argument("--version", action="version", version=f"localsmooth {__version__}")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("smooth", help="smooth a mesh file and write the result")
+    p.add_argument("input", help="input mesh (any format meshio reads)")
+    p.add_argument("output", help="output mesh (format from the extension)")
+    _add_metric_options(p)
+    p.add_argument("--max-sweeps", type=_positive_int, default=100, help="maximum number of sweeps (default 100)")
+    p.add_argument("--tol", type=float, default=1e-4,
+                   help="stop when Q_min changes less than this between sweeps (default 1e-4; 0 runs --max-sweeps sweeps)")
+    p.add_argument("--energy-tol", type=float, default=1e-6, help="relative I_h decrease below which the energy rule holds (default 1e-6)")
+    p.add_argument("--criterion", choices=("both", "qmin", "energy"), default="both",
+                   help="stopping rule: Q_min change (paper), relative I_h change, or both (default)")
+    p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
+    p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
+    p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
+    p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
+    p.add_argument("-q", "--quiet", action="store_true", help="no per-sweep progress lines")
+
+    q = sub.add_parser("quality", help="print the quality report of a mesh file")
+    q.add_argument("input")
+    _add_metric_options(q)
+    q.add_argument("--plot", metavar="FILE.png", help="write a histogram of the cell quality")
+    q.add_argument("--write", metavar="OUT", help="write the mesh with quality cell data")
+
+    d = sub.add_parser("demo", help="smooth the bundled demo mesh")
+    d.add_argument("--out-dir", default="localsmooth-demo", help="where to write the results (default ./localsmooth-demo)")
+    d.add_argument("-q", "--quiet", action="store_true")
+    return parser
+
+
+def _progress(out):
+    def cb(rec):
+        print(
+            f"sweep {rec.sweep:4d}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  det_min {rec.det_min:.4g}  "
+            f"inverted {rec.n_inverted}  I_h {rec.energy:.10g}  moved {rec.moved}  {rec.seconds:.3f} s",
+            file=out, flush=True,
+        )
+    return cb
+
+
+def _report_result(res, out):
+    status = "converged" if res.converged else "not converged"
+    print(f"{status} after {res.sweeps} sweep(s) (stop: {res.reason})", file=out)
+    print(res.before.table(res.after), file=out)
+
+
+def _smooth_file(args, out, err) -> int:
+    from . import io
+    from .solve.driver import Smoother
+    from .plot import before_after
+
+    src = os.path.abspath(args.input)
+    dst = os.path.abspath(args.output)
+    if os.path.exists(dst) and os.path.exists(src) and os.path.samefile(src, dst) and not args.overwrite:
+        print(f"localsmooth: error: {args.output}: is the input file; pass --overwrite to replace it", file=err)
+        return EXIT_USAGE
+    mesh = io.read(args.input)
+    t0 = time.perf_counter()
+    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input)
+    print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
+          f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
+          f"{sm.n_colours} colours; theta={args.theta} target={args.target} max_sweeps={args.max_sweeps} "
+          f"tol={args.tol} criterion={args.criterion}", file=out)
+    res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
+                    energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
+                    callback=None if args.quiet else _progress(err))
+    _report_result(res, out)
+    io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
+    print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
+    if args.history:
+        res.write_history(args.history)
+        print(f"wrote {args.history}", file=out)
+    if args.plot:
+        before_after(res, args.plot, title=os.path.basename(args.input))
+        print(f"wrote {args.plot}", file=out)
+    if res.reason == "interrupted":
+        print("interrupted: the mesh written is the state after the last complete sweep", file=err)
+        return 130
+    return EXIT_OK
+
+
+def _quality_file(args, out, err) -> int:
+    from . import io
+    from .solve.driver import Smoother, cell_data_arrays
+
+    mesh = io.read(args.input)
+    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input)
+    rep = sm.quality(theta=args.theta, target=args.target)
+    print(f"{args.input}: {sm.model.n_points} points", file=out)
+    print(rep.table(), file=out)
+    if args.plot:
+        from .plot import _plt, plot_histogram
+
+        plt = _plt()
+        fig, ax = plt.subplots()
+        plot_histogram(rep, [os.path.basename(args.input)], ax=ax)
+        fig.savefig(args.plot, dpi=110)
+        plt.close(fig)
+        print(f"wrote {args.plot}", file=out)
+    if args.write:
+        import meshio
+
+        cd = {k: list(v) for k, v in mesh.cell_data.items()}
+        cd["quality"] = cell_data_arrays(sm.model, rep.cell_q_theta)
+        cd["quality_shape"] = cell_data_arrays(sm.model, rep.cell_q0)
+        cd["det_min"] = cell_data_arrays(sm.model, rep.cell_det_min)
+        out_mesh = meshio.Mesh(mesh.points, mesh.cells, point_data=mesh.point_data, cell_data=cd,
+                               field_data=mesh.field_data, cell_sets=mesh.cell_sets)
+        io.write(args.write, out_mesh, overwrite_input=args.input)
+        print(f"wrote {args.write}", file=out)
+    return EXIT_OK
+
+
+def demo_path() -> str:
+    """Path of the bundled demo mesh."""
+    return os.path.join(os.path.dirname(__file__), "data", "demo.vtu")
+
+
+def _demo(args, out, err) -> int:
+    os.makedirs(args.out_dir, exist_ok=True)
+    ns = argparse.Namespace(
+        input=demo_path(), output=os.path.join(args.out_dir, "demo_smoothed.vtu"), theta=0.5, target="mean",
+        hex_rule="corner", max_sweeps=100, tol=1e-4, energy_tol=1e-6, criterion="both", threads=None,
+        history=os.path.join(args.out_dir, "demo_history.csv"), plot=os.path.join(args.out_dir, "demo.png"),
+        overwrite=False, quiet=args.quiet,
+    )
+    return _smooth_file(ns, out, err)
+
+
+def main(argv=None, *, out=None, err=None) -> int:
+    """Run the CLI; returns the exit code (tests call this in-process)."""
+    from .errors import InvalidMeshError, MeshReadError, MeshWriteError
+
+    out = out or sys.stdout
+    err = err or sys.stderr
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code) if exc.code is not None else EXIT_OK
+    handlers = {"smooth": _smooth_file, "quality": _quality_file, "demo": _demo}
+    try:
+        return handlers[args.command](args, out, err)
+    except MeshReadError as exc:
+        print(f"localsmooth: error: {exc}", file=err)
+        return EXIT_READ
+    except InvalidMeshError as exc:
+        print(f"localsmooth: error: {exc}", file=err)
+        return EXIT_INVALID
+    except MeshWriteError as exc:
+        print(f"localsmooth: error: {exc}", file=err)
+        return EXIT_WRITE
+    except ValueError as exc:
+        print(f"localsmooth: error: {exc}", file=err)
+        return EXIT_USAGE
+
+
+def main_entry() -> None:  # pragma: no cover - console script wrapper
+    """Console-script entry point."""
+    sys.exit(main())
