@@ -202,9 +202,12 @@ def main(argv=None, *, out=None, err=None) -> int:
 
     out = out or sys.stdout
     err = err or sys.stderr
+    import contextlib
+
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code) if exc.code is not None else EXIT_OK
     handlers = {"smooth": _smooth_file, "quality": _quality_file, "demo": _demo}

@@ -42,7 +42,7 @@ _HIGHER_ORDER = {
 }
 
 _BY_NV_2D = {3: "triangle", 4: "quad"}
-_BY_NV_3D = {4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
+_BY_NV_3D = {3: "triangle", 4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
 
 HEX_RULES = ("corner", "bound")
 

@@ -154,6 +154,7 @@ class Smoother:
                 raise TypeError("cells are required when points are given as an array")
             model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name)
         self.model = model
+        self.name = name
         n = model.n_points
         ptr, ncell, ncorner = node_adjacency(model.conn, model.ctype, n)
         self.topology = kernels.Topology(model.conn, model.ctype, ptr, ncell, ncorner)
@@ -236,8 +237,9 @@ class Smoother:
     def inverted_error(self, report: QualityReport) -> InvertedCellsError:
         bad = np.flatnonzero(report.cell_inverted)
         where = tuple(self.model.describe_cell(int(c)) for c in bad[:10])
+        where_file = f"{self.name}: " if self.name else ""
         return InvertedCellsError(
-            f"{bad.size} cell(s) are inverted or degenerate (det S <= 0 at "
+            f"{where_file}{bad.size} cell(s) are inverted or degenerate (det S <= 0 at "
             f"{report.n_inverted_points} quadrature point(s)); first: " + "; ".join(where),
             cells=bad, where=where,
         )

@@ -1,0 +1,30 @@
+"""Small meshes shared by the tests."""
+
+import numpy as np
+
+from localsmooth import generate as g
+
+
+def perturbed(kind: str, n: int = 8, amplitude: float = 0.3, seed: int = 0):
+    """Perturbed structured 2D mesh: ``(points, cells, boundary mask)``.
+
+    ``kind`` is 'tri', 'quad' or 'mixed' (lower half triangles, upper half quads).
+    Free nodes move by up to ``amplitude`` times the spacing, which keeps every cell
+    valid for ``amplitude < 0.35``.
+    """
+    if kind == "tri":
+        p, c = g.rectangle_triangles(n, n)
+        cells = {"triangle": c}
+    elif kind == "quad":
+        p, c = g.rectangle_quads(n, n)
+        cells = {"quad": c}
+    elif kind == "mixed":
+        p, q = g.rectangle_quads(n, n)
+        centre_y = p[q].mean(axis=1)[:, 1]
+        low = q[centre_y < 0.5]
+        tris = np.concatenate([low[:, [0, 1, 2]], low[:, [0, 2, 3]]])
+        cells = {"triangle": tris, "quad": q[centre_y >= 0.5]}
+    else:
+        raise ValueError(kind)
+    fixed = g.boundary_mask_rectangle(p)
+    return g.perturb(p, amplitude / n, fixed, seed=seed), cells, fixed

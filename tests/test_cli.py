@@ -1,0 +1,128 @@
+"""The command line, run in-process through ``localsmooth.cli.main``."""
+
+import csv
+import io
+
+import meshio
+import numpy as np
+import pytest
+
+import localsmooth as ls
+from localsmooth.cli import EXIT_INVALID, EXIT_OK, EXIT_READ, EXIT_USAGE, EXIT_WRITE, main
+
+from meshes import perturbed
+
+
+def run(*argv):
+    out, err = io.StringIO(), io.StringIO()
+    code = main(list(map(str, argv)), out=out, err=err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def mesh_file(tmp_path):
+    pts, cells, _ = perturbed("mixed", 8, 0.3, 5)
+    path = tmp_path / "in.vtu"
+    ls.write(path, meshio.Mesh(np.column_stack([pts, np.zeros(len(pts))]), list(cells.items())))
+    return path
+
+
+def test_smooth_writes_output_history_and_plot(tmp_path, mesh_file):
+    before = mesh_file.read_bytes()
+    out_path, hist, png = tmp_path / "out.vtu", tmp_path / "h.csv", tmp_path / "p.png"
+    code, out, err = run("smooth", mesh_file, out_path, "--theta", "0.3", "--max-sweeps", "40",
+                         "--history", hist, "--plot", png, "--threads", "1")
+    assert code == EXIT_OK, err
+    assert mesh_file.read_bytes() == before
+    res = ls.read(out_path)
+    rep = ls.quality(res, theta=0.3)
+    assert rep.n_inverted_points == 0
+    assert "before" in out and "after" in out and "Q_theta min (theta=0.3)" in out
+    assert "theta=0.3" in out and "max_sweeps=40" in out
+    lines = [ln for ln in err.splitlines() if ln.startswith("sweep")]
+    rows = list(csv.DictReader(hist.open()))
+    assert len(rows) == len(lines) + 1  # sweep 0 is the input mesh
+    assert int(rows[-1]["sweep"]) == len(lines)
+    assert float(rows[-1]["q_min"]) == pytest.approx(rep.q_theta_min, rel=1e-12)
+    energies = [float(r["energy"]) for r in rows]
+    assert all(b <= a * (1 + 1e-13) for a, b in zip(energies, energies[1:]))
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_max_sweeps_is_reported_not_an_error(tmp_path, mesh_file):
+    code, out, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-sweeps", "2", "-q")
+    assert code == EXIT_OK
+    assert "not converged after 2 sweep(s) (stop: max_sweeps)" in out
+    assert "sweep " not in err
+
+
+def test_input_is_not_overwritten_unless_asked(mesh_file):
+    before = mesh_file.read_bytes()
+    code, out, err = run("smooth", mesh_file, mesh_file, "-q")
+    assert code == EXIT_USAGE and "--overwrite" in err
+    assert mesh_file.read_bytes() == before
+    code, out, err = run("smooth", mesh_file, mesh_file, "-q", "--overwrite", "--max-sweeps", "3")
+    assert code == EXIT_OK
+    assert mesh_file.read_bytes() != before
+
+
+def test_exit_codes_on_bad_input(tmp_path):
+    code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu")
+    assert code == EXIT_READ and "missing.vtu: no such file" in err
+    junk = tmp_path / "junk.vtk"
+    junk.write_text("not a mesh at all")
+    code, _, err = run("quality", junk)
+    assert code == EXIT_READ and "junk.vtk" in err
+    # inverted input: refused with the cell named
+    p, c, _ = perturbed("tri", 4, 0.1, 0)
+    tri = c["triangle"].copy()
+    tri[3] = tri[3][[0, 2, 1]]
+    bad = tmp_path / "inverted.vtu"
+    ls.write(bad, meshio.Mesh(p, [("triangle", tri)]))
+    code, _, err = run("smooth", bad, tmp_path / "o.vtu")
+    assert code == EXIT_INVALID
+    assert "inverted.vtu: 1 cell(s) are inverted" in err and "triangle 3 (cell block 0)" in err
+    # no smoothable cells
+    lines = tmp_path / "lines.vtu"
+    ls.write(lines, meshio.Mesh(p, [("line", np.array([[0, 1], [1, 2]]))]))
+    code, _, err = run("quality", lines)
+    assert code == EXIT_INVALID and "lines.vtu: no cell type that can be smoothed" in err
+    # unwritable output
+    ok = tmp_path / "ok.vtu"
+    ls.write(ok, meshio.Mesh(p, [("triangle", c["triangle"])]))
+    code, _, err = run("smooth", ok, tmp_path / "nodir" / "o.vtu", "-q", "--max-sweeps", "1")
+    assert code == EXIT_WRITE and "cannot be written" in err
+
+
+def test_usage_errors():
+    assert run()[0] == EXIT_USAGE
+    assert run("smooth", "a.vtu")[0] == EXIT_USAGE
+    code, _, err = run("smooth", "a.vtu", "b.vtu", "--theta", "1.5")
+    assert code == EXIT_USAGE and "theta" in err
+    code, _, err = run("smooth", "a.vtu", "b.vtu", "--target", "huge")
+    assert code == EXIT_USAGE
+    assert run("frobnicate")[0] == EXIT_USAGE
+    assert run("--version")[0] == EXIT_OK
+
+
+def test_quality_command(tmp_path, mesh_file):
+    png, out_mesh = tmp_path / "hist.png", tmp_path / "q.vtu"
+    code, out, err = run("quality", mesh_file, "--plot", png, "--write", out_mesh, "--theta", "0.8")
+    assert code == EXIT_OK, err
+    rep = ls.quality(ls.read(mesh_file), theta=0.8)
+    assert f"{rep.q_theta_min:.6f}" in out and "inverted cells" in out
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    m = ls.read(out_mesh)
+    q = np.concatenate(m.cell_data["quality"])
+    assert q.min() == pytest.approx(rep.q_theta_min)
+
+
+def test_demo(tmp_path):
+    code, out, err = run("demo", "--out-dir", tmp_path / "demo", "-q")
+    assert code == EXIT_OK, err
+    for f in ("demo_smoothed.vtu", "demo.png", "demo_history.csv"):
+        assert (tmp_path / "demo" / f).exists()
+    after = ls.quality(ls.read(tmp_path / "demo" / "demo_smoothed.vtu"))
+    before = ls.quality(ls.read(ls.cli.demo_path()))
+    assert after.q0_min > before.q0_min + 0.5
+    assert after.energy < before.energy

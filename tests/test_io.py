@@ -1,0 +1,137 @@
+"""Mesh files in and out: data survive, the input is never overwritten unless asked."""
+
+import meshio
+import numpy as np
+import pytest
+
+import localsmooth as ls
+from localsmooth import generate as g
+
+from meshes import perturbed
+
+FORMATS = ["vtu", "vtk", "msh", "mesh"]
+
+
+def mesh_2d(kind, z=None):
+    pts, cells, _ = perturbed(kind, 6, 0.3, 11)
+    n = len(pts)
+    if z is not None:
+        pts = np.column_stack([pts, np.full(n, z)])
+    blocks = [(k, v) for k, v in cells.items()]
+    edge = np.flatnonzero(np.isclose(pts[:, 1], 0.0))
+    blocks.append(("line", np.column_stack([edge[:-1], edge[1:]])))
+    blocks.append(("vertex", np.array([[0], [n - 1]])))
+    cell_data = {"material": [np.arange(len(b[1]), dtype=np.int32) + 10 * i for i, b in enumerate(blocks)]}
+    return meshio.Mesh(
+        pts, blocks,
+        point_data={"temperature": np.linspace(0, 1, n), "vec": np.tile([1.0, 2.0, 3.0], (n, 1))},
+        cell_data=cell_data,
+        field_data={"inlet": np.array([1, 1])},
+        cell_sets={"left": [np.array([0, 1], dtype=np.int64)] + [np.array([], dtype=np.int64)] * (len(blocks) - 1)},
+    )
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
+def test_result_mesh_keeps_everything(kind):
+    m = mesh_2d(kind, z=1.25)
+    res = ls.smooth(m, max_sweeps=5, tol=0)
+    out = res.mesh
+    assert out.points.shape == m.points.shape
+    assert np.all(out.points[:, 2] == 1.25)
+    assert not np.array_equal(out.points, m.points)
+    assert [b.type for b in out.cells] == [b.type for b in m.cells]
+    for a, b in zip(out.cells, m.cells):
+        assert np.array_equal(a.data, b.data)
+    assert np.array_equal(out.point_data["temperature"], m.point_data["temperature"])
+    assert np.array_equal(out.point_data["vec"], m.point_data["vec"])
+    for a, b in zip(out.cell_data["material"], m.cell_data["material"]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(out.field_data["inlet"], m.field_data["inlet"])
+    assert np.array_equal(out.cell_sets["left"][0], m.cell_sets["left"][0])
+    # quality as cell data: values on smoothed blocks, NaN on pass-through blocks
+    q = out.cell_data["quality"]
+    for blk, arr in zip(out.cells, q):
+        assert len(arr) == len(blk.data)
+        if blk.type in ("line", "vertex"):
+            assert np.all(np.isnan(arr))
+        else:
+            assert np.all((arr > 0) & (arr <= 1))
+    assert np.nanmin(np.concatenate(q)) == pytest.approx(res.after.q_theta_min)
+    # nodes of the pass-through line and vertex cells are held
+    held = np.unique(np.concatenate([m.cells[-2].data.ravel(), m.cells[-1].data.ravel()]))
+    assert np.array_equal(out.points[held], m.points[held])
+    # the source mesh object is untouched
+    assert np.array_equal(m.points, mesh_2d(kind, z=1.25).points)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
+def test_round_trip_through_files(tmp_path, fmt, kind):
+    full = mesh_2d(kind, z=0.0)
+    m = meshio.Mesh(full.points, full.cells)
+    src = tmp_path / f"in.{fmt}"
+    ls.write(src, m)
+    back = ls.read(src)
+    res = ls.smooth(back, max_sweeps=3, tol=0)
+    dst = tmp_path / f"out.{fmt}"
+    out = res.mesh
+    if fmt == "msh":
+        # meshio's Gmsh 2.2 reader cannot read element data spread over several cell
+        # blocks (Gmsh itself can), so the quality fields are left out of this check
+        out = meshio.Mesh(out.points, out.cells)
+    ls.write(dst, out)
+    again = ls.read(dst)
+    np.testing.assert_allclose(again.points[:, :2], res.points[:, :2], rtol=0, atol=1e-12)
+    smoothed = {b.type: b.data for b in again.cells if b.type in ("triangle", "quad")}
+    for b in m.cells:
+        if b.type in smoothed:
+            assert np.array_equal(smoothed[b.type], b.data)
+    # quality of the written file equals the reported quality
+    assert ls.quality(again).q_theta_min == pytest.approx(res.after.q_theta_min, rel=1e-9)
+
+
+def test_data_survive_a_vtu_file(tmp_path):
+    m = mesh_2d("mixed", z=0.5)
+    res = ls.smooth(m, max_sweeps=3, tol=0)
+    ls.write(tmp_path / "o.vtu", res.mesh)
+    back = ls.read(tmp_path / "o.vtu")
+    assert np.array_equal(back.points, res.mesh.points)
+    assert np.array_equal(back.point_data["temperature"], m.point_data["temperature"])
+    for a, b in zip(back.cell_data["material"], m.cell_data["material"]):
+        assert np.array_equal(a, b)
+    for a, b in zip(back.cell_data["quality"], res.mesh.cell_data["quality"]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_read_errors_name_the_file(tmp_path):
+    with pytest.raises(ls.MeshReadError, match="no such file"):
+        ls.read(tmp_path / "missing.vtu")
+    bad = tmp_path / "garbage.vtu"
+    bad.write_text("this is not a mesh")
+    with pytest.raises(ls.MeshReadError, match="garbage.vtu: cannot be read"):
+        ls.read(bad)
+    with pytest.raises(ls.MeshReadError, match="is a directory"):
+        ls.read(tmp_path)
+
+
+def test_write_refuses_to_overwrite_input(tmp_path):
+    m = mesh_2d("tri")
+    src = tmp_path / "a.vtu"
+    ls.write(src, m)
+    before = src.read_bytes()
+    with pytest.raises(ls.MeshWriteError, match="refusing to overwrite the input"):
+        ls.write(src, m, overwrite_input=str(src))
+    assert src.read_bytes() == before
+    with pytest.raises(ls.MeshWriteError):
+        ls.write(tmp_path / "no" / "such" / "dir.vtu", m)
+
+
+def test_bundled_demo_mesh_matches_its_generator():
+    from localsmooth.cli import demo_path
+
+    m = ls.read(demo_path())
+    ref = g.demo_mesh()
+    np.testing.assert_allclose(m.points, ref.points, rtol=0, atol=1e-15)
+    assert [b.type for b in m.cells] == [b.type for b in ref.cells]
+    rep = ls.quality(m)
+    assert rep.n_inverted_points == 0 and rep.n_cells == 864

@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+
+from localsmooth import Smoother
+from localsmooth import generate as g
+from localsmooth.metric.cells import TABLES
+from localsmooth.topology.adjacency import node_adjacency
+from localsmooth.topology.boundary import boundary_facets, boundary_nodes
+from localsmooth.topology.colouring import check_colouring, colour_classes, greedy_colouring
+
+from meshes import perturbed
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
+def test_adjacency_matches_brute_force(kind):
+    pts, cells, _ = perturbed(kind, 5)
+    sm = Smoother(pts, cells)
+    conn, ctype = sm.model.conn, sm.model.ctype
+    ptr, cell, corner = node_adjacency(conn, ctype, len(pts))
+    for i in range(len(pts)):
+        expect = sorted(c for c in range(len(conn)) if i in conn[c, : TABLES.n_verts[ctype[c]]])
+        got = cell[ptr[i]:ptr[i + 1]]
+        assert list(got) == expect
+        assert np.all(conn[got, corner[ptr[i]:ptr[i + 1]]] == i)
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
+def test_colouring_is_proper_and_covers_free_nodes(kind):
+    pts, cells, fixed = perturbed(kind, 12)
+    sm = Smoother(pts, cells)
+    nv = TABLES.n_verts[sm.model.ctype]
+    assert check_colouring(sm.model.conn, nv, sm.colour)
+    assert np.array_equal(sm.colour >= 0, sm.free)
+    assert np.array_equal(sm.free, ~fixed)
+    # each colour class ascending, all free nodes exactly once
+    for c in range(sm.n_colours):
+        cls = sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]]
+        assert np.all(np.diff(cls) > 0)
+        assert np.all(sm.colour[cls] == c)
+    assert np.array_equal(np.sort(sm.colour_nodes), np.flatnonzero(sm.free))
+
+
+def test_check_colouring_detects_conflict():
+    pts, cells, _ = perturbed("tri", 4)
+    sm = Smoother(pts, cells)
+    nv = TABLES.n_verts[sm.model.ctype]
+    colour = sm.colour.copy()
+    assert check_colouring(sm.model.conn, nv, colour)
+    # give two free vertices of one cell the same colour
+    c = next(c for c in sm.model.conn[:, :3] if np.count_nonzero(sm.free[c]) >= 2)
+    a, b = [v for v in c if sm.free[v]][:2]
+    colour[a] = colour[b]
+    assert not check_colouring(sm.model.conn, nv, colour)
+
+
+def test_greedy_colouring_of_structured_triangles_uses_few_colours():
+    # right-diagonal triangles: every node has 6 neighbours, greedy needs at most 7 colours
+    p, c = g.rectangle_triangles(20, 20, pattern="right")
+    sm = Smoother(p, c)
+    assert 3 <= sm.n_colours <= 7
+    ptr, cell, _ = node_adjacency(sm.model.conn, sm.model.ctype, len(p))
+    col = greedy_colouring(sm.model.conn, TABLES.n_verts[sm.model.ctype], ptr, cell, np.ones(len(p), bool))
+    assert check_colouring(sm.model.conn, TABLES.n_verts[sm.model.ctype], col)
+    cp, cn = colour_classes(col)
+    assert cp[-1] == len(p)
+
+
+def test_boundary_of_rectangle():
+    for kind in ("tri", "quad", "mixed"):
+        pts, cells, fixed = perturbed(kind, 6)
+        sm = Smoother(pts, cells)
+        assert np.array_equal(sm.boundary, fixed)
+    p, q = g.rectangle_quads(3, 2)
+    b, owner, bad = boundary_facets(q, np.ones(len(q), np.int64))
+    assert len(b) == 2 * (3 + 2) and len(bad) == 0
+    # every boundary edge keeps its cell's orientation (counter-clockwise: interior on the left)
+    for e, c in zip(b, owner):
+        mid = p[q[c]].mean(axis=0)
+        a, bb = p[e[0]], p[e[1]]
+        cross = (bb[0] - a[0]) * (mid[1] - a[1]) - (bb[1] - a[1]) * (mid[0] - a[0])
+        assert cross > 0
+
+
+def test_boundary_of_hex_block():
+    n = 3
+    idx = lambda i, j, k: (k * (n + 1) + j) * (n + 1) + i  # noqa: E731
+    hexes = []
+    for k in range(n):
+        for j in range(n):
+            for i in range(n):
+                hexes.append([idx(i, j, k), idx(i + 1, j, k), idx(i + 1, j + 1, k), idx(i, j + 1, k),
+                              idx(i, j, k + 1), idx(i + 1, j, k + 1), idx(i + 1, j + 1, k + 1), idx(i, j + 1, k + 1)])
+    hexes = np.array(hexes)
+    from localsmooth.metric.cells import HEX
+
+    mask = boundary_nodes(hexes, np.full(len(hexes), HEX), (n + 1) ** 3)
+    g3 = np.array([[i, j, k] for k in range(n + 1) for j in range(n + 1) for i in range(n + 1)])
+    expect = np.any((g3 == 0) | (g3 == n), axis=1)
+    assert np.array_equal(mask, expect)
+
+
+def test_nonmanifold_edge_nodes_are_fixed():
+    # three triangles sharing edge (0, 1)
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 1.0], [0.5, -1.0], [0.5, 2.0]])
+    tris = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    b, _, bad = boundary_facets(tris, np.zeros(3, np.int64))
+    assert len(bad) == 1 and set(bad[0][:2]) == {0, 1}
+    assert boundary_nodes(tris, np.zeros(3, np.int64), 5)[[0, 1]].all()
