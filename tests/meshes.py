@@ -5,12 +5,15 @@ import numpy as np
 from localsmooth import generate as g
 
 
-def perturbed(kind: str, n: int = 8, amplitude: float = 0.3, seed: int = 0):
+def perturbed(kind: str, n: int = 8, amplitude: float = 0.2, seed: int = 0):
     """Perturbed structured 2D mesh: ``(points, cells, boundary mask)``.
 
     ``kind`` is 'tri', 'quad' or 'mixed' (lower half triangles, upper half quads).
-    Free nodes move by up to ``amplitude`` times the spacing, which keeps every cell
-    valid for ``amplitude < 0.35``.
+    Free nodes move by up to ``amplitude`` times the spacing in each coordinate, which
+    keeps every cell valid for ``amplitude < 0.25``: an edge vector changes by at
+    most ``2 amplitude`` per coordinate, so a corner determinant stays above
+    ``(1 - 2a)^2 - (2a)^2 = 1 - 4a`` (quads); the right triangles of a split square
+    have the same corner.
     """
     if kind == "tri":
         p, c = g.rectangle_triangles(n, n)

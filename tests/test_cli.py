@@ -21,7 +21,7 @@ def run(*argv):
 
 @pytest.fixture
 def mesh_file(tmp_path):
-    pts, cells, _ = perturbed("mixed", 8, 0.3, 5)
+    pts, cells, _ = perturbed("mixed", 8, 0.24, 5)
     path = tmp_path / "in.vtu"
     ls.write(path, meshio.Mesh(np.column_stack([pts, np.zeros(len(pts))]), list(cells.items())))
     return path

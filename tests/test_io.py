@@ -13,7 +13,7 @@ FORMATS = ["vtu", "vtk", "msh", "mesh"]
 
 
 def mesh_2d(kind, z=None):
-    pts, cells, _ = perturbed(kind, 6, 0.3, 11)
+    pts, cells, _ = perturbed(kind, 6, 0.24, 11)
     n = len(pts)
     if z is not None:
         pts = np.column_stack([pts, np.full(n, z)])

@@ -74,7 +74,7 @@ def _check_invariants(res, pts, fixed):
 @given(
     kind=st.sampled_from(["tri", "quad", "mixed"]),
     n=st.integers(3, 9),
-    amplitude=st.floats(0.05, 0.34),
+    amplitude=st.floats(0.05, 0.24),
     seed=st.integers(0, 2**16),
     theta=st.floats(0.0, 0.95),
     target=st.sampled_from(["mean", "initial"]),
@@ -87,7 +87,7 @@ def test_smoothing_invariants(kind, n, amplitude, seed, theta, target):
 
 @given(seed=st.integers(0, 2**16), n_fixed=st.integers(1, 10))
 def test_user_fixed_nodes_do_not_move(seed, n_fixed):
-    pts, cells, fixed = perturbed("mixed", 7, 0.3, seed)
+    pts, cells, fixed = perturbed("mixed", 7, 0.24, seed)
     rng = np.random.default_rng(seed)
     extra = rng.choice(np.flatnonzero(~fixed), n_fixed, replace=False)
     sm = Smoother(pts, cells, fixed=extra)
@@ -102,7 +102,7 @@ def test_user_fixed_nodes_do_not_move(seed, n_fixed):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 threads")
 @given(kind=st.sampled_from(["tri", "quad", "mixed"]), seed=st.integers(0, 2**16), theta=st.floats(0, 0.9))
 def test_result_does_not_depend_on_thread_count(kind, seed, theta):
-    pts, cells, _ = perturbed(kind, 16, 0.3, seed)
+    pts, cells, _ = perturbed(kind, 16, 0.24, seed)
     sm = Smoother(pts, cells)
     r1 = sm.smooth(theta=theta, max_sweeps=6, tol=0, threads=1)
     r2 = sm.smooth(theta=theta, max_sweeps=6, tol=0, threads=2)
@@ -117,7 +117,7 @@ def test_tol_zero_runs_exactly_max_sweeps():
 
 
 def test_stopping_rules():
-    pts, cells, _ = perturbed("quad", 10, 0.3, 3)
+    pts, cells, _ = perturbed("quad", 10, 0.24, 3)
     sm = Smoother(pts, cells)
     r = sm.smooth(criterion="qmin", tol=1e-3, max_sweeps=200)
     assert r.converged and r.reason == "qmin"
@@ -136,7 +136,7 @@ def test_stopping_rules():
 
 def test_smoothing_improves_perturbed_meshes():
     for kind in ("tri", "quad", "mixed"):
-        pts, cells, _ = perturbed(kind, 12, 0.33, 1)
+        pts, cells, _ = perturbed(kind, 12, 0.24, 1)
         res = smooth(pts, cells, theta=0.5, max_sweeps=100)
         assert res.converged
         assert res.after.q_theta_min > res.before.q_theta_min + 0.2
@@ -156,12 +156,12 @@ def test_callback_receives_records_and_can_stop():
 
 
 def test_input_points_are_not_modified_and_smoother_is_reusable():
-    pts, cells, _ = perturbed("mixed", 8, 0.3, 2)
+    pts, cells, _ = perturbed("mixed", 8, 0.24, 2)
     keep = pts.copy()
     sm = Smoother(pts, cells)
     r1 = sm.smooth(max_sweeps=4, tol=0)
     assert np.array_equal(pts, keep)
-    pts2, _, _ = perturbed("mixed", 8, 0.3, 9)
+    pts2, _, _ = perturbed("mixed", 8, 0.24, 9)
     keep2 = pts2.copy()
     r2 = sm.smooth(pts2, max_sweeps=4, tol=0)
     assert np.array_equal(pts2, keep2)
@@ -172,7 +172,7 @@ def test_input_points_are_not_modified_and_smoother_is_reusable():
 
 
 def test_theta_and_target_arrays_match_scalars():
-    pts, cells, _ = perturbed("mixed", 7, 0.3, 4)
+    pts, cells, _ = perturbed("mixed", 7, 0.24, 4)
     sm = Smoother(pts, cells)
     n = sm.model.n_cells
     ref = sm.smooth(theta=0.3, target="mean", max_sweeps=3, tol=0)
@@ -223,7 +223,7 @@ def test_inverted_input_is_refused_with_cell_ids():
 
 
 def test_clockwise_mesh_is_reoriented_not_refused():
-    pts, cells, fixed = perturbed("quad", 6, 0.3, 1)
+    pts, cells, fixed = perturbed("quad", 6, 0.24, 1)
     q = cells["quad"][:, ::-1].copy()
     res = smooth(pts, q, max_sweeps=10, tol=0)
     ref = smooth(pts, cells["quad"], max_sweeps=10, tol=0)

@@ -34,6 +34,15 @@ def facets(conn: np.ndarray, ctype: np.ndarray):
     return np.concatenate(out), np.concatenate(owners)
 
 
+def _facet_keys(f: np.ndarray, n_nodes: int):
+    """Sort keys that are equal exactly for facets with the same vertex set."""
+    srt = np.sort(f, axis=1)  # -1 padding first
+    if np.all(srt[:, :2] == -1):  # edges (2D): one int64 key
+        return [srt[:, 2] * n_nodes + srt[:, 3]]
+    # faces: triangles keep -1 in column 0, quads use all four vertices
+    return [srt[:, 0] * n_nodes + srt[:, 1], srt[:, 2] * n_nodes + srt[:, 3]]
+
+
 def boundary_facets(conn: np.ndarray, ctype: np.ndarray):
     """Facets used by exactly one cell, and facets used by more than two.
 
@@ -43,14 +52,16 @@ def boundary_facets(conn: np.ndarray, ctype: np.ndarray):
     f, owner = facets(conn, ctype)
     if f.shape[0] == 0:
         return f, owner, f
-    key = np.sort(f, axis=1)
-    order = np.lexsort(key.T[::-1])
-    ks = key[order]
-    new = np.ones(ks.shape[0], bool)
-    new[1:] = np.any(ks[1:] != ks[:-1], axis=1)
+    n = int(conn.max()) + 2
+    keys = _facet_keys(f, n)
+    order = np.lexsort(keys[::-1]) if len(keys) > 1 else np.argsort(keys[0], kind="stable")
+    same = np.ones(order.size - 1, bool)  # sorted facet equal to the one before it
+    for k in keys:
+        ks = k[order]
+        same &= ks[1:] == ks[:-1]
+    new = np.r_[True, ~same]
     grp = np.cumsum(new) - 1
-    counts = np.bincount(grp)
-    cnt_sorted = counts[grp]
+    cnt_sorted = np.bincount(grp)[grp]
     once = order[cnt_sorted == 1]
     many_first = order[(cnt_sorted > 2) & new]
     return f[once], owner[once], f[many_first]

@@ -1,0 +1,246 @@
+"""Sweep throughput of the node-local smoother against a plain Laplacian sweep.
+
+For perturbed structured triangle and quadrilateral meshes of several sizes, and 1
+and 2 threads, measures
+
+* node updates per second of one Gauss-Seidel sweep (``kernels.sweep``, the
+  numba kernel alone, compilation excluded: every kernel is compiled on a tiny
+  mesh first);
+* the same for a Laplacian (neighbour-average) sweep over the same adjacency and
+  colouring, the floor no node-local method can beat, and the ratio of the two;
+* the global monitor (``evaluate``, run after every sweep by the driver);
+* peak resident memory per node of a whole smoothing run (separate process);
+* the time from ``import localsmooth`` to the first smoothed mesh with a warm
+  numba cache (separate process).
+
+Each timing is the minimum and the median over ``--repeats`` consecutive sweeps
+from the perturbed mesh. Results go to ``bench/results/sweep_rate.{md,json}``.
+
+Usage: ``python bench/sweep_rate.py [--sizes 1e4 1e5 1e6 4e6] [--threads 1 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numba
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+import localsmooth as ls  # noqa: E402
+from localsmooth import generate as g  # noqa: E402
+from localsmooth.metric.cells import TABLES  # noqa: E402
+from localsmooth.quality import evaluate  # noqa: E402
+from localsmooth.solve import kernels  # noqa: E402
+
+
+def machine() -> dict:
+    model = "unknown"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": model,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numba": numba.__version__,
+        "numpy": np.__version__,
+        "threading_layer": None,
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
+
+
+def build(kind: str, n_nodes: int, seed: int = 1):
+    n = int(round(np.sqrt(n_nodes))) - 1
+    if kind == "tri":
+        p, c = g.rectangle_triangles(n, n, pattern="right")
+        cells = {"triangle": c}
+    else:
+        p, c = g.rectangle_quads(n, n)
+        cells = {"quad": c}
+    fixed = g.boundary_mask_rectangle(p)
+    # every cell stays valid for displacements below 0.25 h per coordinate
+    return g.perturb(p, 0.2 / n, fixed, seed=seed), cells
+
+
+def time_kernels(kind, n_nodes, threads, repeats):
+    pts, cells = build(kind, n_nodes)
+    t0 = time.perf_counter()
+    sm = ls.Smoother(pts, cells)
+    setup = time.perf_counter() - t0
+    m = sm.model
+    th = np.full(m.n_cells, 0.5)
+    v = sm.target_sizes(m.points, "mean")
+    cp = kernels.cell_params(th, v, TABLES.sigma[m.ctype])
+    prm = kernels.SweepParams(0.9, 1e-4, 30)
+    out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
+           "colours": sm.n_colours, "setup_s": setup, "threads": {}}
+    for nt in threads:
+        numba.set_num_threads(nt)
+        n_chunks = max(8, 4 * nt)
+        scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
+        moved = np.zeros(n_chunks, np.int64)
+        x = m.points.copy()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            kernels.sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
+            ts.append(time.perf_counter() - t0)
+        y = m.points.copy()
+        tl = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            kernels.laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, n_chunks)
+            tl.append(time.perf_counter() - t0)
+        te = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            evaluate(x, m.conn, m.ctype, m.dim, th, v)
+            te.append(time.perf_counter() - t0)
+        nf = out["free"]
+        out["threads"][nt] = {
+            "sweep_min_s": min(ts), "sweep_median_s": float(np.median(ts)),
+            "updates_per_s": nf / min(ts), "updates_per_s_median": nf / float(np.median(ts)),
+            "laplacian_min_s": min(tl), "laplacian_median_s": float(np.median(tl)),
+            "ratio_to_laplacian": min(ts) / min(tl),
+            "ratio_to_laplacian_median": float(np.median(ts) / np.median(tl)),
+            "monitor_min_s": min(te),
+        }
+        print(f"{kind:5s} {m.n_points:>9d} nodes  {nt} thr  sweep {min(ts)*1e3:9.2f} ms "
+              f"({nf / min(ts) / 1e6:6.2f} M updates/s)  laplacian {min(tl)*1e3:8.2f} ms  "
+              f"ratio {min(ts)/min(tl):5.2f}  monitor {min(te)*1e3:8.2f} ms", flush=True)
+    return out
+
+
+_MEM_SCRIPT = r"""
+import resource, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+sys.argv = ['x']
+from bench.sweep_rate import build
+import localsmooth as ls
+kind, n = {kind!r}, {n}
+pts, cells = build(kind, n)
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+sm = ls.Smoother(pts, cells)
+res = sm.smooth(max_sweeps=3, tol=0)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(base * 1024, peak * 1024, sm.model.n_points)
+"""
+
+_FIRST_SCRIPT = r"""
+import time
+t0 = time.perf_counter()
+import sys
+sys.path.insert(0, {root!r})
+import localsmooth as ls
+from localsmooth import generate as g
+p, c = g.rectangle_triangles(30, 30)
+p = g.perturb(p, 0.01, g.boundary_mask_rectangle(p), seed=0)
+t1 = time.perf_counter()
+res = ls.smooth(p, c, max_sweeps=20)
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t0, res.sweeps)
+"""
+
+
+def memory(kind, n_nodes):
+    root = os.path.dirname(HERE)
+    r = subprocess.run([sys.executable, "-c", _MEM_SCRIPT.format(root=root, kind=kind, n=n_nodes)],
+                       capture_output=True, text=True, check=True)
+    base, peak, nodes = map(float, r.stdout.split())
+    return {"kind": kind, "nodes": int(nodes), "rss_before_smoother_mb": base / 2**20,
+            "peak_rss_mb": peak / 2**20, "bytes_per_node": (peak - base) / nodes}
+
+
+def first_mesh(runs=3):
+    root = os.path.dirname(HERE)
+    subprocess.run([sys.executable, "-c", _FIRST_SCRIPT.format(root=root)], check=True, capture_output=True)
+    out = []
+    for _ in range(runs):
+        r = subprocess.run([sys.executable, "-c", _FIRST_SCRIPT.format(root=root)],
+                           capture_output=True, text=True, check=True)
+        imp, total, sweeps = r.stdout.split()
+        out.append({"import_s": float(imp), "first_smoothed_s": float(total), "sweeps": int(sweeps)})
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=float, nargs="+", default=[1e4, 1e5, 1e6, 4e6])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--kinds", nargs="+", default=["tri", "quad"])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--memory-size", type=float, default=1e6)
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "sweep_rate"))
+    args = ap.parse_args(argv)
+
+    info = machine()
+    # compile every kernel on a tiny mesh first
+    for kind in args.kinds:
+        time_kernels(kind, 100, args.threads, 1)
+    info["threading_layer"] = numba.threading_layer()
+    print("machine:", info, flush=True)
+    rows = [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds for n in args.sizes]
+    mem = [memory(kind, int(args.memory_size)) for kind in args.kinds]
+    for r in mem:
+        print(f"memory {r['kind']}: {r['bytes_per_node']:.0f} bytes/node (peak {r['peak_rss_mb']:.0f} MB)", flush=True)
+    first = first_mesh()
+    for r in first:
+        print(f"import -> first smoothed mesh: {r['first_smoothed_s']:.2f} s (import {r['import_s']:.2f} s)", flush=True)
+    result = {"machine": info, "sweeps": rows, "memory": mem, "first_mesh": first}
+    with open(args.out + ".json", "w") as fh:
+        json.dump(result, fh, indent=1)
+    with open(args.out + ".md", "w") as fh:
+        fh.write(report(result))
+    print("wrote", args.out + ".md")
+
+
+def report(res) -> str:
+    mi = res["machine"]
+    lines = [
+        "# Sweep throughput (bench/sweep_rate.py)",
+        "",
+        f"Machine: {mi['cpu']}, {mi['cores']} cores; Python {mi['python']}, numba {mi['numba']} "
+        f"({mi['threading_layer']} threading layer), numpy {mi['numpy']}; measured {mi['date']}.",
+        "",
+        "Perturbed structured meshes (free nodes moved by up to 0.2 h per coordinate), theta = 0.5, target = mean.",
+        "Times are the minimum (median in brackets) over consecutive sweeps from the perturbed mesh;",
+        "compilation excluded. 'updates/s' counts free nodes visited per second of one sweep.",
+        "",
+        "| cells | nodes | threads | sweep ms | M updates/s | Laplacian ms | ratio | monitor ms |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in res["sweeps"]:
+        for nt, t in r["threads"].items():
+            lines.append(
+                f"| {r['kind']} | {r['nodes']} | {nt} | {t['sweep_min_s']*1e3:.2f} ({t['sweep_median_s']*1e3:.2f}) | "
+                f"{t['updates_per_s']/1e6:.2f} ({t['updates_per_s_median']/1e6:.2f}) | "
+                f"{t['laplacian_min_s']*1e3:.2f} ({t['laplacian_median_s']*1e3:.2f}) | "
+                f"{t['ratio_to_laplacian']:.2f} ({t['ratio_to_laplacian_median']:.2f}) | {t['monitor_min_s']*1e3:.2f} |"
+            )
+    lines += ["", "Peak memory of a whole run (Smoother set-up and 3 sweeps with monitor), separate process:", "",
+              "| cells | nodes | bytes/node | peak RSS MB |", "|---|---:|---:|---:|"]
+    for r in res["memory"]:
+        lines.append(f"| {r['kind']} | {r['nodes']} | {r['bytes_per_node']:.0f} | {r['peak_rss_mb']:.0f} |")
+    lines += ["", "Time from `import localsmooth` to the first smoothed mesh (30 x 30 triangle grid, warm numba cache):", ""]
+    for r in res["first_mesh"]:
+        lines.append(f"- {r['first_smoothed_s']:.2f} s (of which import {r['import_s']:.2f} s), {r['sweeps']} sweeps")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
