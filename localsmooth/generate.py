@@ -167,3 +167,154 @@ def demo_mesh():
         field_data={"hole": np.array([10, 1]), "outer": np.array([11, 1])},
     )
     return mesh
+
+
+# ----------------------------------------------------------------------------
+# 3D
+
+
+def _grid3(nx, ny, nz, lx=1.0, ly=1.0, lz=1.0):
+    x = np.linspace(0, lx, nx + 1)
+    y = np.linspace(0, ly, ny + 1)
+    z = np.linspace(0, lz, nz + 1)
+    Z, Y, X = np.meshgrid(z, y, x, indexing="ij")
+    return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+
+
+def _cube_corners(nx, ny, i, j, k):
+    """Node ids ``c[a, b, c]`` of the corners of cube (i, j, k) (a, b, c in {0, 1})."""
+    def idx(a, b, c):
+        return ((k + c) * (ny + 1) + (j + b)) * (nx + 1) + (i + a)
+    return {(a, b, c): idx(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)}
+
+
+_KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]
+
+
+def _cube_cells(kind, c, centre=None):
+    """Cells filling one cube, as (meshio type, vertex list) pairs."""
+    if kind == "hex":
+        return [("hexahedron", [c[0, 0, 0], c[1, 0, 0], c[1, 1, 0], c[0, 1, 0],
+                                c[0, 0, 1], c[1, 0, 1], c[1, 1, 1], c[0, 1, 1]])]
+    if kind == "tet":  # Kuhn: 6 tets around the diagonal 000-111, conforming across cubes
+        out = []
+        for perm in _KUHN:
+            p = [0, 0, 0]
+            verts = [c[tuple(p)]]
+            for ax in perm:
+                p[ax] = 1
+                verts.append(c[tuple(p)])
+            out.append(("tetra", verts))
+        return out
+    if kind == "wedge":  # two prisms along z, split by the xy diagonal 00-11 (as Kuhn)
+        lo = [(0, 0), (1, 0), (1, 1)], [(0, 0), (1, 1), (0, 1)]
+        return [("wedge", [c[a, b, 0] for a, b in tri] + [c[a, b, 1] for a, b in tri]) for tri in lo]
+    if kind in ("pyramid", "pyramid_tet_top"):
+        faces = {
+            "z0": [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+            "z1": [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
+            "y0": [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+            "y1": [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
+            "x0": [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+            "x1": [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
+        }
+        out = []
+        for name, f in faces.items():
+            q = [c[v] for v in f]
+            if kind == "pyramid_tet_top" and name == "z1":
+                # top face split along 001-111, matching Kuhn tets above
+                a, b, cc, d = c[0, 0, 1], c[1, 0, 1], c[1, 1, 1], c[0, 1, 1]
+                out += [("tetra", [a, b, cc, centre]), ("tetra", [a, cc, d, centre])]
+            else:
+                out.append(("pyramid", q + [centre]))
+        return out
+    raise ValueError(f"unknown cube fill {kind!r}")
+
+
+def _assemble(points, cell_list):
+    cells = {}
+    for t, v in cell_list:
+        cells.setdefault(t, []).append(v)
+    cells = {t: np.array(v, dtype=np.int64) for t, v in cells.items()}
+    return orient_positive(points, cells)
+
+
+def orient_positive(points, cells: dict) -> dict:
+    """Copy of ``cells`` with every cell of negative signed measure reversed."""
+    from .mesh import _FLIP
+    from .metric import cells as ct
+    from .quality import cell_measures
+
+    out = {}
+    for t, arr in cells.items():
+        code = ct.MESHIO_TYPES[t]
+        nv = arr.shape[1]
+        signed = cell_measures(np.ascontiguousarray(points, dtype=float), arr, np.full(len(arr), code), points.shape[1])
+        arr = arr.copy()
+        neg = signed < 0
+        arr[neg] = arr[neg][:, _FLIP[code][:nv]]
+        out[t] = arr
+    return out
+
+
+def box_mesh(n: int | tuple, kind: str = "hex"):
+    """Structured mesh of the unit cube: ``(points, {meshio type: cells})``.
+
+    ``kind``: 'hex'; 'tet' (6 Kuhn tetrahedra per cube); 'wedge' (2 prisms per cube);
+    'pyramid' (6 pyramids per cube around an added centre node); 'hybrid': hexahedra
+    in the lower third, wedges beside pyramids in the middle third (each pyramid
+    cube's top pyramid split into two tetrahedra) and Kuhn tetrahedra in the upper
+    third, conforming everywhere.
+    """
+    nx, ny, nz = (n, n, n) if np.isscalar(n) else n
+    pts = _grid3(nx, ny, nz)
+    extra = []
+    cell_list = []
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                c = _cube_corners(nx, ny, i, j, k)
+                fill = kind
+                if kind == "hybrid":
+                    layer = 3 * k // nz
+                    if layer == 0:
+                        fill = "hex" if i < nx // 2 else "wedge"
+                    elif layer == 1:
+                        top = 3 * (k + 1) // nz > 1  # last cube layer below the tetrahedra
+                        fill = ("pyramid_tet_top" if top else "pyramid") if i < nx // 2 else "wedge"
+                    else:
+                        fill = "tet"
+                centre = None
+                if fill in ("pyramid", "pyramid_tet_top"):
+                    centre = len(pts) + len(extra)
+                    extra.append(pts[[c[0, 0, 0], c[1, 1, 1]]].mean(axis=0))
+                cell_list += _cube_cells(fill, c, centre)
+    if extra:
+        pts = np.vstack([pts, np.array(extra)])
+    return pts, _assemble(pts, cell_list)
+
+
+def perturb_valid(points, cells, amplitude: float, fixed=None, seed: int = 0, h: float | None = None):
+    """Random displacement of free nodes by up to ``amplitude * h`` per coordinate,
+    halved for the nodes of any cell it would invert, until every cell is valid."""
+    from .mesh import build_model
+    from .quality import evaluate
+
+    rng = np.random.default_rng(seed)
+    pts = np.array(points, dtype=float, copy=True)
+    if h is None:
+        h = float(np.ptp(pts[:, 0])) / max(1.0, np.cbrt(len(pts)) if pts.shape[1] == 3 else np.sqrt(len(pts)))
+    d = rng.uniform(-amplitude * h, amplitude * h, pts.shape)
+    if fixed is not None:
+        d[fixed] = 0.0
+    model = build_model(pts, cells)
+    m = model.n_cells
+    for _ in range(30):
+        x = np.ascontiguousarray(pts + d)
+        vals = evaluate(x, model.conn, model.ctype, model.dim, np.zeros(m), np.ones(m))
+        bad = vals.n_inverted > 0
+        if not bad.any():
+            return x
+        nodes = np.unique(model.conn[bad][model.conn[bad] >= 0])
+        d[nodes] *= 0.5
+    raise RuntimeError("could not perturb the mesh validly")
