@@ -63,7 +63,17 @@ def machine() -> dict:
     }
 
 
+KINDS_3D = ("tet", "hex", "hex_bound", "hybrid")
+
+
 def build(kind: str, n_nodes: int, seed: int = 1):
+    """Perturbed structured mesh of about ``n_nodes`` nodes: ``(points, cells, hex_rule)``."""
+    if kind in KINDS_3D:
+        n = max(2, int(round(np.cbrt(n_nodes))) - 1)
+        p, cells = g.box_mesh(n, "hex" if kind == "hex_bound" else kind)
+        on_box = np.any((p == 0.0) | (p == 1.0), axis=1)
+        pts = g.perturb_valid(p, cells, 0.2, fixed=on_box, seed=seed, h=1.0 / n)
+        return pts, cells, "bound" if kind == "hex_bound" else "corner"
     n = int(round(np.sqrt(n_nodes))) - 1
     if kind == "tri":
         p, c = g.rectangle_triangles(n, n, pattern="right")
@@ -73,18 +83,20 @@ def build(kind: str, n_nodes: int, seed: int = 1):
         cells = {"quad": c}
     fixed = g.boundary_mask_rectangle(p)
     # every cell stays valid for displacements below 0.25 h per coordinate
-    return g.perturb(p, 0.2 / n, fixed, seed=seed), cells
+    return g.perturb(p, 0.2 / n, fixed, seed=seed), cells, "corner"
 
 
 def time_kernels(kind, n_nodes, threads, repeats):
-    pts, cells = build(kind, n_nodes)
+    pts, cells, rule = build(kind, n_nodes)
     t0 = time.perf_counter()
-    sm = ls.Smoother(pts, cells)
+    sm = ls.Smoother(pts, cells, hex_rule=rule)
     setup = time.perf_counter() - t0
     m = sm.model
+    tp = sm.topology  # internal numbering
+    x0 = sm._points(None)
     th = np.full(m.n_cells, 0.5)
-    v = sm.target_sizes(m.points, "mean")
-    cp = kernels.cell_params(th, v, TABLES.sigma[m.ctype])
+    v = sm._target(x0, "mean")
+    cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
     prm = kernels.SweepParams(0.9, 1e-4, 30)
     out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
            "colours": sm.n_colours, "setup_s": setup, "threads": {}}
@@ -93,13 +105,13 @@ def time_kernels(kind, n_nodes, threads, repeats):
         n_chunks = max(8, 4 * nt)
         scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
         moved = np.zeros(n_chunks, np.int64)
-        x = m.points.copy()
+        x = x0.copy()
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             kernels.sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
             ts.append(time.perf_counter() - t0)
-        y = m.points.copy()
+        y = x0.copy()
         tl = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -108,7 +120,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
         te = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            evaluate(x, m.conn, m.ctype, m.dim, th, v)
+            evaluate(x, tp.conn, tp.ctype, m.dim, th, v)
             te.append(time.perf_counter() - t0)
         nf = out["free"]
         out["threads"][nt] = {
@@ -119,7 +131,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
             "ratio_to_laplacian_median": float(np.median(ts) / np.median(tl)),
             "monitor_min_s": min(te),
         }
-        print(f"{kind:5s} {m.n_points:>9d} nodes  {nt} thr  sweep {min(ts)*1e3:9.2f} ms "
+        print(f"{kind:9s} {m.n_points:>9d} nodes  {nt} thr  sweep {min(ts)*1e3:9.2f} ms "
               f"({nf / min(ts) / 1e6:6.2f} M updates/s)  laplacian {min(tl)*1e3:8.2f} ms  "
               f"ratio {min(ts)/min(tl):5.2f}  monitor {min(te)*1e3:8.2f} ms", flush=True)
     return out
@@ -133,9 +145,9 @@ sys.argv = ['x']
 from bench.sweep_rate import build
 import localsmooth as ls
 kind, n = {kind!r}, {n}
-pts, cells = build(kind, n)
+pts, cells, rule = build(kind, n)
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-sm = ls.Smoother(pts, cells)
+sm = ls.Smoother(pts, cells, hex_rule=rule)
 res = sm.smooth(max_sweeps=3, tol=0)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(base * 1024, peak * 1024, sm.model.n_points)
@@ -184,18 +196,21 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--kinds", nargs="+", default=["tri", "quad"])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--sizes-3d", type=float, nargs="+", default=[1e5, 1e6])
+    ap.add_argument("--kinds-3d", nargs="+", default=list(KINDS_3D))
     ap.add_argument("--memory-size", type=float, default=1e6)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "sweep_rate"))
     args = ap.parse_args(argv)
 
     info = machine()
     # compile every kernel on a tiny mesh first
-    for kind in args.kinds:
+    for kind in args.kinds + args.kinds_3d:
         time_kernels(kind, 100, args.threads, 1)
     info["threading_layer"] = numba.threading_layer()
     print("machine:", info, flush=True)
     rows = [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds for n in args.sizes]
-    mem = [memory(kind, int(args.memory_size)) for kind in args.kinds]
+    rows += [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds_3d for n in args.sizes_3d]
+    mem = [memory(kind, int(args.memory_size)) for kind in args.kinds + args.kinds_3d]
     for r in mem:
         print(f"memory {r['kind']}: {r['bytes_per_node']:.0f} bytes/node (peak {r['peak_rss_mb']:.0f} MB)", flush=True)
     first = first_mesh()

@@ -181,52 +181,50 @@ def _grid3(nx, ny, nz, lx=1.0, ly=1.0, lz=1.0):
     return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
 
 
-def _cube_corners(nx, ny, i, j, k):
-    """Node ids ``c[a, b, c]`` of the corners of cube (i, j, k) (a, b, c in {0, 1})."""
-    def idx(a, b, c):
-        return ((k + c) * (ny + 1) + (j + b)) * (nx + 1) + (i + a)
-    return {(a, b, c): idx(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)}
-
-
 _KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]
 
+_PYRAMID_FACES = {
+    "z0": [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+    "z1": [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
+    "y0": [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+    "y1": [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
+    "x0": [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+    "x1": [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
+}
 
-def _cube_cells(kind, c, centre=None):
-    """Cells filling one cube, as (meshio type, vertex list) pairs."""
+
+def _fill(kind, c, centre=None):
+    """Cells filling the cubes whose corner node arrays are ``c[a, b, c]``.
+
+    Returns a list of (meshio type, (m, nv) array) pairs.
+    """
+    st = lambda verts: np.column_stack([c[v] for v in verts])  # noqa: E731
     if kind == "hex":
-        return [("hexahedron", [c[0, 0, 0], c[1, 0, 0], c[1, 1, 0], c[0, 1, 0],
-                                c[0, 0, 1], c[1, 0, 1], c[1, 1, 1], c[0, 1, 1]])]
+        return [("hexahedron", st([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                                   (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]))]
     if kind == "tet":  # Kuhn: 6 tets around the diagonal 000-111, conforming across cubes
         out = []
         for perm in _KUHN:
             p = [0, 0, 0]
-            verts = [c[tuple(p)]]
+            verts = [tuple(p)]
             for ax in perm:
                 p[ax] = 1
-                verts.append(c[tuple(p)])
-            out.append(("tetra", verts))
+                verts.append(tuple(p))
+            out.append(("tetra", st(verts)))
         return out
     if kind == "wedge":  # two prisms along z, split by the xy diagonal 00-11 (as Kuhn)
-        lo = [(0, 0), (1, 0), (1, 1)], [(0, 0), (1, 1), (0, 1)]
-        return [("wedge", [c[a, b, 0] for a, b in tri] + [c[a, b, 1] for a, b in tri]) for tri in lo]
+        tris = ([(0, 0), (1, 0), (1, 1)], [(0, 0), (1, 1), (0, 1)])
+        return [("wedge", st([(a, b, 0) for a, b in t] + [(a, b, 1) for a, b in t])) for t in tris]
     if kind in ("pyramid", "pyramid_tet_top"):
-        faces = {
-            "z0": [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
-            "z1": [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
-            "y0": [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
-            "y1": [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
-            "x0": [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
-            "x1": [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
-        }
         out = []
-        for name, f in faces.items():
-            q = [c[v] for v in f]
+        for name, f in _PYRAMID_FACES.items():
             if kind == "pyramid_tet_top" and name == "z1":
-                # top face split along 001-111, matching Kuhn tets above
-                a, b, cc, d = c[0, 0, 1], c[1, 0, 1], c[1, 1, 1], c[0, 1, 1]
-                out += [("tetra", [a, b, cc, centre]), ("tetra", [a, cc, d, centre])]
+                # top face split along 001-111, matching the Kuhn tets above
+                a, b, cc, d = (c[v] for v in [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+                out += [("tetra", np.column_stack([a, b, cc, centre])),
+                        ("tetra", np.column_stack([a, cc, d, centre]))]
             else:
-                out.append(("pyramid", q + [centre]))
+                out.append(("pyramid", np.column_stack([c[v] for v in f] + [centre])))
         return out
     raise ValueError(f"unknown cube fill {kind!r}")
 
@@ -235,7 +233,7 @@ def _assemble(points, cell_list):
     cells = {}
     for t, v in cell_list:
         cells.setdefault(t, []).append(v)
-    cells = {t: np.array(v, dtype=np.int64) for t, v in cells.items()}
+    cells = {t: np.concatenate(v).astype(np.int64) for t, v in cells.items()}
     return orient_positive(points, cells)
 
 
@@ -262,35 +260,38 @@ def box_mesh(n: int | tuple, kind: str = "hex"):
 
     ``kind``: 'hex'; 'tet' (6 Kuhn tetrahedra per cube); 'wedge' (2 prisms per cube);
     'pyramid' (6 pyramids per cube around an added centre node); 'hybrid': hexahedra
-    in the lower third, wedges beside pyramids in the middle third (each pyramid
-    cube's top pyramid split into two tetrahedra) and Kuhn tetrahedra in the upper
-    third, conforming everywhere.
+    and wedges side by side in the lower third, pyramids (each cube's top pyramid
+    split into two tetrahedra under the tetrahedra) beside wedges in the middle
+    third, and Kuhn tetrahedra in the upper third, conforming everywhere.
     """
     nx, ny, nz = (n, n, n) if np.isscalar(n) else n
     pts = _grid3(nx, ny, nz)
-    extra = []
+    K, J, I = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+    I, J, K = I.ravel(), J.ravel(), K.ravel()
+    if kind == "hybrid":
+        layer = 3 * K // nz
+        left = I < nx // 2
+        top = 3 * (K + 1) // nz > 1
+        fills = np.where(layer == 2, "tet", np.where(~left, "wedge", np.where(
+            layer == 0, "hex", np.where(top, "pyramid_tet_top", "pyramid"))))
+    else:
+        fills = np.full(I.size, kind)
     cell_list = []
-    for k in range(nz):
-        for j in range(ny):
-            for i in range(nx):
-                c = _cube_corners(nx, ny, i, j, k)
-                fill = kind
-                if kind == "hybrid":
-                    layer = 3 * k // nz
-                    if layer == 0:
-                        fill = "hex" if i < nx // 2 else "wedge"
-                    elif layer == 1:
-                        top = 3 * (k + 1) // nz > 1  # last cube layer below the tetrahedra
-                        fill = ("pyramid_tet_top" if top else "pyramid") if i < nx // 2 else "wedge"
-                    else:
-                        fill = "tet"
-                centre = None
-                if fill in ("pyramid", "pyramid_tet_top"):
-                    centre = len(pts) + len(extra)
-                    extra.append(pts[[c[0, 0, 0], c[1, 1, 1]]].mean(axis=0))
-                cell_list += _cube_cells(fill, c, centre)
+    extra = []
+    n_pts = len(pts)
+    for fill in np.unique(fills):
+        sel = fills == fill
+        i, j, k = I[sel], J[sel], K[sel]
+        c = {(a, b, cc): ((k + cc) * (ny + 1) + (j + b)) * (nx + 1) + (i + a)
+             for a in (0, 1) for b in (0, 1) for cc in (0, 1)}
+        centre = None
+        if fill.startswith("pyramid"):
+            centre = n_pts + np.arange(i.size)
+            n_pts += i.size
+            extra.append(0.5 * (pts[c[0, 0, 0]] + pts[c[1, 1, 1]]))
+        cell_list += _fill(str(fill), c, centre)
     if extra:
-        pts = np.vstack([pts, np.array(extra)])
+        pts = np.vstack([pts] + extra)
     return pts, _assemble(pts, cell_list)
 
 

@@ -166,8 +166,8 @@ def test_input_points_are_not_modified_and_smoother_is_reusable():
     r2 = sm.smooth(pts2, max_sweeps=4, tol=0)
     assert np.array_equal(pts2, keep2)
     assert np.array_equal(r2.input_points, pts2)
-    fresh = Smoother(pts2, cells).smooth(max_sweeps=4, tol=0)
-    assert np.array_equal(r2.points, fresh.points)
+    fresh = Smoother(pts, cells).smooth(pts2, max_sweeps=4, tol=0)
+    assert np.array_equal(r2.points, fresh.points)  # reuse leaves no state behind
     assert not np.array_equal(r1.points, r2.points)
 
 
@@ -236,3 +236,21 @@ def test_no_free_nodes():
     res = smooth(pts, tris, fixed=[0])
     assert res.reason == "no_free_nodes" and res.sweeps == 0
     assert np.array_equal(res.points, pts)
+
+
+def test_result_does_not_depend_on_numbering():
+    # the internal locality ordering depends only on the geometry: a renumbered mesh
+    # gives the same smoothed mesh, bit for bit, renumbered
+    pts, cells, _ = perturbed("mixed", 10, 0.24, 6)
+    rng = np.random.default_rng(1)
+    perm = rng.permutation(len(pts))
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(pts))
+    shuffled = {t: inv[c][rng.permutation(len(c))] for t, c in cells.items()}
+    a = smooth(pts, cells, max_sweeps=8, tol=0)
+    b = smooth(pts[perm], shuffled, max_sweeps=8, tol=0)
+    assert np.array_equal(a.points[perm], b.points)
+    # without reordering the result differs only by the sweep order
+    c = Smoother(pts, cells, reorder=False).smooth(max_sweeps=100)
+    d = Smoother(pts, cells).smooth(max_sweeps=100)
+    assert c.after.energy == pytest.approx(d.after.energy, rel=1e-5)

@@ -34,10 +34,15 @@ def test_colouring_is_proper_and_covers_free_nodes(kind):
     assert np.array_equal(sm.free, ~fixed)
     # each colour class ascending, all free nodes exactly once
     for c in range(sm.n_colours):
-        cls = sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]]
+        cls = sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]]  # internal numbering
         assert np.all(np.diff(cls) > 0)
-        assert np.all(sm.colour[cls] == c)
-    assert np.array_equal(np.sort(sm.colour_nodes), np.flatnonzero(sm.free))
+        assert np.all(sm.colour[sm.node_order[cls]] == c)
+    assert np.array_equal(np.sort(sm.node_order[sm.colour_nodes]), np.flatnonzero(sm.free))
+    # the kernels' colouring is proper in the internal numbering too
+    tp = sm.topology
+    internal = np.full(len(pts), -1)
+    internal[sm.colour_nodes] = np.repeat(np.arange(sm.n_colours), np.diff(sm.colour_ptr))
+    assert check_colouring(tp.conn, TABLES.n_verts[tp.ctype], internal)
 
 
 def test_check_colouring_detects_conflict():

@@ -167,6 +167,14 @@ def quadrature_columns(code: int) -> list[list[tuple[int, int]]]:
     raise ValueError(f"unknown cell code {code}")
 
 
+# columns of CellTables.inc_data, for the point q of type t and local vertex k:
+# gamma = |h|^2, det W^{-1}, u = W^{-1} h, w = cof(W^{-1}) h, and the symmetric
+# M = W^{-1} W^{-T} (00, 01, 02, 11, 12, 22). With them, for J the physical columns,
+# tr(S^T S) = <J^T J, M>, S h = J u, det S = det J det W^{-1}, cof(S) h = cof(J) w.
+INC_GAM, INC_DETWI, INC_U, INC_W, INC_M = 0, 1, 2, 5, 8
+INC_WIDTH = 14
+
+
 class CellTables(NamedTuple):
     """Plain arrays describing every cell type, passed to the kernels.
 
@@ -188,7 +196,7 @@ class CellTables(NamedTuple):
     q_winv: np.ndarray  # (T * MAX_Q, 9) W_q^{-1}, row-major
     inc_ptr: np.ndarray  # (T * MAX_V + 1,) rows of the points involving vertex k of type t
     inc_cols: np.ndarray  # (R, 6) columns of each such point
-    inc_data: np.ndarray  # (R, 12) h (3 values) then W_q^{-1} (9 values, row-major)
+    inc_data: np.ndarray  # (R, 14) per point and vertex, see INC_* below
 
 
 def _build_tables() -> CellTables:
@@ -236,7 +244,18 @@ def _build_tables() -> CellTables:
             for s in range(vq_count[t, k]):
                 q = vq_list[t, k, s]
                 inc_cols.append(q_cols[t * MAX_Q + q])
-                inc_data.append(np.concatenate([h[t, q, k], q_winv[t * MAX_Q + q]]))
+                n = DIM[t]
+                Wi = w_inv[t, q, :n, :n]
+                hk = h[t, q, k, :n]
+                row = np.zeros(INC_WIDTH)
+                row[INC_GAM] = hk @ hk
+                row[INC_DETWI] = np.linalg.det(Wi)
+                row[INC_U:INC_U + n] = Wi @ hk
+                row[INC_W:INC_W + n] = (np.linalg.det(Wi) * np.linalg.inv(Wi).T) @ hk
+                M = np.zeros((3, 3))
+                M[:n, :n] = Wi @ Wi.T
+                row[INC_M:INC_M + 6] = M[np.triu_indices(3)]
+                inc_data.append(row)
             inc_ptr[t * MAX_V + k + 1] = len(inc_cols)
     return CellTables(
         n_verts, n_q, sigma, col_head, col_tail, w_inv, h, vq_count, vq_list,

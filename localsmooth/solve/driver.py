@@ -33,6 +33,7 @@ from ..quality import QualityReport, cell_weights, evaluate
 from ..topology.adjacency import max_patch_points, node_adjacency
 from ..topology.boundary import boundary_nodes
 from ..topology.colouring import colour_classes, greedy_colouring
+from ..topology.ordering import locality_orders
 from . import kernels
 
 CRITERIA = ("both", "qmin", "energy")
@@ -141,10 +142,20 @@ class Smoother:
         Hold the nodes of pass-through cells (lines and vertices of a 2D mesh,
         facets of a volume mesh) fixed, so embedded curves and surfaces keep
         their shape (default ``True``).
+    reorder
+        Work internally on nodes sorted along a space-filling curve and cells
+        sorted by their first node (default ``True``; see
+        :mod:`localsmooth.topology.ordering`). Inputs and results always use the
+        caller's numbering.
+
+    Attributes ``boundary``, ``fixed``, ``free`` and ``colour`` are per node in the
+    caller's numbering; ``topology``, ``colour_ptr`` and ``colour_nodes`` are the
+    kernels' arrays in the internal numbering (``node_order[i]`` is the caller's id
+    of internal node ``i``, ``cell_order[c]`` that of internal cell ``c``).
     """
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner",
-                 fix_lower_dim: bool = True, name: str | None = None):
+                 fix_lower_dim: bool = True, reorder: bool = True, name: str | None = None):
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
@@ -156,19 +167,33 @@ class Smoother:
         self.model = model
         self.name = name
         n = model.n_points
-        ptr, ncell, ncorner = node_adjacency(model.conn, model.ctype, n)
-        self.topology = kernels.Topology(model.conn, model.ctype, ptr, ncell, ncorner)
-        self.boundary = boundary_nodes(model.conn, model.ctype, n)
-        fixed_mask = self.boundary | _node_mask(fixed, n, "fixed")
+        if reorder:
+            self.node_order, self.cell_order = locality_orders(model.points, model.conn)
+        else:
+            self.node_order, self.cell_order = np.arange(n), np.arange(model.n_cells)
+        self._node_rank = np.empty_like(self.node_order)
+        self._node_rank[self.node_order] = np.arange(n)
+        self._cell_rank = np.empty_like(self.cell_order)
+        self._cell_rank[self.cell_order] = np.arange(model.n_cells)
+        src = model.conn[self.cell_order]
+        conn = np.where(src >= 0, self._node_rank[np.maximum(src, 0)], -1)
+        ctype = np.ascontiguousarray(model.ctype[self.cell_order])
+        ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
+        self.topology = kernels.Topology(conn, ctype, ptr, ncell, ncorner)
+        boundary = boundary_nodes(conn, ctype, n)
+        fixed_mask = boundary | _node_mask(fixed, n, "fixed")[self.node_order]
         if fix_lower_dim:
-            fixed_mask |= model.lower_dim_nodes
-        self.fixed = fixed_mask
-        self.free = (np.diff(ptr) > 0) & ~fixed_mask
-        nv_cell = TABLES.n_verts[model.ctype]
-        self.colour = greedy_colouring(model.conn, nv_cell, ptr, ncell, self.free)
-        self.colour_ptr, self.colour_nodes = colour_classes(self.colour)
-        self._max_pts = max_patch_points(model.conn, model.ctype, ptr, ncell, ncorner)
-        self._weights = cell_weights(model.ctype)
+            fixed_mask |= model.lower_dim_nodes[self.node_order]
+        free = (np.diff(ptr) > 0) & ~fixed_mask
+        colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, free)
+        self.colour_ptr, self.colour_nodes = colour_classes(colour)
+        self._max_pts = max_patch_points(conn, ctype, ptr, ncell, ncorner)
+        self._weights = cell_weights(ctype)
+        # per node, in the caller's numbering
+        self.boundary = boundary[self._node_rank]
+        self.fixed = fixed_mask[self._node_rank]
+        self.free = free[self._node_rank]
+        self.colour = colour[self._node_rank]
 
     # ------------------------------------------------------------------
     @property
@@ -176,16 +201,17 @@ class Smoother:
         return self.colour_ptr.size - 1
 
     def _points(self, points) -> np.ndarray:
+        """Validated coordinates as a new C array in the internal numbering."""
         m = self.model
         if points is None:
-            return np.array(m.points, dtype=np.float64, order="C", copy=True)
+            return np.ascontiguousarray(m.points[self.node_order], dtype=np.float64)
         arr = np.asarray(points, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] < m.dim:
             raise InvalidMeshError(f"points must have shape ({m.n_points}, {m.dim}), got {arr.shape}")
         bad = np.flatnonzero(~np.all(np.isfinite(arr[:, : m.dim]), axis=1))
         if bad.size:
             raise InvalidMeshError(f"{bad.size} point(s) have NaN or infinite coordinates, first nodes: {bad[:5].tolist()}")
-        return np.array(arr[:, : m.dim], dtype=np.float64, order="C", copy=True)
+        return np.ascontiguousarray(arr[self.node_order, : m.dim], dtype=np.float64)
 
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:
         m = self.model.n_cells
@@ -200,39 +226,50 @@ class Smoother:
             raise InvalidMeshError(f"theta must be a scalar or have one value per cell ({m}), got shape {th.shape}")
         if not np.all((arr >= 0.0) & (arr < 1.0)):
             raise InvalidMeshError("theta must lie in [0, 1)")
-        return arr, scalar
+        return np.ascontiguousarray(arr[self.cell_order]), scalar
 
     def target_sizes(self, points, target) -> np.ndarray:
-        """Per-cell target size ``v`` for ``target`` = 'mean', 'initial', a number or an array."""
+        """Per-cell target size ``v`` (caller's cell order) for ``target`` = 'mean',
+        'initial', a number or an array, on ``points`` (caller's numbering)."""
+        return self._target(self._points(points), target)[self._cell_rank]
+
+    def _target(self, x, target) -> np.ndarray:
+        """Target sizes in the internal cell order, for internal coordinates ``x``."""
         m = self.model
+        conn, ctype = self.topology.conn, self.topology.ctype
         if isinstance(target, str):
             if target not in TARGETS:
                 raise ValueError(f"target must be one of {TARGETS}, a positive number or an array, got {target!r}")
-            vals = evaluate(points, m.conn, m.ctype, m.dim, np.zeros(m.n_cells), np.ones(m.n_cells))
+            vals = evaluate(x, conn, ctype, m.dim, np.zeros(m.n_cells), np.ones(m.n_cells))
             mean = float(vals.det_sum.sum() / self._weights.sum())
-            if target == "mean":
-                v = np.full(m.n_cells, mean)
-            else:
-                v = vals.det_sum / self._weights
-                v = np.where(v > 0, v, mean)
             if not mean > 0:
                 raise InvalidMeshError("the mean cell size of the mesh is not positive")
-            return v
+            if target == "mean":
+                return np.full(m.n_cells, mean)
+            v = vals.det_sum / self._weights
+            return np.where(v > 0, v, mean)
         arr = np.asarray(target, dtype=float)
         v = np.full(m.n_cells, float(arr)) if arr.ndim == 0 else np.ascontiguousarray(arr)
         if v.shape != (m.n_cells,):
             raise InvalidMeshError(f"target sizes must be a scalar or one per cell ({m.n_cells}), got shape {arr.shape}")
         if not np.all(np.isfinite(v) & (v > 0)):
             raise InvalidMeshError("target sizes must be positive and finite")
-        return v
+        return np.ascontiguousarray(v[self.cell_order])
+
+    def _evaluate(self, x, th, v):
+        t = self.topology
+        return evaluate(x, t.conn, t.ctype, self.model.dim, th, v)
+
+    def _report(self, vals, th_scalar) -> QualityReport:
+        """Quality report with per-cell arrays in the caller's cell order."""
+        user = type(vals)(*(a[self._cell_rank] for a in vals))
+        return QualityReport.from_values(user, self.model.ctype, th_scalar)
 
     def quality(self, points=None, *, theta=0.5, target="mean") -> QualityReport:
         """Quality report of ``points`` (default: the model's own points)."""
         x = self._points(points)
         th, th_scalar = self._theta(theta)
-        v = self.target_sizes(x, target)
-        m = self.model
-        return QualityReport.from_values(evaluate(x, m.conn, m.ctype, m.dim, th, v), m.ctype, th_scalar)
+        return self._report(self._evaluate(x, th, self._target(x, target)), th_scalar)
 
     def inverted_error(self, report: QualityReport) -> InvertedCellsError:
         bad = np.flatnonzero(report.cell_inverted)
@@ -274,15 +311,14 @@ class Smoother:
         m = self.model
         x = self._points(points)
         th, th_scalar = self._theta(theta)
-        v = self.target_sizes(x, target)
-        vals = evaluate(x, m.conn, m.ctype, m.dim, th, v)
-        before = QualityReport.from_values(vals, m.ctype, th_scalar)
+        v = self._target(x, target)
+        before = self._report(self._evaluate(x, th, v), th_scalar)
         if before.n_inverted_points:
             raise self.inverted_error(before)
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, before.energy, 0, 0.0)]
         prm = kernels.SweepParams(float(safety), 1e-4, 30)
-        cp = kernels.cell_params(th, v, TABLES.sigma[m.ctype])
+        cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype])
         reason = "max_sweeps"
         converged = False
         if self.colour_nodes.size == 0:
@@ -296,7 +332,7 @@ class Smoother:
                     t0 = time.perf_counter()
                     kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
                                   cp, prm, scratch, moved)
-                    vals = evaluate(x, m.conn, m.ctype, m.dim, th, v)
+                    vals = self._evaluate(x, th, v)
                     rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
                                       float(vals.det_min.min()), int(vals.n_inverted.sum()),
                                       float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0)
@@ -310,7 +346,8 @@ class Smoother:
                         break
             except KeyboardInterrupt:
                 reason = "interrupted"
-        after = QualityReport.from_values(evaluate(x, m.conn, m.ctype, m.dim, th, v), m.ctype, th_scalar)
+        after = self._report(self._evaluate(x, th, v), th_scalar)
+        x = x[self._node_rank]  # back to the caller's numbering
         out_points = m.full_points(x) if points is None else _restore_layout(points, x)
         mesh = _result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
         start = m.points if points is None else np.asarray(points)

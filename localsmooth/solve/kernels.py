@@ -219,8 +219,14 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, e
 @njit_inline
 def node_terms_2d(i, x, topo, tab, cp, buf):
     """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
-    ``(m, E, g0, g1, h00, h01, h11)``; ``m = -1`` if a point is not valid."""
+    ``(m, E, g0, g1, h00, h01, h11)``; ``m = -1`` if a point is not valid.
+
+    The terms come from the physical columns ``J`` and the precomputed reference
+    data (:data:`localsmooth.metric.cells.INC_GAM` and following), without forming ``S``.
+    """
     conn = topo.conn
+    inc = tab.inc_data
+    cols = tab.inc_cols
     max_v = tab.h.shape[2]
     m = 0
     e0 = 0.0
@@ -237,16 +243,28 @@ def node_terms_2d(i, x, topo, tab, cp, buf):
         ck = cp.ck[c]
         cl = cp.cl[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            s00, s01, s10, s11 = _s_2d(x, conn, c, tab.inc_cols, tab.inc_data, r, 3)
-            hx = tab.inc_data[r, 0]
-            hy = tab.inc_data[r, 1]
-            a = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
-            b0 = s00 * hx + s01 * hy
-            b1 = s10 * hx + s11 * hy
-            gam = hx * hx + hy * hy
-            d = s00 * s11 - s01 * s10
-            c0 = s11 * hx - s10 * hy
-            c1 = s00 * hy - s01 * hx
+            a0 = conn[c, cols[r, 0]]
+            z0 = conn[c, cols[r, 1]]
+            a1 = conn[c, cols[r, 2]]
+            z1 = conn[c, cols[r, 3]]
+            j00 = x[a0, 0] - x[z0, 0]
+            j10 = x[a0, 1] - x[z0, 1]
+            j01 = x[a1, 0] - x[z1, 0]
+            j11 = x[a1, 1] - x[z1, 1]
+            # <J^T J, M>
+            a = ((j00 * j00 + j10 * j10) * inc[r, 8] + 2.0 * (j00 * j01 + j10 * j11) * inc[r, 9]
+                 + (j01 * j01 + j11 * j11) * inc[r, 11])
+            u0 = inc[r, 2]
+            u1 = inc[r, 3]
+            w0 = inc[r, 5]
+            w1 = inc[r, 6]
+            b0 = j00 * u0 + j01 * u1
+            b1 = j10 * u0 + j11 * u1
+            gam = inc[r, 0]
+            d = (j00 * j11 - j01 * j10) * inc[r, 1]
+            # cof(J) = [[j11, -j10], [-j01, j00]]
+            c0 = j11 * w0 - j10 * w1
+            c1 = j00 * w1 - j01 * w0
             if not d > 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             buf[m, _CA] = ca
@@ -274,6 +292,8 @@ def node_terms_2d(i, x, topo, tab, cp, buf):
 def node_terms_3d(i, x, topo, tab, cp, buf):
     """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``."""
     conn = topo.conn
+    inc = tab.inc_data
+    cols = tab.inc_cols
     max_v = tab.h.shape[2]
     m = 0
     e0 = 0.0
@@ -294,32 +314,54 @@ def node_terms_3d(i, x, topo, tab, cp, buf):
         ck = cp.ck[c]
         cl = cp.cl[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab.inc_cols, tab.inc_data, r, 3)
-            hx = tab.inc_data[r, 0]
-            hy = tab.inc_data[r, 1]
-            hz = tab.inc_data[r, 2]
-            # cofactor matrix of S
-            k00 = s11 * s22 - s12 * s21
-            k01 = s12 * s20 - s10 * s22
-            k02 = s10 * s21 - s11 * s20
-            k10 = s02 * s21 - s01 * s22
-            k11 = s00 * s22 - s02 * s20
-            k12 = s01 * s20 - s00 * s21
-            k20 = s01 * s12 - s02 * s11
-            k21 = s02 * s10 - s00 * s12
-            k22 = s00 * s11 - s01 * s10
-            a = (
-                s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
-                + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
-            )
-            b0 = s00 * hx + s01 * hy + s02 * hz
-            b1 = s10 * hx + s11 * hy + s12 * hz
-            b2 = s20 * hx + s21 * hy + s22 * hz
-            gam = hx * hx + hy * hy + hz * hz
-            d = s00 * k00 + s01 * k01 + s02 * k02
-            c0 = k00 * hx + k01 * hy + k02 * hz
-            c1 = k10 * hx + k11 * hy + k12 * hz
-            c2 = k20 * hx + k21 * hy + k22 * hz
+            a0 = conn[c, cols[r, 0]]
+            z0 = conn[c, cols[r, 1]]
+            a1 = conn[c, cols[r, 2]]
+            z1 = conn[c, cols[r, 3]]
+            a2 = conn[c, cols[r, 4]]
+            z2 = conn[c, cols[r, 5]]
+            j00 = x[a0, 0] - x[z0, 0]
+            j10 = x[a0, 1] - x[z0, 1]
+            j20 = x[a0, 2] - x[z0, 2]
+            j01 = x[a1, 0] - x[z1, 0]
+            j11 = x[a1, 1] - x[z1, 1]
+            j21 = x[a1, 2] - x[z1, 2]
+            j02 = x[a2, 0] - x[z2, 0]
+            j12 = x[a2, 1] - x[z2, 1]
+            j22 = x[a2, 2] - x[z2, 2]
+            # <J^T J, M>
+            g_00 = j00 * j00 + j10 * j10 + j20 * j20
+            g_01 = j00 * j01 + j10 * j11 + j20 * j21
+            g_02 = j00 * j02 + j10 * j12 + j20 * j22
+            g_11 = j01 * j01 + j11 * j11 + j21 * j21
+            g_12 = j01 * j02 + j11 * j12 + j21 * j22
+            g_22 = j02 * j02 + j12 * j12 + j22 * j22
+            a = (g_00 * inc[r, 8] + g_11 * inc[r, 11] + g_22 * inc[r, 13]
+                 + 2.0 * (g_01 * inc[r, 9] + g_02 * inc[r, 10] + g_12 * inc[r, 12]))
+            u0 = inc[r, 2]
+            u1 = inc[r, 3]
+            u2 = inc[r, 4]
+            b0 = j00 * u0 + j01 * u1 + j02 * u2
+            b1 = j10 * u0 + j11 * u1 + j12 * u2
+            b2 = j20 * u0 + j21 * u1 + j22 * u2
+            # cofactor matrix of J
+            k00 = j11 * j22 - j12 * j21
+            k01 = j12 * j20 - j10 * j22
+            k02 = j10 * j21 - j11 * j20
+            k10 = j02 * j21 - j01 * j22
+            k11 = j00 * j22 - j02 * j20
+            k12 = j01 * j20 - j00 * j21
+            k20 = j01 * j12 - j02 * j11
+            k21 = j02 * j10 - j00 * j12
+            k22 = j00 * j11 - j01 * j10
+            d = (j00 * k00 + j01 * k01 + j02 * k02) * inc[r, 1]
+            w0 = inc[r, 5]
+            w1 = inc[r, 6]
+            w2 = inc[r, 7]
+            c0 = k00 * w0 + k01 * w1 + k02 * w2
+            c1 = k10 * w0 + k11 * w1 + k12 * w2
+            c2 = k20 * w0 + k21 * w1 + k22 * w2
+            gam = inc[r, 0]
             if not d > 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             buf[m, _CA] = ca

@@ -1,0 +1,60 @@
+"""Node and cell orderings for memory locality.
+
+A sweep visits the nodes of one colour in index order and reads the cells and nodes
+around each; when neighbouring nodes have distant indices every visit misses the
+cache (a randomly numbered triangle mesh sweeps five times slower than a
+row-by-row one). The smoother therefore works internally on nodes sorted along a
+Morton (Z-order) curve of their coordinates and on cells sorted by their first
+node in that order; results are mapped back to the caller's numbering.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _spread(v: np.ndarray, dim: int) -> np.ndarray:
+    """Insert ``dim - 1`` zero bits between the bits of ``v`` (uint64)."""
+    v = v.astype(np.uint64)
+    if dim == 2:
+        v &= np.uint64(0xFFFFFFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+        v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
+        v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
+        return v
+    v &= np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Permutation sorting ``points`` along a Z-order curve (stable for ties)."""
+    dim = points.shape[1]
+    bits = 32 if dim == 2 else 21
+    lo = points.min(axis=0)
+    span = np.maximum(points.max(axis=0) - lo, 1e-300)
+    q = ((points - lo) / span * (2**bits - 1)).astype(np.uint64)
+    key = np.zeros(len(points), np.uint64)
+    for d in range(dim):
+        key |= _spread(q[:, d], dim) << np.uint64(d)
+    return np.argsort(key, kind="stable")
+
+
+def locality_orders(points: np.ndarray, conn: np.ndarray):
+    """``(node_order, cell_order)``: internal-to-caller permutations of nodes and cells.
+
+    Cells are sorted by their sorted internal vertex ids, so both orders depend only
+    on the geometry and the vertex sets, not on how the caller numbered them.
+    """
+    node_order = morton_order(points)
+    rank = np.empty_like(node_order)
+    rank[node_order] = np.arange(node_order.size)
+    key = np.sort(np.where(conn >= 0, rank[np.maximum(conn, 0)], np.iinfo(np.int64).max), axis=1)
+    cell_order = np.lexsort(key.T[::-1])
+    return node_order, cell_order
