@@ -97,7 +97,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
     th = np.full(m.n_cells, 0.5)
     v = sm._target(x0, "mean")
     cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
-    prm = kernels.SweepParams(0.9, 1e-4, 30)
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
            "colours": sm.n_colours, "setup_s": setup, "threads": {}}
     for nt in threads:

@@ -18,7 +18,7 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     th = np.full(sm.model.n_cells, theta)
     v = sm._target(x0, "mean")
     cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
-    prm = kernels.SweepParams(0.9, 1e-4, 30)
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     scratch = np.empty((4, sm._max_pts, kernels.N_TERMS))
     moved = np.zeros(4, np.int64)
     xk = x0.copy()

@@ -138,3 +138,98 @@ def weighted_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl):
         ca * hb12 + hm * c1 * c2,
         ca * hb22 + hm * c2 * c2,
     )
+
+
+# ----------------------------------------------------------------------------
+# penalised form for untangling (paper section 5, DESIGN.md section 4)
+#
+# det S is replaced by chi = (d + sqrt(d^2 + eps^2)) / 2 > 0 wherever it divides:
+#     sigma E = N / chi + cl d,    N = ca f^(n/2) + ck.
+# With r = sqrt(d^2 + eps^2): chi' = chi / r, chi'' = eps^2 / (2 r^3), so
+#     grad E = grad N / chi - N chi' c / chi^2 + cl c,
+#     hess E = hess N / chi - chi' (grad N c^T + c grad N^T) / chi^2
+#              + N (2 chi'^2 / chi^3 - chi'' / chi^2) c c^T.
+# eps = 0 gives back the barrier form for d > 0.
+
+
+@njit
+def chi(d, eps):
+    """``(d + sqrt(d^2 + eps^2)) / 2``, computed without cancellation for d < 0."""
+    r = math.sqrt(d * d + eps * eps)
+    if d >= 0.0:
+        return 0.5 * (d + r)
+    return 0.5 * eps * eps / (r - d)
+
+
+@njit
+def penalised_energy(tr, d, n, ca, ck, cl, eps):
+    """``sigma E`` of the penalised functional (``eps > 0``): finite for every ``d``."""
+    if n == 2:
+        fp = 0.5 * tr
+    else:
+        f = tr * (1.0 / 3.0)
+        fp = f * math.sqrt(f)
+    return (ca * fp + ck) / chi(d, eps) + cl * d
+
+
+@njit
+def penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, eps):
+    """Value, gradient and Hessian of the penalised ``sigma E`` at ``delta = 0``, 2D."""
+    r = math.sqrt(d * d + eps * eps)
+    x = chi(d, eps)
+    x1 = x / r
+    x2 = 0.5 * eps * eps / (r * r * r)
+    ix = 1.0 / x
+    # N = ca f + ck with f = a/2, grad f = b, hess f = gam I
+    nn = ca * 0.5 * a + ck
+    n0 = ca * b0
+    n1 = ca * b1
+    hn = ca * gam
+    s = x1 * ix * ix
+    coef = nn * (2.0 * x1 * x1 * ix * ix * ix - x2 * ix * ix)
+    e = nn * ix + cl * d
+    g0 = n0 * ix - nn * s * c0 + cl * c0
+    g1 = n1 * ix - nn * s * c1 + cl * c1
+    h00 = hn * ix - s * 2.0 * n0 * c0 + coef * c0 * c0
+    h01 = -s * (n0 * c1 + c0 * n1) + coef * c0 * c1
+    h11 = hn * ix - s * 2.0 * n1 * c1 + coef * c1 * c1
+    return e, g0, g1, h00, h01, h11
+
+
+@njit
+def penalised_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps):
+    """Value, gradient and Hessian (upper triangle) of the penalised ``sigma E``, 3D."""
+    r = math.sqrt(d * d + eps * eps)
+    x = chi(d, eps)
+    x1 = x / r
+    x2 = 0.5 * eps * eps / (r * r * r)
+    ix = 1.0 / x
+    f = a * (1.0 / 3.0)
+    sf = math.sqrt(max(f, 1e-300))
+    k = 2.0 / 3.0
+    f0 = k * b0
+    f1 = k * b1
+    f2 = k * b2
+    # N = ca f^1.5 + ck
+    nn = ca * f * sf + ck
+    p1 = ca * 1.5 * sf
+    p2 = ca * 0.75 / sf
+    n0 = p1 * f0
+    n1 = p1 * f1
+    n2 = p1 * f2
+    dg = p1 * k * gam
+    s = x1 * ix * ix
+    coef = nn * (2.0 * x1 * x1 * ix * ix * ix - x2 * ix * ix)
+    e = nn * ix + cl * d
+    return (
+        e,
+        n0 * ix - nn * s * c0 + cl * c0,
+        n1 * ix - nn * s * c1 + cl * c1,
+        n2 * ix - nn * s * c2 + cl * c2,
+        (dg + p2 * f0 * f0) * ix - s * 2.0 * n0 * c0 + coef * c0 * c0,
+        p2 * f0 * f1 * ix - s * (n0 * c1 + c0 * n1) + coef * c0 * c1,
+        p2 * f0 * f2 * ix - s * (n0 * c2 + c0 * n2) + coef * c0 * c2,
+        (dg + p2 * f1 * f1) * ix - s * 2.0 * n1 * c1 + coef * c1 * c1,
+        p2 * f1 * f2 * ix - s * (n1 * c2 + c1 * n2) + coef * c1 * c2,
+        (dg + p2 * f2 * f2) * ix - s * 2.0 * n2 * c2 + coef * c2 * c2,
+    )

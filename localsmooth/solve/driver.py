@@ -317,7 +317,7 @@ class Smoother:
             raise self.inverted_error(before)
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, before.energy, 0, 0.0)]
-        prm = kernels.SweepParams(float(safety), 1e-4, 30)
+        prm = kernels.SweepParams(float(safety), 1e-4, 30, 0.0)
         cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype])
         reason = "max_sweeps"
         converged = False

@@ -14,7 +14,8 @@ Per node (DESIGN.md section 2):
 3. Newton direction ``p = -H^{-1} g`` (Cholesky; a diagonal shift if ``H`` is not
    positive definite, the gradient direction as the last resort);
 4. exact feasibility cap ``t_max = min_{c_q.p<0} d_q / (-c_q.p)``, first trial step
-   ``min(1, safety * t_max)``;
+   ``min(1, safety * t_max)`` (barrier form only; the penalised form used for
+   untangling, ``eps > 0``, is finite everywhere and takes no cap);
 5. Armijo backtracking on the exact patch energy (``tr`` quadratic and ``det``
    affine in ``delta``), accepted only if it strictly decreases.
 
@@ -32,6 +33,10 @@ from numba import prange
 
 from .._jit import njit_inline, njit_parallel
 from ..metric.local import (
+    chi,
+    penalised_derivs_2d,
+    penalised_derivs_3d,
+    penalised_energy,
     point_distortion,
     point_energy,
     weighted_derivs_2d,
@@ -76,6 +81,7 @@ class SweepParams(NamedTuple):
     safety: float  # first trial step is at most safety * t_max
     armijo: float  # sufficient decrease constant
     max_backtracks: int
+    eps: float  # 0: barrier form; > 0: penalised form with chi_eps (untangling)
 
 
 # ----------------------------------------------------------------------------
@@ -217,9 +223,10 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, e
 
 
 @njit_inline
-def node_terms_2d(i, x, topo, tab, cp, buf):
+def node_terms_2d(i, x, topo, tab, cp, buf, eps):
     """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
-    ``(m, E, g0, g1, h00, h01, h11)``; ``m = -1`` if a point is not valid.
+    ``(m, E, g0, g1, h00, h01, h11)``. With ``eps = 0`` (barrier form) ``m = -1``
+    if a point is not valid; with ``eps > 0`` the penalised form is used.
 
     The terms come from the physical columns ``J`` and the precomputed reference
     data (:data:`localsmooth.metric.cells.INC_GAM` and following), without forming ``S``.
@@ -265,7 +272,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf):
             # cof(J) = [[j11, -j10], [-j01, j00]]
             c0 = j11 * w0 - j10 * w1
             c1 = j00 * w1 - j01 * w0
-            if not d > 0.0:
+            if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             buf[m, _CA] = ca
             buf[m, _CK] = ck
@@ -278,7 +285,10 @@ def node_terms_2d(i, x, topo, tab, cp, buf):
             buf[m, _C0] = c0
             buf[m, _C1] = c1
             m += 1
-            pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
+            if eps > 0.0:
+                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, eps)
+            else:
+                pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
             e0 += pe
             g0 += p0
             g1 += p1
@@ -289,7 +299,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf):
 
 
 @njit_inline
-def node_terms_3d(i, x, topo, tab, cp, buf):
+def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``."""
     conn = topo.conn
     inc = tab.inc_data
@@ -362,7 +372,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf):
             c1 = k10 * w0 + k11 * w1 + k12 * w2
             c2 = k20 * w0 + k21 * w1 + k22 * w2
             gam = inc[r, 0]
-            if not d > 0.0:
+            if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             buf[m, _CA] = ca
             buf[m, _CK] = ck
@@ -377,9 +387,14 @@ def node_terms_3d(i, x, topo, tab, cp, buf):
             buf[m, _C1] = c1
             buf[m, _C2] = c2
             m += 1
-            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
-                a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl
-            )
+            if eps > 0.0:
+                pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
+                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps
+                )
+            else:
+                pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
+                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl
+                )
             e0 += pe
             g0 += p0
             g1 += p1
@@ -394,8 +409,9 @@ def node_terms_3d(i, x, topo, tab, cp, buf):
 
 
 @njit_inline
-def patch_value(buf, m, dim, p0, p1, p2):
-    """Exact weighted patch energy at displacement ``(p0, p1[, p2])``; ``inf`` if infeasible."""
+def patch_value(buf, m, dim, p0, p1, p2, eps):
+    """Exact weighted patch energy at displacement ``(p0, p1[, p2])``; in the barrier
+    form (``eps = 0``) ``inf`` if infeasible."""
     total = 0.0
     for r in range(m):
         d = buf[r, _D] + buf[r, _C0] * p0 + buf[r, _C1] * p1
@@ -405,9 +421,12 @@ def patch_value(buf, m, dim, p0, p1, p2):
             d += buf[r, _C2] * p2
             bd += buf[r, _B2] * p2
             pp += p2 * p2
+        tr = buf[r, _A] + 2.0 * bd + buf[r, _GAM] * pp
+        if eps > 0.0:
+            total += penalised_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL], eps)
+            continue
         if not d > 0.0:
             return np.inf
-        tr = buf[r, _A] + 2.0 * bd + buf[r, _GAM] * pp
         total += weighted_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL])
     return total
 
@@ -420,14 +439,14 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     # exact feasibility cap: det S_q(t p) = d_q + t c_q.p > 0 for t < d_q / (-c_q.p);
     # the first trial step is min(1, safety * t_max)
     t = 1.0
-    for r in range(m):
+    for r in range(m if prm.eps == 0.0 else 0):
         cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
         if dim == 3:
             cq += buf[r, _C2] * p2
         if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
             t = prm.safety * buf[r, _D] / (-cq)
     for _ in range(prm.max_backtracks):
-        et = patch_value(buf, m, dim, t * p0, t * p1, t * p2)
+        et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
         if et < e0 and et <= e0 + prm.armijo * t * gp:
             x[i, 0] += t * p0
             x[i, 1] += t * p1
@@ -441,7 +460,7 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
 @njit_inline
 def update_node_2d(i, x, topo, tab, cp, prm, buf):
     """One damped Newton step for node ``i`` (2D). Returns 1 if it moved."""
-    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf)
+    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
     if m <= 0:
         return 0
     # Newton direction, with a diagonal shift if H is not positive definite
@@ -466,7 +485,7 @@ def update_node_2d(i, x, topo, tab, cp, prm, buf):
 @njit_inline
 def update_node_3d(i, x, topo, tab, cp, prm, buf):
     """One damped Newton step for node ``i`` (3D). Returns 1 if it moved."""
-    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf)
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf, prm.eps)
     if m <= 0:
         return 0
     tr = h00 + h11 + h22
