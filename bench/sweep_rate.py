@@ -138,19 +138,26 @@ def time_kernels(kind, n_nodes, threads, repeats):
 
 
 _MEM_SCRIPT = r"""
-import resource, sys, time
+import sys
 sys.path.insert(0, {root!r})
-import numpy as np
-sys.argv = ['x']
 from bench.sweep_rate import build
 import localsmooth as ls
+
+def status(key):
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(key):
+                return int(line.split()[1]) * 1024
+
 kind, n = {kind!r}, {n}
 pts, cells, rule = build(kind, n)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+ls.Smoother(*build(kind, 200)[:2]).smooth(max_sweeps=1)  # kernels loaded
+base = status("VmRSS:")
+with open("/proc/self/clear_refs", "w") as fh:  # reset the peak (VmHWM) to the current RSS
+    fh.write("5")
 sm = ls.Smoother(pts, cells, hex_rule=rule)
 res = sm.smooth(max_sweeps=3, tol=0)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(base * 1024, peak * 1024, sm.model.n_points)
+print(base, status("VmHWM:"), sm.model.n_points)
 """
 
 _FIRST_SCRIPT = r"""
@@ -178,6 +185,7 @@ def memory(kind, n_nodes):
             "peak_rss_mb": peak / 2**20, "bytes_per_node": (peak - base) / nodes}
 
 
+
 def first_mesh(runs=3):
     root = os.path.dirname(HERE)
     subprocess.run([sys.executable, "-c", _FIRST_SCRIPT.format(root=root)], check=True, capture_output=True)
@@ -197,10 +205,16 @@ def main(argv=None):
     ap.add_argument("--kinds", nargs="+", default=["tri", "quad"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--sizes-3d", type=float, nargs="+", default=[1e5, 1e6])
-    ap.add_argument("--kinds-3d", nargs="+", default=list(KINDS_3D))
+    ap.add_argument("--kinds-3d", nargs="*", default=list(KINDS_3D))
     ap.add_argument("--memory-size", type=float, default=1e6)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "sweep_rate"))
+    ap.add_argument("--parts", nargs="+", default=["sweeps", "memory", "first"],
+                    help="what to measure; parts not run keep their values from the previous --out .json")
     args = ap.parse_args(argv)
+    previous = {}
+    if os.path.exists(args.out + ".json"):
+        with open(args.out + ".json") as fh:
+            previous = json.load(fh)
 
     info = machine()
     # compile every kernel on a tiny mesh first
@@ -208,15 +222,27 @@ def main(argv=None):
         time_kernels(kind, 100, args.threads, 1)
     info["threading_layer"] = numba.threading_layer()
     print("machine:", info, flush=True)
-    rows = [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds for n in args.sizes]
-    rows += [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds_3d for n in args.sizes_3d]
-    mem = [memory(kind, int(args.memory_size)) for kind in args.kinds + args.kinds_3d]
-    for r in mem:
-        print(f"memory {r['kind']}: {r['bytes_per_node']:.0f} bytes/node (peak {r['peak_rss_mb']:.0f} MB)", flush=True)
-    first = first_mesh()
-    for r in first:
-        print(f"import -> first smoothed mesh: {r['first_smoothed_s']:.2f} s (import {r['import_s']:.2f} s)", flush=True)
-    result = {"machine": info, "sweeps": rows, "memory": mem, "first_mesh": first}
+    result = dict(previous)
+    if "sweeps" in args.parts:
+        rows = [time_kernels(kind, int(n), args.threads, args.repeats) for kind in args.kinds for n in args.sizes]
+        rows += [time_kernels(kind, int(n), args.threads, args.repeats)
+                 for kind in args.kinds_3d for n in args.sizes_3d]
+        result["sweeps"] = rows
+        result["machine"] = info
+    if "memory" in args.parts:
+        mem = [memory(kind, int(args.memory_size)) for kind in args.kinds + args.kinds_3d]
+        for r in mem:
+            print(f"memory {r['kind']}: {r['bytes_per_node']:.0f} bytes/node (peak {r['peak_rss_mb']:.0f} MB)",
+                  flush=True)
+        result["memory"] = mem
+        result["memory_date"] = info["date"]
+    if "first" in args.parts:
+        first = first_mesh()
+        for r in first:
+            print(f"import -> first smoothed mesh: {r['first_smoothed_s']:.2f} s (import {r['import_s']:.2f} s)",
+                  flush=True)
+        result["first_mesh"] = first
+    result.setdefault("machine", info)
     with open(args.out + ".json", "w") as fh:
         json.dump(result, fh, indent=1)
     with open(args.out + ".md", "w") as fh:
@@ -239,7 +265,7 @@ def report(res) -> str:
         "| cells | nodes | threads | sweep ms | M updates/s | Laplacian ms | ratio | monitor ms |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for r in res["sweeps"]:
+    for r in res.get("sweeps", []):
         for nt, t in r["threads"].items():
             lines.append(
                 f"| {r['kind']} | {r['nodes']} | {nt} | {t['sweep_min_s']*1e3:.2f} ({t['sweep_median_s']*1e3:.2f}) | "
@@ -247,12 +273,13 @@ def report(res) -> str:
                 f"{t['laplacian_min_s']*1e3:.2f} ({t['laplacian_median_s']*1e3:.2f}) | "
                 f"{t['ratio_to_laplacian']:.2f} ({t['ratio_to_laplacian_median']:.2f}) | {t['monitor_min_s']*1e3:.2f} |"
             )
-    lines += ["", "Peak memory of a whole run (Smoother set-up and 3 sweeps with monitor), separate process:", "",
+    lines += ["", "Peak memory of a whole run (Smoother set-up and 3 sweeps with monitor) beyond the input "
+              "arrays, in a separate process (VmHWM after resetting it once the mesh is built):", "",
               "| cells | nodes | bytes/node | peak RSS MB |", "|---|---:|---:|---:|"]
-    for r in res["memory"]:
+    for r in res.get("memory", []):
         lines.append(f"| {r['kind']} | {r['nodes']} | {r['bytes_per_node']:.0f} | {r['peak_rss_mb']:.0f} |")
     lines += ["", "Time from `import localsmooth` to the first smoothed mesh (30 x 30 triangle grid, warm numba cache):", ""]
-    for r in res["first_mesh"]:
+    for r in res.get("first_mesh", []):
         lines.append(f"- {r['first_smoothed_s']:.2f} s (of which import {r['import_s']:.2f} s), {r['sweeps']} sweeps")
     return "\n".join(lines) + "\n"
 

@@ -2,8 +2,9 @@
 
 Exit codes: 0 success (also when ``--max-sweeps`` is reached: that is reported), 1
 unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid input
-mesh (empty, bad indices, non-finite coordinates, inverted cells, unsupported cell
-types), 5 output cannot be written.
+mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
+cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
+be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ EXIT_USAGE = 2
 EXIT_READ = 3
 EXIT_INVALID = 4
 EXIT_WRITE = 5
+EXIT_TANGLED = 6
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
     p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
+    p.add_argument("--untangle", choices=("auto", "always", "never"), default="auto",
+                   help="untangle folded input first (auto, default), always start with the penalised "
+                        "functional, or refuse folded input (never)")
+    p.add_argument("--max-untangle-sweeps", type=_positive_int, default=200,
+                   help="maximum sweeps of the untangle phase (default 200)")
+    p.add_argument("--allow-invalid", action="store_true",
+                   help="exit 0 even if inverted cells remain (the best iterate is written either way)")
     p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
     p.add_argument("-q", "--quiet", action="store_true", help="no per-sweep progress lines")
 
@@ -99,9 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _progress(out):
     def cb(rec):
+        extra = f"  eps {rec.eps:.3g}" if rec.phase == "untangle" else ""
         print(
-            f"sweep {rec.sweep:4d}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  det_min {rec.det_min:.4g}  "
-            f"inverted {rec.n_inverted}  I_h {rec.energy:.10g}  moved {rec.moved}  {rec.seconds:.3f} s",
+            f"sweep {rec.sweep:4d} {rec.phase:8s}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  "
+            f"det_min {rec.det_min:.4g}  inverted {rec.n_inverted}  I_h {rec.energy:.10g}  "
+            f"moved {rec.moved}{extra}  {rec.seconds:.3f} s",
             file=out, flush=True,
         )
     return cb
@@ -109,8 +120,15 @@ def _progress(out):
 
 def _report_result(res, out):
     status = "converged" if res.converged else "not converged"
-    print(f"{status} after {res.sweeps} sweep(s) (stop: {res.reason})", file=out)
+    untangled = ""
+    if res.untangle_sweeps:
+        untangled = f", {res.untangle_sweeps} of them untangling"
+    print(f"{status} after {res.sweeps} sweep(s){untangled} (stop: {res.reason})", file=out)
     print(res.before.table(res.after), file=out)
+    if res.inverted:
+        print(f"{res.after.n_inverted_cells} cell(s) are still inverted, first:", file=out)
+        for d in res.inverted:
+            print(f"  {d}", file=out)
 
 
 def _smooth_file(args, out, err) -> int:
@@ -132,6 +150,7 @@ def _smooth_file(args, out, err) -> int:
           f"tol={args.tol} criterion={args.criterion}", file=out)
     res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
                     energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
+                    untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
                     callback=None if args.quiet else _progress(err))
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
@@ -145,6 +164,11 @@ def _smooth_file(args, out, err) -> int:
     if res.reason == "interrupted":
         print("interrupted: the mesh written is the state after the last complete sweep", file=err)
         return 130
+    if not res.valid:
+        print(f"localsmooth: {args.input}: could not untangle the mesh: {res.after.n_inverted_cells} cell(s) "
+              f"remain inverted (input: {res.before.n_inverted_cells}); the best iterate was written",
+              file=err)
+        return EXIT_OK if args.allow_invalid else EXIT_TANGLED
     return EXIT_OK
 
 
@@ -190,6 +214,7 @@ def _demo(args, out, err) -> int:
     ns = argparse.Namespace(
         input=demo_path(), output=os.path.join(args.out_dir, "demo_smoothed.vtu"), theta=0.5, target="mean",
         hex_rule="corner", max_sweeps=100, tol=1e-4, energy_tol=1e-6, criterion="both", threads=None,
+        untangle="auto", max_untangle_sweeps=200, allow_invalid=False,
         history=os.path.join(args.out_dir, "demo_history.csv"), plot=os.path.join(args.out_dir, "demo.png"),
         overwrite=False, quiet=args.quiet,
     )
@@ -211,20 +236,14 @@ def main(argv=None, *, out=None, err=None) -> int:
     except SystemExit as exc:
         return int(exc.code) if exc.code is not None else EXIT_OK
     handlers = {"smooth": _smooth_file, "quality": _quality_file, "demo": _demo}
+    # most specific first: InvalidMeshError is also a ValueError
+    codes = ((MeshReadError, EXIT_READ), (InvalidMeshError, EXIT_INVALID), (MeshWriteError, EXIT_WRITE),
+             (ValueError, EXIT_USAGE))
     try:
         return handlers[args.command](args, out, err)
-    except MeshReadError as exc:
+    except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)
-        return EXIT_READ
-    except InvalidMeshError as exc:
-        print(f"localsmooth: error: {exc}", file=err)
-        return EXIT_INVALID
-    except MeshWriteError as exc:
-        print(f"localsmooth: error: {exc}", file=err)
-        return EXIT_WRITE
-    except ValueError as exc:
-        print(f"localsmooth: error: {exc}", file=err)
-        return EXIT_USAGE
+        return next(code for kind, code in codes if isinstance(exc, kind))
 
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper

@@ -319,3 +319,38 @@ def perturb_valid(points, cells, amplitude: float, fixed=None, seed: int = 0, h:
         nodes = np.unique(model.conn[bad][model.conn[bad] >= 0])
         d[nodes] *= 0.5
     raise RuntimeError("could not perturb the mesh validly")
+
+
+def annulus(n_radial: int = 8, n_around: int = 24, r_inner: float = 1.0, r_outer: float = 2.0,
+            angle: float = np.pi):
+    """Polar quad grid of an annular sector (a semicircular annulus by default).
+
+    Returns ``(points, quads, boundary mask)``; nodes run around first, then outwards.
+    """
+    t = np.linspace(0.0, angle, n_around + 1)
+    r = np.linspace(r_inner, r_outer, n_radial + 1)
+    R, T = np.meshgrid(r, t, indexing="ij")
+    pts = np.column_stack([(R * np.cos(T)).ravel(), (R * np.sin(T)).ravel()])
+    na = n_around + 1
+    j, i = np.meshgrid(np.arange(n_radial), np.arange(n_around), indexing="ij")
+    a = (j * na + i).ravel()
+    quads = np.column_stack([a, a + na, a + na + 1, a + 1])  # counter-clockwise
+    jj, ii = np.meshgrid(np.arange(n_radial + 1), np.arange(na), indexing="ij")
+    boundary = ((jj == 0) | (jj == n_radial) | (ii == 0) | (ii == n_around)).ravel()
+    if angle >= 2 * np.pi - 1e-12:
+        raise ValueError("use an angle below 2 pi (the sector's ends are not joined)")
+    return pts, quads, boundary
+
+
+def tangle(points, free, fraction: float = 0.05, distance=(2.0, 3.0), h: float = 1.0, seed: int = 0):
+    """Copy of ``points`` with a ``fraction`` of the ``free`` nodes thrown a random
+    distance in ``distance * h`` in a random direction (seeded): a folded mesh."""
+    rng = np.random.default_rng(seed)
+    pts = np.array(points, dtype=float, copy=True)
+    idx = np.flatnonzero(free)
+    pick = rng.choice(idx, max(1, int(round(fraction * idx.size))), replace=False)
+    dim = pts.shape[1]
+    u = rng.normal(size=(pick.size, dim))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    pts[pick] += u * rng.uniform(*distance, size=(pick.size, 1)) * h
+    return pts, pick

@@ -9,9 +9,11 @@ block (lines, vertices, surface facets of a volume mesh) is passed through
 unchanged, and so are point, cell and field data and cell sets.
 
 Orientation: the reference cells are positively oriented. For each cell type, if
-most cells of the mesh have a negative signed measure (a mesh written clockwise, or
-a format whose convention is mirrored), the internal vertex order of that type is
-reversed; the connectivity written back is never changed.
+the signed measures of its cells add up to a negative total (a mesh written
+clockwise, or a format whose convention is mirrored), the internal vertex order of
+that type is reversed; the connectivity written back is never changed. The total
+is used rather than a count of cells because it is robust to folding: the signed
+areas of a folded 2D mesh still add up to the area inside its boundary.
 """
 
 from __future__ import annotations
@@ -265,7 +267,7 @@ def _planar(pts) -> bool:
 
 
 def _orient(xy, conn, ctype, dim):
-    """Reverse the vertex order of each cell type whose cells are mostly negative."""
+    """Reverse the vertex order of each cell type whose signed measures sum below zero."""
     from .quality import cell_measures
 
     flipped = []
@@ -273,7 +275,7 @@ def _orient(xy, conn, ctype, dim):
     conn = conn.copy()
     for t in np.unique(ctype):
         sel = ctype == t
-        if np.count_nonzero(signed[sel] < 0) > np.count_nonzero(signed[sel] > 0):
+        if signed[sel].sum() < 0:
             perm = _FLIP[int(t)]
             sub = conn[sel]
             sub[:, : len(perm)] = sub[:, perm]

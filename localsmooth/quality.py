@@ -30,13 +30,15 @@ class CellValues(NamedTuple):
     det_sum: np.ndarray
 
 
-def evaluate(points, conn, ctype, dim, theta_c, v_c) -> CellValues:
-    """Run the evaluation kernel; arrays are per cell."""
+def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0) -> CellValues:
+    """Run the evaluation kernel; arrays are per cell. ``eps > 0`` evaluates the
+    energy of the penalised (untangling) functional."""
     m = conn.shape[0]
     out = CellValues(
         np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
     )
-    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, kernels.cell_params(theta_c, v_c, TABLES.sigma[ctype]), *out)
+    cp = kernels.cell_params(theta_c, v_c, TABLES.sigma[ctype])
+    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out)
     return out
 
 

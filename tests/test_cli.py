@@ -79,7 +79,7 @@ def test_exit_codes_on_bad_input(tmp_path):
     tri[3] = tri[3][[0, 2, 1]]
     bad = tmp_path / "inverted.vtu"
     ls.write(bad, meshio.Mesh(p, [("triangle", tri)]))
-    code, _, err = run("smooth", bad, tmp_path / "o.vtu")
+    code, _, err = run("smooth", bad, tmp_path / "o.vtu", "--untangle", "never")
     assert code == EXIT_INVALID
     assert "inverted.vtu: 1 cell(s) are inverted" in err and "triangle 3 (cell block 0)" in err
     # no smoothable cells

@@ -97,7 +97,7 @@ def test_degenerate_geometry_is_reported_with_ids():
     rep = sm.quality()
     assert rep.n_inverted_cells > 0
     with pytest.raises(InvertedCellsError, match="inverted or degenerate") as err:
-        sm.smooth()
+        sm.smooth(untangle="never")
     bad = err.value.cells
     assert len(bad) == rep.n_inverted_cells
     for b in bad:

@@ -217,7 +217,7 @@ def test_inverted_input_is_refused_with_cell_ids():
     i = c[len(c) // 2][0]
     pts[i] += 10.0 / 5
     with pytest.raises(InvertedCellsError) as err:
-        smooth(pts, cells)
+        smooth(pts, cells, untangle="never")
     assert len(err.value.cells) > 0
     assert "triangle" in str(err.value) and "inverted" in str(err.value)
 

@@ -118,4 +118,4 @@ def test_3d_inverted_cell_named():
     pts = pts.copy()
     pts[centre] += [0.6, 0.6, 0.6]
     with pytest.raises(ls.InvertedCellsError, match="tetra"):
-        ls.smooth(pts, cells)
+        ls.smooth(pts, cells, untangle="never")

@@ -13,6 +13,23 @@ Stopping rules, checked after every sweep by the global monitor:
 * ``max_sweeps`` stops without convergence (reported, not an error).
 
 ``tol=0`` disables the convergence tests: exactly ``max_sweeps`` sweeps run.
+
+Untangling (paper section 5, DESIGN.md section 4). A mesh with any non-positive
+``det S`` first goes through an *untangle* phase on the penalised functional, in
+which ``det S`` is replaced by ``chi_eps(det S) = (d + sqrt(d^2 + eps^2)) / 2``
+wherever it divides. The schedule, recomputed before every sweep from the monitor:
+
+    eps = max(EPS_FLOOR * v_mean, EPS_NEGATIVE * max(0, -min det S))
+
+so ``eps`` follows the most negative determinant down and ends at a small fraction
+of the mean target size. As soon as no point is inverted and every cell has
+``det S > untangle_margin * v`` (its own target size), the driver switches to the
+barrier form (the *smooth* phase), which can never fold the mesh again. The
+untangle phase stops unsuccessfully after ``max_untangle_sweeps`` sweeps or when
+neither the fewest inverted points nor the largest min ``det S`` seen so far has
+improved for ``UNTANGLE_PATIENCE`` sweeps; the best iterate (fewest inverted
+points, then largest min ``det S``) is returned (never one with more inverted
+points than the input) with ``reason='tangled'``.
 """
 
 from __future__ import annotations
@@ -38,6 +55,10 @@ from . import kernels
 
 CRITERIA = ("both", "qmin", "energy")
 TARGETS = ("mean", "initial")
+UNTANGLE = ("auto", "always", "never")
+EPS_FLOOR = 1e-3
+EPS_NEGATIVE = 1.0
+UNTANGLE_PATIENCE = 25
 
 
 @dataclass(frozen=True)
@@ -49,9 +70,11 @@ class SweepRecord:
     q0_min: float  # min Q_0
     det_min: float  # min det S
     n_inverted: int  # inverted quadrature points
-    energy: float  # I_h, eq. (10)
+    energy: float  # I_h, eq. (10); in the untangle phase the penalised functional
     moved: int  # nodes that moved in this sweep
     seconds: float  # wall time of the sweep and its evaluation
+    phase: str = "smooth"  # 'untangle' (penalised form) or 'smooth' (barrier form)
+    eps: float = 0.0  # the penalty parameter of the sweep (0 in the smooth phase)
 
 
 HISTORY_FIELDS = tuple(SweepRecord.__dataclass_fields__)
@@ -64,12 +87,20 @@ class SmoothResult:
     points: np.ndarray  # smoothed coordinates, in the layout of the input points
     history: tuple[SweepRecord, ...]
     converged: bool
-    reason: str  # 'qmin', 'energy', 'both', 'stationary', 'max_sweeps', 'callback', 'interrupted', 'no_free_nodes'
+    reason: str  # 'qmin', 'energy', 'both', 'stationary', 'max_sweeps', 'callback', 'interrupted',
+    #              'no_free_nodes', 'tangled'
     before: QualityReport
     after: QualityReport
     mesh: object = None  # meshio.Mesh with the new points and quality cell data, for meshio input
     model: MeshModel | None = None
     input_points: np.ndarray | None = None  # the coordinates smoothing started from (not a copy)
+    untangle_sweeps: int = 0  # sweeps spent in the untangle phase
+    inverted: tuple = ()  # descriptions (type, index, block, centroid) of cells still inverted
+
+    @property
+    def valid(self) -> bool:
+        """True if no quadrature point of the result is inverted."""
+        return self.after.n_inverted_points == 0
 
     @property
     def sweeps(self) -> int:
@@ -256,9 +287,9 @@ class Smoother:
             raise InvalidMeshError("target sizes must be positive and finite")
         return np.ascontiguousarray(v[self.cell_order])
 
-    def _evaluate(self, x, th, v):
+    def _evaluate(self, x, th, v, eps=0.0):
         t = self.topology
-        return evaluate(x, t.conn, t.ctype, self.model.dim, th, v)
+        return evaluate(x, t.conn, t.ctype, self.model.dim, th, v, eps)
 
     def _report(self, vals, th_scalar) -> QualityReport:
         """Quality report with per-cell arrays in the caller's cell order."""
@@ -281,6 +312,17 @@ class Smoother:
             cells=bad, where=where,
         )
 
+    def describe_inverted(self, report: QualityReport, points=None, limit: int = 10) -> tuple:
+        """Readable descriptions of the first ``limit`` inverted cells of ``report``."""
+        m = self.model
+        x = m.points if points is None else np.asarray(points)[:, : m.dim]
+        out = []
+        for c in np.flatnonzero(report.cell_inverted)[:limit]:
+            verts = m.conn[c][m.conn[c] >= 0]
+            centre = ", ".join(f"{v:.6g}" for v in x[verts].mean(axis=0))
+            out.append(f"{m.describe_cell(int(c))} at ({centre})")
+        return tuple(out)
+
     def smooth(
         self,
         points=None,
@@ -293,18 +335,28 @@ class Smoother:
         criterion: str = "both",
         threads: int | None = None,
         callback: Callable[[SweepRecord], object] | None = None,
+        untangle: str = "auto",
+        max_untangle_sweeps: int = 200,
+        untangle_margin: float = 1e-3,
         safety: float = 0.9,
     ) -> SmoothResult:
         """Smooth ``points`` (default: the model's points) and return a :class:`SmoothResult`.
+
+        ``untangle``: ``'auto'`` untangles inverted input first (see the module
+        docstring), ``'always'`` starts in the untangle phase in any case, ``'never'``
+        refuses inverted input with :class:`InvertedCellsError`. ``max_sweeps``
+        bounds the smooth phase, ``max_untangle_sweeps`` the untangle phase.
 
         The input array is never modified. ``callback(record)`` is called after every
         sweep; returning ``False`` stops the run.
         """
         if criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
-        if int(max_sweeps) < 0:
-            raise ValueError("max_sweeps must be >= 0")
-        if tol < 0 or energy_tol < 0:
+        if untangle not in UNTANGLE:
+            raise ValueError(f"untangle must be one of {UNTANGLE}, got {untangle!r}")
+        if int(max_sweeps) < 0 or int(max_untangle_sweeps) < 0:
+            raise ValueError("max_sweeps and max_untangle_sweeps must be >= 0")
+        if tol < 0 or energy_tol < 0 or untangle_margin < 0:
             raise ValueError("tolerances must be >= 0")
         if not 0 < safety < 1:
             raise ValueError("safety must lie in (0, 1)")
@@ -312,50 +364,111 @@ class Smoother:
         x = self._points(points)
         th, th_scalar = self._theta(theta)
         v = self._target(x, target)
-        before = self._report(self._evaluate(x, th, v), th_scalar)
-        if before.n_inverted_points:
+        vals = self._evaluate(x, th, v)
+        before = self._report(vals, th_scalar)
+        if before.n_inverted_points and untangle == "never":
             raise self.inverted_error(before)
+        phase = "untangle" if (untangle == "always" or before.n_inverted_points) else "smooth"
+        v_mean = float(v.mean())
+        eps = self._eps(vals, v_mean) if phase == "untangle" else 0.0
+        e0 = float(self._evaluate(x, th, v, eps).energy.sum()) if eps else before.energy
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
-                               before.n_inverted_points, before.energy, 0, 0.0)]
-        prm = kernels.SweepParams(float(safety), 1e-4, 30, 0.0)
+                               before.n_inverted_points, e0, 0, 0.0, phase, eps)]
         cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype])
-        reason = "max_sweeps"
-        converged = False
+        reason, converged = "max_sweeps", False
+        n_untangle = 0
         if self.colour_nodes.size == 0:
-            reason, converged, max_sweeps = "no_free_nodes", True, 0
+            reason, converged, max_sweeps, max_untangle_sweeps = "no_free_nodes", before.n_inverted_points == 0, 0, 0
         with _threads(threads):
             n_chunks = max(8, 4 * numba.get_num_threads())
             scratch = np.empty((n_chunks, self._max_pts, kernels.N_TERMS))
             moved = np.zeros(n_chunks, np.int64)
+
+            def one_sweep(k, eps, phase):
+                t0 = time.perf_counter()
+                prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
+                kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
+                              cp, prm, scratch, moved)
+                vals = self._evaluate(x, th, v, eps)
+                rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
+                                  float(vals.det_min.min()), int(vals.n_inverted.sum()),
+                                  float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0,
+                                  phase, float(eps))
+                history.append(rec)
+                return vals, rec
+
+            best_x = x.copy() if phase == "untangle" else None
+            best_key = (before.n_inverted_points, -before.det_min)
+            in_untangle = False
             try:
-                for k in range(1, int(max_sweeps) + 1):
-                    t0 = time.perf_counter()
-                    kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
-                                  cp, prm, scratch, moved)
-                    vals = self._evaluate(x, th, v)
-                    rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
-                                      float(vals.det_min.min()), int(vals.n_inverted.sum()),
-                                      float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0)
-                    history.append(rec)
-                    if callback is not None and callback(rec) is False:
-                        reason = "callback"
-                        break
-                    stop = self._converged(history, criterion, tol, energy_tol)
-                    if stop:
-                        reason, converged = stop, True
-                        break
+                k = 0
+                met = False
+                if phase == "untangle" and max_untangle_sweeps > 0:
+                    in_untangle = True
+                    since_best = 0
+                    best_n, best_d = before.n_inverted_points, before.det_min  # progress, separately
+                    for k in range(1, int(max_untangle_sweeps) + 1):
+                        vals, rec = one_sweep(k, eps, "untangle")
+                        n_untangle = k
+                        key = (rec.n_inverted, -rec.det_min)
+                        if key < best_key:
+                            best_key = key
+                            best_x[:] = x
+                        # progress: fewer inverted points, or a less negative worst determinant
+                        if rec.n_inverted < best_n or rec.det_min > best_d:
+                            since_best = 0
+                        else:
+                            since_best += 1
+                        best_n, best_d = min(best_n, rec.n_inverted), max(best_d, rec.det_min)
+                        if callback is not None and callback(rec) is False:
+                            reason = "callback"
+                            break
+                        if rec.n_inverted == 0 and np.all(vals.det_min > untangle_margin * v):
+                            met = True
+                            break
+                        if since_best >= UNTANGLE_PATIENCE:
+                            break
+                        eps = self._eps(vals, v_mean)
+                    in_untangle = False
+                    if not met:
+                        x[:] = best_x
+                if phase == "untangle" and best_key[0] > 0 and reason == "max_sweeps":
+                    reason = "tangled"
+                if reason == "max_sweeps":
+                    # barrier form from here on: no sweep can fold the mesh again
+                    for k in range(k + 1, k + int(max_sweeps) + 1):
+                        vals, rec = one_sweep(k, 0.0, "smooth")
+                        if callback is not None and callback(rec) is False:
+                            reason = "callback"
+                            break
+                        stop = self._converged(history, criterion, tol, energy_tol)
+                        if stop:
+                            reason, converged = stop, True
+                            break
             except KeyboardInterrupt:
                 reason = "interrupted"
+                if in_untangle:
+                    x[:] = best_x
         after = self._report(self._evaluate(x, th, v), th_scalar)
         x = x[self._node_rank]  # back to the caller's numbering
         out_points = m.full_points(x) if points is None else _restore_layout(points, x)
         mesh = _result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
-        start = m.points if points is None else np.asarray(points)
-        return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m, start)
+        start_points = m.points if points is None else np.asarray(points)
+        inverted = self.describe_inverted(after, x) if after.n_inverted_points else ()
+        return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
+                            start_points, n_untangle, inverted)
+
+    @staticmethod
+    def _eps(vals, v_mean) -> float:
+        """The penalty parameter for the next untangle sweep (module docstring)."""
+        d_neg = max(0.0, -float(vals.det_min.min()))
+        return max(EPS_FLOOR * v_mean, EPS_NEGATIVE * d_neg)
 
     @staticmethod
     def _converged(history: Sequence[SweepRecord], criterion, tol, energy_tol):
         cur, prev = history[-1], history[-2]
+        if prev.phase != "smooth":
+            return None
         if cur.moved == 0:
             return "stationary"
         if tol == 0:

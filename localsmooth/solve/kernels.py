@@ -172,11 +172,13 @@ def _point_tr_det(x, conn, c, r, tab, dim):
 
 
 @njit_parallel
-def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, energy, det_sum):
+def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
-    ``sum_q sigma_q E_theta`` (``inf`` if a point is inverted) and ``sum_q sigma_q det S``.
+    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S``.
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
+    The energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0``
+    and the penalised form of the untangling phase for ``eps > 0``.
     """
     max_q = tab.col_head.shape[1]
     for c in prange(conn.shape[0]):
@@ -195,12 +197,15 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, e
             dsum += w * d
             if d < dmin:
                 dmin = d
+            if eps > 0.0:
+                esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
             if not d > 0.0:
                 ninv += 1
                 continue
             e = point_energy(tr, d, dim, th, v)
             b = point_distortion(tr, d, dim)
-            esum += w * e
+            if eps == 0.0:
+                esum += w * e
             if e > emax:
                 emax = e
             if b > bmax:
@@ -211,7 +216,7 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, q_theta, q_0, det_min, n_inv, e
         if ninv > 0:
             q_theta[c] = 0.0
             q_0[c] = 0.0
-            energy[c] = np.inf
+            energy[c] = esum if eps > 0.0 else np.inf
         else:
             q_theta[c] = 1.0 / emax
             q_0[c] = 1.0 / bmax

@@ -19,26 +19,31 @@ FACETS[ct.HEX_BOUND] = FACETS[ct.HEX]
 
 
 def facets(conn: np.ndarray, ctype: np.ndarray):
-    """All facets of all cells: ``(vertices (m, 4) padded with -1, cell of each)``."""
+    """All facets of all cells: ``(vertices (m, w), cell of each)``; ``w`` is 2 for
+    edges (2D) and 4 for faces (3D, triangles padded with -1)."""
+    types = [int(t) for t in np.unique(ctype)]
+    width = max((len(f) for t in types for f in FACETS[t]), default=2)
+    width = 2 if width == 2 else 4
     out = []
     owners = []
-    for t in np.unique(ctype):
+    for t in types:
         idx = np.flatnonzero(ctype == t)
-        for f in FACETS[int(t)]:
-            v = np.full((idx.size, 4), -1, np.int64)
-            v[:, : len(f)] = conn[idx][:, list(f)]
+        sub = conn[idx]
+        for f in FACETS[t]:
+            v = np.full((idx.size, width), -1, np.int64)
+            v[:, : len(f)] = sub[:, list(f)]
             out.append(v)
             owners.append(idx)
     if not out:
-        return np.empty((0, 4), np.int64), np.empty(0, np.int64)
+        return np.empty((0, width), np.int64), np.empty(0, np.int64)
     return np.concatenate(out), np.concatenate(owners)
 
 
 def _facet_keys(f: np.ndarray, n_nodes: int):
     """Sort keys that are equal exactly for facets with the same vertex set."""
+    if f.shape[1] == 2:  # edges (2D): one int64 key
+        return [np.minimum(f[:, 0], f[:, 1]) * n_nodes + np.maximum(f[:, 0], f[:, 1])]
     srt = np.sort(f, axis=1)  # -1 padding first
-    if np.all(srt[:, :2] == -1):  # edges (2D): one int64 key
-        return [srt[:, 2] * n_nodes + srt[:, 3]]
     # faces: triangles keep -1 in column 0, quads use all four vertices
     return [srt[:, 0] * n_nodes + srt[:, 1], srt[:, 2] * n_nodes + srt[:, 3]]
 
@@ -46,8 +51,8 @@ def _facet_keys(f: np.ndarray, n_nodes: int):
 def boundary_facets(conn: np.ndarray, ctype: np.ndarray):
     """Facets used by exactly one cell, and facets used by more than two.
 
-    Returns ``(boundary (m, 4), boundary_cell (m,), nonmanifold (k, 4))``; the vertex
-    lists keep the owning cell's orientation and are padded with -1.
+    Returns ``(boundary (m, w), boundary_cell (m,), nonmanifold (k, w))`` (``w`` as in
+    :func:`facets`); the vertex lists keep the owning cell's orientation.
     """
     f, owner = facets(conn, ctype)
     if f.shape[0] == 0:
