@@ -1,0 +1,106 @@
+"""Untangling: sweeps and wall time to repair folded meshes, and the sweep rate of the
+penalised (untangle) phase relative to the barrier (smooth) phase.
+
+Meshes: the perturbed structured meshes of ``sweep_rate.py`` with 5 % of the free
+nodes thrown 2 to 3 edge lengths in a random direction (seeded). Each is smoothed
+with the defaults (``untangle='auto'``) and 5 smooth-phase sweeps after the switch.
+The phase rates are the kernel alone (``kernels.sweep``) on the untangled mesh, with
+``eps = 1e-3 v`` against ``eps = 0``, compilation excluded. Results go to
+``bench/results/untangle.md``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numba
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+import localsmooth as ls  # noqa: E402
+from localsmooth import generate as g  # noqa: E402
+from localsmooth.metric.cells import TABLES  # noqa: E402
+from localsmooth.solve import kernels  # noqa: E402
+from bench.sweep_rate import build, machine  # noqa: E402
+
+
+def tangled(kind, n_nodes):
+    pts, cells, rule = build(kind, n_nodes)
+    sm = ls.Smoother(pts, cells, hex_rule=rule)
+    h = 1.0 / (np.sqrt(n_nodes) if kind in ("tri", "quad") else np.cbrt(n_nodes))
+    bad, _ = g.tangle(pts, sm.free, 0.05, (2.0, 3.0), h=h, seed=11)
+    return sm, bad
+
+
+def phase_rates(sm, x, repeats=3):
+    m = sm.model
+    tp = sm.topology
+    xi = np.ascontiguousarray(x[sm.node_order, : m.dim])
+    v = sm._target(xi, "mean")
+    cp = kernels.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype])
+    n_chunks = max(8, 4 * numba.get_num_threads())
+    scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
+    moved = np.zeros(n_chunks, np.int64)
+    out = {}
+    for name, eps in (("barrier", 0.0), ("penalty", 1e-3 * float(v.mean()))):
+        prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+        y = xi.copy()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            kernels.sweep(y, tp, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
+            ts.append(time.perf_counter() - t0)
+        out[name] = min(ts)
+    return out
+
+
+def main():
+    cases = [("tri", 1e5), ("quad", 1e5), ("tri", 1e6), ("quad", 1e6), ("tet", 1e5), ("hex", 1e5)]
+    sm, bad = tangled("tri", 400)
+    sm.smooth(bad, max_sweeps=2)
+    phase_rates(sm, sm.smooth(bad, max_sweeps=1).points)
+    sm, bad = tangled("tet", 400)
+    phase_rates(sm, sm.smooth(bad, max_sweeps=1).points)
+    rows = []
+    for kind, n in cases:
+        sm, bad = tangled(kind, int(n))
+        t0 = time.perf_counter()
+        res = sm.smooth(bad, max_sweeps=5, tol=0)
+        wall = time.perf_counter() - t0
+        unt = [r for r in res.history if r.phase == "untangle"]
+        first_valid = next((r.sweep for r in res.history if r.n_inverted == 0), None)
+        rates = phase_rates(sm, res.points)
+        row = dict(kind=kind, nodes=sm.model.n_points, inverted_before=res.before.n_inverted_cells,
+                   untangle_sweeps=res.untangle_sweeps, first_valid=first_valid,
+                   untangle_s=sum(r.seconds for r in unt), total_s=wall, valid=res.valid,
+                   barrier_sweep_s=rates["barrier"], penalty_sweep_s=rates["penalty"])
+        rows.append(row)
+        print(row, flush=True)
+    mi = machine()
+    lines = [
+        "# Untangling (bench/untangle.py)", "",
+        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']}; "
+        f"{numba.get_num_threads()} threads.", "",
+        "Perturbed structured meshes with 5 % of the free nodes thrown 2-3 edge lengths (seed 11); "
+        "theta = 0.5, target = mean, untangle = auto, then 5 barrier sweeps. 'untangle s' sums the "
+        "untangle-phase sweeps with their monitor; 'total s' is the whole call (set-up of the "
+        "Smoother excluded). Phase rates: one kernel sweep on the untangled mesh.", "",
+        "| cells | nodes | inverted cells before | untangle sweeps | first valid after sweep | "
+        "untangle s | total s | valid | barrier sweep ms | penalty sweep ms | penalty / barrier |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['kind']} | {r['nodes']} | {r['inverted_before']} | {r['untangle_sweeps']} | {r['first_valid']} | "
+            f"{r['untangle_s']:.2f} | {r['total_s']:.2f} | {r['valid']} | {r['barrier_sweep_s']*1e3:.1f} | "
+            f"{r['penalty_sweep_s']*1e3:.1f} | {r['penalty_sweep_s'] / r['barrier_sweep_s']:.2f} |")
+    with open(os.path.join(HERE, "results", "untangle.md"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
