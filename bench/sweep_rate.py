@@ -3,7 +3,7 @@
 For perturbed structured triangle and quadrilateral meshes of several sizes, and 1
 and 2 threads, measures
 
-* node updates per second of one Gauss-Seidel sweep (``kernels.sweep``, the
+* node updates per second of one Gauss-Seidel sweep (``sweep.sweep``, the
   numba kernel alone, compilation excluded: every kernel is compiled on a tiny
   mesh first);
 * the same for a Laplacian (neighbour-average) sweep over the same adjacency and
@@ -39,7 +39,8 @@ import localsmooth as ls  # noqa: E402
 from localsmooth import generate as g  # noqa: E402
 from localsmooth.metric.cells import TABLES  # noqa: E402
 from localsmooth.quality import evaluate  # noqa: E402
-from localsmooth.solve import kernels  # noqa: E402
+from localsmooth.solve import kernels
+from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
 def machine() -> dict:
@@ -109,7 +110,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            kernels.sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
+            sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
             ts.append(time.perf_counter() - t0)
         y = x0.copy()
         tl = []

@@ -4,7 +4,7 @@ penalised (untangle) phase relative to the barrier (smooth) phase.
 Meshes: the perturbed structured meshes of ``sweep_rate.py`` with 5 % of the free
 nodes thrown 2 to 3 edge lengths in a random direction (seeded). Each is smoothed
 with the defaults (``untangle='auto'``) and 5 smooth-phase sweeps after the switch.
-The phase rates are the kernel alone (``kernels.sweep``) on the untangled mesh, with
+The phase rates are the kernel alone (``sweep.sweep``) on the untangled mesh, with
 ``eps = 1e-3 v`` against ``eps = 0``, compilation excluded. Results go to
 ``bench/results/untangle.md``.
 """
@@ -24,7 +24,8 @@ sys.path.insert(0, os.path.dirname(HERE))
 import localsmooth as ls  # noqa: E402
 from localsmooth import generate as g  # noqa: E402
 from localsmooth.metric.cells import TABLES  # noqa: E402
-from localsmooth.solve import kernels  # noqa: E402
+from localsmooth.solve import kernels
+from localsmooth.solve.sweep import sweep  # noqa: E402
 from bench.sweep_rate import build, machine  # noqa: E402
 
 
@@ -52,7 +53,7 @@ def phase_rates(sm, x, repeats=3):
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            kernels.sweep(y, tp, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
+            sweep(y, tp, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
             ts.append(time.perf_counter() - t0)
         out[name] = min(ts)
     return out

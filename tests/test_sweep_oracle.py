@@ -7,6 +7,7 @@ from localsmooth import Smoother
 from localsmooth import generate as g
 from localsmooth.metric.cells import TABLES
 from localsmooth.solve import kernels
+from localsmooth.solve.sweep import sweep
 
 import naive_sweep
 from meshes import perturbed
@@ -25,7 +26,7 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     xo = x0.copy()
     classes = [sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]] for c in range(sm.n_colours)]
     for _ in range(n_sweeps):
-        kernels.sweep(xk, tp, TABLES, sm.model.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, scratch, moved)
+        sweep(xk, tp, TABLES, sm.model.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
         naive_sweep.sweep(xo, tp.conn, tp.ctype, classes, th, v)
     return x0, xk, xo
 

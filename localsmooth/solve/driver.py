@@ -49,13 +49,18 @@ from ..metric.cells import TABLES
 from ..quality import QualityReport, cell_weights, evaluate
 from ..topology.adjacency import max_patch_points, node_adjacency
 from ..topology.boundary import boundary_nodes
+from ..geometry import SHAPES
 from ..topology.colouring import colour_classes, greedy_colouring
+from ..topology.constraints import CLASS_NAMES, build_constraints
 from ..topology.ordering import locality_orders
 from . import kernels
+from .sweep import sweep
 
 CRITERIA = ("both", "qmin", "energy")
 TARGETS = ("mean", "initial")
 UNTANGLE = ("auto", "always", "never")
+BOUNDARY = ("fixed", "slide")
+MOVING = ("interior", "curve", "surface", "ridge", "analytic")
 EPS_FLOOR = 1e-3
 EPS_NEGATIVE = 1.0
 UNTANGLE_PATIENCE = 25
@@ -173,6 +178,20 @@ class Smoother:
         Hold the nodes of pass-through cells (lines and vertices of a 2D mesh,
         facets of a volume mesh) fixed, so embedded curves and surfaces keep
         their shape (default ``True``).
+    boundary
+        ``'fixed'`` (default, as in the paper) or ``'slide'``: boundary nodes move
+        along the original boundary (curves in 2D; surfaces and ridges in 3D),
+        corners stay (see :mod:`localsmooth.topology.constraints`).
+    feature_angle
+        Angle in degrees above which the boundary turns at a corner (2D) or two
+        boundary faces meet at a ridge (3D); default 30.
+    regions
+        One label per cell (caller's cell order), e.g. material ids: facets between
+        regions are kept like boundaries. Default: the ``gmsh:physical`` cell data
+        of a meshio mesh, if present.
+    geometry
+        Analytic shapes (:mod:`localsmooth.geometry`) that nodes slide on exactly:
+        a shape (attached to the boundary nodes on it) or ``(nodes, shape)``.
     reorder
         Work internally on nodes sorted along a space-filling curve and cells
         sorted by their first node (default ``True``; see
@@ -186,7 +205,8 @@ class Smoother:
     """
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner",
-                 fix_lower_dim: bool = True, reorder: bool = True, name: str | None = None):
+                 fix_lower_dim: bool = True, boundary: str = "fixed", feature_angle: float = 30.0,
+                 regions=None, geometry=(), reorder: bool = True, name: str | None = None):
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
@@ -211,20 +231,72 @@ class Smoother:
         ctype = np.ascontiguousarray(model.ctype[self.cell_order])
         ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
         self.topology = kernels.Topology(conn, ctype, ptr, ncell, ncorner)
-        boundary = boundary_nodes(conn, ctype, n)
-        fixed_mask = boundary | _node_mask(fixed, n, "fixed")[self.node_order]
+        if boundary not in BOUNDARY:
+            raise ValueError(f"boundary must be one of {BOUNDARY}, got {boundary!r}")
+        if not 0.0 < feature_angle < 180.0:
+            raise ValueError("feature_angle must lie in (0, 180) degrees")
+        held = _node_mask(fixed, n, "fixed")[self.node_order]
         if fix_lower_dim:
-            fixed_mask |= model.lower_dim_nodes[self.node_order]
-        free = (np.diff(ptr) > 0) & ~fixed_mask
-        colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, free)
+            held |= model.lower_dim_nodes[self.node_order]
+        movable = (np.diff(ptr) > 0) & ~held
+        regions = self._regions(regions)
+        shapes, shape_nodes = self._shapes(geometry, conn, ctype)
+        self.constraints, cls = build_constraints(
+            np.ascontiguousarray(model.points[self.node_order]), conn, ctype, model.dim, movable,
+            slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
+            shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes])
+        moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
+        colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, moving)
         self.colour_ptr, self.colour_nodes = colour_classes(colour)
         self._max_pts = max_patch_points(conn, ctype, ptr, ncell, ncorner)
         self._weights = cell_weights(ctype)
+        self._initial_loc = self.constraints.loc.copy()
         # per node, in the caller's numbering
-        self.boundary = boundary[self._node_rank]
-        self.fixed = fixed_mask[self._node_rank]
-        self.free = free[self._node_rank]
+        self.node_class = np.asarray(CLASS_NAMES, dtype=object)[cls[self._node_rank]]
+        self.boundary = boundary_nodes(conn, ctype, n)[self._node_rank]
+        self.free = moving[self._node_rank]
+        self.fixed = ~self.free
         self.colour = colour[self._node_rank]
+
+    def _regions(self, regions):
+        m = self.model
+        if regions is None and m.source is not None and "gmsh:physical" in m.source.cell_data:
+            data = m.source.cell_data["gmsh:physical"]
+            regions = np.concatenate([np.asarray(data[b.index]) for b in m.blocks])
+        if regions is None:
+            return None
+        r = np.asarray(regions).ravel()
+        if r.shape != (m.n_cells,):
+            raise InvalidMeshError(f"regions must have one label per cell ({m.n_cells}), got {r.shape}")
+        r = r[self.cell_order]
+        return r if np.unique(r).size > 1 else None
+
+    def _shapes(self, geometry, conn, ctype):
+        """Analytic shapes and the (caller-numbered) node masks attached to them."""
+        m = self.model
+        shapes, masks = [], []
+        if not geometry:
+            return shapes, masks
+        bnd = boundary_nodes(conn, ctype, m.n_points)[self._node_rank]
+        scale = float(np.ptp(m.points, axis=0).max()) or 1.0
+        for entry in geometry:
+            nodes, shape = (None, entry) if not isinstance(entry, tuple) else entry
+            if not isinstance(shape, SHAPES):
+                raise TypeError(f"geometry entries must be shapes of localsmooth.geometry, got {shape!r}")
+            if nodes is None:
+                mask = bnd & (shape.distance(m.points) <= 1e-9 * scale)
+            elif callable(nodes):
+                mask = np.asarray(nodes(m.points), dtype=bool)
+            else:
+                mask = _node_mask(nodes, m.n_points, "geometry")
+            masks.append(mask)
+            shapes.append(shape)
+        return shapes, masks
+
+    def class_counts(self) -> dict:
+        """Number of nodes of each constraint class (``CLASS_NAMES``)."""
+        names, counts = np.unique(self.node_class, return_counts=True)
+        return {str(k): int(v) for k, v in zip(names, counts)}
 
     # ------------------------------------------------------------------
     @property
@@ -375,6 +447,8 @@ class Smoother:
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, e0, 0, 0.0, phase, eps)]
         cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype])
+        # each run starts from the nodes' initial places on the geometry
+        con = self.constraints._replace(loc=self._initial_loc.copy())
         reason, converged = "max_sweeps", False
         n_untangle = 0
         if self.colour_nodes.size == 0:
@@ -387,8 +461,8 @@ class Smoother:
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
-                kernels.sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
-                              cp, prm, scratch, moved)
+                sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
+                      cp, prm, con, scratch, moved)
                 vals = self._evaluate(x, th, v, eps)
                 rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
                                   float(vals.det_min.min()), int(vals.n_inverted.sum()),
