@@ -55,6 +55,33 @@ def _target(text):
     return v
 
 
+def _geometry(text):
+    from .geometry import parse
+
+    try:
+        return parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _angle(text):
+    v = float(text)
+    if not 0.0 < v < 180.0:
+        raise argparse.ArgumentTypeError("the feature angle must lie in (0, 180) degrees")
+    return v
+
+
+def _add_boundary_options(p):
+    p.add_argument("--boundary", choices=("fixed", "slide"), default="fixed",
+                   help="boundary nodes stay (fixed, default) or slide along the original boundary")
+    p.add_argument("--feature-angle", type=_angle, default=30.0,
+                   help="degrees above which the boundary has a corner (2D) or a ridge (3D); default 30")
+    p.add_argument("--geometry", type=_geometry, action="append", default=[], metavar="SHAPE",
+                   help="analytic shape that the boundary nodes lying on it slide on exactly, e.g. "
+                        "circle:0,0,1 | line:px,py,dx,dy | plane:px,py,pz,nx,ny,nz | sphere:cx,cy,cz,r | "
+                        "cylinder:px,py,pz,ax,ay,az,r (repeatable)")
+
+
 def _add_metric_options(p):
     p.add_argument("--theta", type=_theta, default=0.5, help="weight of the dilation (size) term, in [0, 1) (default 0.5)")
     p.add_argument("--target", type=_target, default="mean",
@@ -84,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
     p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
+    _add_boundary_options(p)
     p.add_argument("--untangle", choices=("auto", "always", "never"), default="auto",
                    help="untangle folded input first (auto, default), always start with the penalised "
                         "functional, or refuse folded input (never)")
@@ -97,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("quality", help="print the quality report of a mesh file")
     q.add_argument("input")
     _add_metric_options(q)
+    _add_boundary_options(q)
     q.add_argument("--plot", metavar="FILE.png", help="write a histogram of the cell quality")
     q.add_argument("--write", metavar="OUT", help="write the mesh with quality cell data")
 
@@ -143,11 +172,12 @@ def _smooth_file(args, out, err) -> int:
         return EXIT_USAGE
     mesh = io.read(args.input)
     t0 = time.perf_counter()
-    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input)
+    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
+                  feature_angle=args.feature_angle, geometry=args.geometry)
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
           f"{sm.n_colours} colours; theta={args.theta} target={args.target} max_sweeps={args.max_sweeps} "
-          f"tol={args.tol} criterion={args.criterion}", file=out)
+          f"tol={args.tol} criterion={args.criterion} boundary={args.boundary}", file=out)
     res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
                     energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
                     untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
@@ -177,7 +207,8 @@ def _quality_file(args, out, err) -> int:
     from .solve.driver import Smoother, cell_data_arrays
 
     mesh = io.read(args.input)
-    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input)
+    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
+                  feature_angle=args.feature_angle, geometry=args.geometry)
     rep = sm.quality(theta=args.theta, target=args.target)
     print(f"{args.input}: {sm.model.n_points} points", file=out)
     print(rep.table(), file=out)
@@ -214,7 +245,8 @@ def _demo(args, out, err) -> int:
     ns = argparse.Namespace(
         input=demo_path(), output=os.path.join(args.out_dir, "demo_smoothed.vtu"), theta=0.5, target="mean",
         hex_rule="corner", max_sweeps=100, tol=1e-4, energy_tol=1e-6, criterion="both", threads=None,
-        untangle="auto", max_untangle_sweeps=200, allow_invalid=False,
+        untangle="auto", max_untangle_sweeps=200, allow_invalid=False, boundary="fixed",
+        feature_angle=30.0, geometry=[],
         history=os.path.join(args.out_dir, "demo_history.csv"), plot=os.path.join(args.out_dir, "demo.png"),
         overwrite=False, quiet=args.quiet,
     )

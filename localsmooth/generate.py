@@ -354,3 +354,46 @@ def tangle(points, free, fraction: float = 0.05, distance=(2.0, 3.0), h: float =
     u /= np.linalg.norm(u, axis=1)[:, None]
     pts[pick] += u * rng.uniform(*distance, size=(pick.size, 1)) * h
     return pts, pick
+
+
+def half_disk(n: int = 8, m: int = 4, n_radial: int = 6, a: float = 0.35, b: float = 0.25, h: float = 0.45):
+    """The paper's half-disk quad grid (Figs. 6-7): a trapezoid block on the diameter
+    joined to an annular block that reaches the unit semicircle.
+
+    The trapezoid has its base ``[-a, a]`` on the diameter, its top ``[-b, b]`` at
+    height ``h``, ``n`` cells across and ``m`` up; the annular block has ``2m + n``
+    cells around and ``n_radial`` outwards. The top corners of the trapezoid are
+    interior nodes of valence 3. Returns ``(points, quads, arc_nodes, diameter_nodes)``
+    (boolean masks; the two ends of the diameter are in both).
+    """
+    s = np.arange(n + 1) / n
+    t = np.arange(m + 1) / m
+    S, T = np.meshgrid(s, t)  # (m+1, n+1), row j = height
+    X = (1 - T) * (-a + 2 * a * S) + T * (-b + 2 * b * S)
+    Y = T * h
+    trap = np.column_stack([X.ravel(), Y.ravel()])
+    tid = lambda i, j: j * (n + 1) + i  # noqa: E731
+    quads = [[tid(i, j), tid(i + 1, j), tid(i + 1, j + 1), tid(i, j + 1)] for j in range(m) for i in range(n)]
+    ring = [tid(0, j) for j in range(m + 1)] + [tid(i, m) for i in range(1, n + 1)] + [tid(n, j) for j in range(m - 1, -1, -1)]
+    k_total = len(ring) - 1  # 2m + n cells around
+    phi = np.pi * (1 - np.arange(k_total + 1) / k_total)
+    arc = np.column_stack([np.cos(phi), np.sin(phi)])
+    pts = [trap]
+    ids = np.empty((n_radial + 1, k_total + 1), np.int64)
+    ids[0] = ring
+    nxt = len(trap)
+    for r in range(1, n_radial + 1):
+        rho = r / n_radial
+        layer = (1 - rho) * trap[ring] + rho * arc
+        pts.append(layer)
+        ids[r] = nxt + np.arange(k_total + 1)
+        nxt += k_total + 1
+    pts = np.concatenate(pts)
+    for r in range(n_radial):
+        for k in range(k_total):
+            quads.append([ids[r, k], ids[r, k + 1], ids[r + 1, k + 1], ids[r + 1, k]])
+    cells = orient_positive(pts, {"quad": np.array(quads, dtype=np.int64)})
+    arc_nodes = np.zeros(len(pts), bool)
+    arc_nodes[ids[n_radial]] = True
+    diameter = np.isclose(pts[:, 1], 0.0, atol=1e-14)
+    return pts, cells["quad"], arc_nodes, diameter

@@ -132,14 +132,15 @@ def parse(text: str):
     except ValueError:
         raise ValueError(f"cannot read geometry {text!r}; expected NAME:NUMBERS") from None
     name = name.strip().lower()
+    t = lambda a: tuple(a)  # noqa: E731
     forms = {
-        ("line", 4): lambda: Line(v[:2], v[2:]),
-        ("line", 6): lambda: Line(v[:3], v[3:]),
-        ("circle", 3): lambda: Circle(v[:2], v[2]),
-        ("circle", 7): lambda: Circle(v[:3], v[6], v[3:6]),
-        ("plane", 6): lambda: Plane(v[:3], v[3:]),
-        ("sphere", 4): lambda: Sphere(v[:3], v[3]),
-        ("cylinder", 7): lambda: Cylinder(v[:3], v[3:6], v[6]),
+        ("line", 4): lambda: Line(t(v[:2]), t(v[2:])),
+        ("line", 6): lambda: Line(t(v[:3]), t(v[3:])),
+        ("circle", 3): lambda: Circle(t(v[:2]), v[2]),
+        ("circle", 7): lambda: Circle(t(v[:3]), v[6], t(v[3:6])),
+        ("plane", 6): lambda: Plane(t(v[:3]), t(v[3:])),
+        ("sphere", 4): lambda: Sphere(t(v[:3]), v[3]),
+        ("cylinder", 7): lambda: Cylinder(t(v[:3]), t(v[3:6]), v[6]),
     }
     make = forms.get((name, len(v)))
     if make is None:

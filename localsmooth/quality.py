@@ -79,9 +79,10 @@ class QualityReport:
     cell_q0: np.ndarray
     cell_det_min: np.ndarray
     cell_inverted: np.ndarray
+    node_classes: dict | None = None  # number of nodes of each constraint class
 
     @classmethod
-    def from_values(cls, vals: CellValues, ctype, theta) -> "QualityReport":
+    def from_values(cls, vals: CellValues, ctype, theta, node_classes=None) -> "QualityReport":
         qt, q0 = vals.q_theta, vals.q_0
         pct = lambda a: {p: float(np.percentile(a, p)) for p in PERCENTILES}  # noqa: E731
         return cls(
@@ -102,6 +103,7 @@ class QualityReport:
             cell_q0=q0,
             cell_det_min=vals.det_min,
             cell_inverted=vals.n_inverted,
+            node_classes=node_classes,
         )
 
     def rows(self) -> list[tuple[str, str]]:
@@ -122,6 +124,8 @@ class QualityReport:
             ("inverted cells", f"{self.n_inverted_cells}"),
             ("I_h", f"{self.energy:.10g}"),
         ]
+        if self.node_classes:
+            rows += [(f"nodes: {k}", f"{v}") for k, v in sorted(self.node_classes.items())]
         return rows
 
     def table(self, after: "QualityReport | None" = None) -> str:

@@ -366,7 +366,7 @@ class Smoother:
     def _report(self, vals, th_scalar) -> QualityReport:
         """Quality report with per-cell arrays in the caller's cell order."""
         user = type(vals)(*(a[self._cell_rank] for a in vals))
-        return QualityReport.from_values(user, self.model.ctype, th_scalar)
+        return QualityReport.from_values(user, self.model.ctype, th_scalar, self.class_counts())
 
     def quality(self, points=None, *, theta=0.5, target="mean") -> QualityReport:
         """Quality report of ``points`` (default: the model's own points)."""
