@@ -123,8 +123,21 @@ def time_kernels(kind, n_nodes, threads, repeats):
             t0 = time.perf_counter()
             evaluate(x, tp.conn, tp.ctype, m.dim, th, v)
             te.append(time.perf_counter() - t0)
+        # the same mesh with sliding boundary nodes (curves in 2D, surfaces and ridges in 3D)
+        sms = ls.Smoother(pts, cells, hex_rule=rule, boundary="slide")
+        xs = sms._points(None)
+        cps = kernels.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype])
+        tsl = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            sweep(xs, sms.topology, TABLES, m.dim, sms.colour_ptr, sms.colour_nodes, cps, prm, sms.constraints,
+                  scratch, moved)
+            tsl.append(time.perf_counter() - t0)
         nf = out["free"]
+        nfs = int(sms.free.sum())
         out["threads"][nt] = {
+            "slide_updates_per_s": nfs / min(tsl), "slide_moving_nodes": nfs,
+            "slide_rate_ratio": (nfs / min(tsl)) / (nf / min(ts)),
             "sweep_min_s": min(ts), "sweep_median_s": float(np.median(ts)),
             "updates_per_s": nf / min(ts), "updates_per_s_median": nf / float(np.median(ts)),
             "laplacian_min_s": min(tl), "laplacian_median_s": float(np.median(tl)),
@@ -134,7 +147,8 @@ def time_kernels(kind, n_nodes, threads, repeats):
         }
         print(f"{kind:9s} {m.n_points:>9d} nodes  {nt} thr  sweep {min(ts)*1e3:9.2f} ms "
               f"({nf / min(ts) / 1e6:6.2f} M updates/s)  laplacian {min(tl)*1e3:8.2f} ms  "
-              f"ratio {min(ts)/min(tl):5.2f}  monitor {min(te)*1e3:8.2f} ms", flush=True)
+              f"ratio {min(ts)/min(tl):5.2f}  monitor {min(te)*1e3:8.2f} ms  "
+              f"sliding {nfs / min(tsl) / 1e6:6.2f} M updates/s", flush=True)
     return out
 
 
@@ -263,8 +277,11 @@ def report(res) -> str:
         "Times are the minimum (median in brackets) over consecutive sweeps from the perturbed mesh;",
         "compilation excluded. 'updates/s' counts free nodes visited per second of one sweep.",
         "",
-        "| cells | nodes | threads | sweep ms | M updates/s | Laplacian ms | ratio | monitor ms |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "'sliding' is the same sweep with boundary='slide' (every non-corner boundary node slides on the "
+        "original boundary), as updates per second and relative to the fixed-boundary rate.",
+        "",
+        "| cells | nodes | threads | sweep ms | M updates/s | Laplacian ms | ratio | monitor ms | sliding M updates/s | sliding / fixed |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in res.get("sweeps", []):
         for nt, t in r["threads"].items():
@@ -272,7 +289,8 @@ def report(res) -> str:
                 f"| {r['kind']} | {r['nodes']} | {nt} | {t['sweep_min_s']*1e3:.2f} ({t['sweep_median_s']*1e3:.2f}) | "
                 f"{t['updates_per_s']/1e6:.2f} ({t['updates_per_s_median']/1e6:.2f}) | "
                 f"{t['laplacian_min_s']*1e3:.2f} ({t['laplacian_median_s']*1e3:.2f}) | "
-                f"{t['ratio_to_laplacian']:.2f} ({t['ratio_to_laplacian_median']:.2f}) | {t['monitor_min_s']*1e3:.2f} |"
+                f"{t['ratio_to_laplacian']:.2f} ({t['ratio_to_laplacian_median']:.2f}) | {t['monitor_min_s']*1e3:.2f} | "
+                f"{t.get('slide_updates_per_s', float('nan'))/1e6:.2f} | {t.get('slide_rate_ratio', float('nan')):.2f} |"
             )
     lines += ["", "Peak memory of a whole run (Smoother set-up and 3 sweeps with monitor) beyond the input "
               "arrays, in a separate process (VmHWM after resetting it once the mesh is built):", "",

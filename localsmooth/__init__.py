@@ -20,7 +20,7 @@ from .errors import (
 )
 from .io import read, write
 from .quality import QualityReport
-from .solve.driver import SmoothResult, Smoother, SweepRecord, smooth
+from .solve.driver import SmoothResult, Smoother, SweepRecord, smooth, smooth_points
 
 __version__ = "0.1.0"
 
@@ -33,5 +33,5 @@ def quality(mesh_or_points, cells=None, *, theta=0.5, target="mean", hex_rule="c
 __all__ = [
     "InvalidMeshError", "InvertedCellsError", "LocalsmoothError", "MeshReadError", "MeshWriteError",
     "QualityReport", "SmoothResult", "Smoother", "SweepRecord", "UnsupportedCellTypeError",
-    "quality", "read", "smooth", "write", "__version__",
+    "quality", "read", "smooth", "smooth_points", "write", "__version__",
 ]

@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
     p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
+    p.add_argument("--steps", metavar="PATTERN",
+                   help="write the mesh after every sweep, e.g. out_{:03d}.vtu (any meshio format)")
     _add_boundary_options(p)
     p.add_argument("--untangle", choices=("auto", "always", "never"), default="auto",
                    help="untangle folded input first (auto, default), always start with the penalised "
@@ -160,6 +162,24 @@ def _report_result(res, out):
             print(f"  {d}", file=out)
 
 
+def _steps_writer(mesh, pattern):
+    """Snapshot callback writing the mesh after each sweep to ``pattern.format(sweep)``."""
+    import meshio
+
+    from . import io
+
+    try:
+        pattern.format(0)
+    except (IndexError, KeyError, ValueError):
+        raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
+
+    def write(k, points):
+        io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data))
+
+    write(0, mesh.points)
+    return write
+
+
 def _smooth_file(args, out, err) -> int:
     from . import io
     from .solve.driver import Smoother
@@ -178,10 +198,11 @@ def _smooth_file(args, out, err) -> int:
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
           f"{sm.n_colours} colours; theta={args.theta} target={args.target} max_sweeps={args.max_sweeps} "
           f"tol={args.tol} criterion={args.criterion} boundary={args.boundary}", file=out)
+    snapshot = _steps_writer(mesh, args.steps) if getattr(args, "steps", None) else None
     res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
                     energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
                     untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
-                    callback=None if args.quiet else _progress(err))
+                    callback=None if args.quiet else _progress(err), snapshot=snapshot)
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)

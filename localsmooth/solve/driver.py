@@ -51,7 +51,7 @@ from ..topology.adjacency import max_patch_points, node_adjacency
 from ..topology.boundary import boundary_nodes
 from ..geometry import SHAPES
 from ..topology.colouring import colour_classes, greedy_colouring
-from ..topology.constraints import CLASS_NAMES, build_constraints
+from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
 from ..topology.ordering import locality_orders
 from . import kernels
 from .sweep import sweep
@@ -172,6 +172,10 @@ class Smoother:
         Cells in any form :func:`localsmooth.mesh.build_model` accepts.
     fixed
         Extra nodes held fixed (indices or boolean mask), besides the boundary.
+    detect_boundary
+        Find the boundary from the facets used by one cell (default). With
+        ``False`` only ``fixed`` (and pass-through cell) nodes are held, for callers
+        who know their boundary: then every other node is interior.
     hex_rule
         ``'corner'`` or ``'bound'`` quadrature for hexahedra.
     fix_lower_dim
@@ -192,6 +196,12 @@ class Smoother:
     geometry
         Analytic shapes (:mod:`localsmooth.geometry`) that nodes slide on exactly:
         a shape (attached to the boundary nodes on it) or ``(nodes, shape)``.
+    entities
+        An explicit constraint structure instead of the classification from the
+        boundary facets: a dict with ``node_dim`` (entity dimension of every node),
+        ``segments`` ((m, 2) node ids of the curves) and ``triangles`` / ``tri_entity``
+        (surface triangles and their surface ids). Used by
+        :func:`localsmooth.gmsh_model.smooth_model`.
     reorder
         Work internally on nodes sorted along a space-filling curve and cells
         sorted by their first node (default ``True``; see
@@ -204,9 +214,10 @@ class Smoother:
     of internal node ``i``, ``cell_order[c]`` that of internal cell ``c``).
     """
 
-    def __init__(self, mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner",
+    def __init__(self, mesh_or_points, cells=None, *, fixed=None, detect_boundary: bool = True,
+                 hex_rule: str = "corner",
                  fix_lower_dim: bool = True, boundary: str = "fixed", feature_angle: float = 30.0,
-                 regions=None, geometry=(), reorder: bool = True, name: str | None = None):
+                 regions=None, geometry=(), entities=None, reorder: bool = True, name: str | None = None):
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
@@ -241,10 +252,20 @@ class Smoother:
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
         shapes, shape_nodes = self._shapes(geometry, conn, ctype)
-        self.constraints, cls = build_constraints(
-            np.ascontiguousarray(model.points[self.node_order]), conn, ctype, model.dim, movable,
-            slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
-            shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes])
+        if entities is not None:
+            r = self._node_rank
+            self.constraints, cls = constraints_from_entities(
+                np.ascontiguousarray(model.points[self.node_order]), model.dim, movable,
+                np.asarray(entities["node_dim"])[self.node_order],
+                r[np.asarray(entities["segments"], np.int64).reshape(-1, 2)],
+                r[np.asarray(entities["triangles"], np.int64).reshape(-1, 3)],
+                np.asarray(entities["tri_entity"], np.int64))
+        else:
+            self.constraints, cls = build_constraints(
+                np.ascontiguousarray(model.points[self.node_order]), conn, ctype, model.dim, movable,
+                slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
+                shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes],
+                detect_boundary=detect_boundary)
         moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
         colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, moving)
         self.colour_ptr, self.colour_nodes = colour_classes(colour)
@@ -407,6 +428,7 @@ class Smoother:
         criterion: str = "both",
         threads: int | None = None,
         callback: Callable[[SweepRecord], object] | None = None,
+        snapshot: Callable[[int, np.ndarray], object] | None = None,
         untangle: str = "auto",
         max_untangle_sweeps: int = 200,
         untangle_margin: float = 1e-3,
@@ -420,7 +442,9 @@ class Smoother:
         bounds the smooth phase, ``max_untangle_sweeps`` the untangle phase.
 
         The input array is never modified. ``callback(record)`` is called after every
-        sweep; returning ``False`` stops the run.
+        sweep; returning ``False`` stops the run. ``snapshot(sweep, points)`` receives
+        the coordinates (caller's numbering and layout) after every sweep, for time
+        series of the convergence.
         """
         if criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
@@ -469,6 +493,9 @@ class Smoother:
                                   float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0,
                                   phase, float(eps))
                 history.append(rec)
+                if snapshot is not None:
+                    xs = x[self._node_rank]
+                    snapshot(k, m.full_points(xs) if points is None else _restore_layout(points, xs))
                 return vals, rec
 
             best_x = x.copy() if phase == "untangle" else None
@@ -598,13 +625,31 @@ def _result_mesh(model: MeshModel, points, report: QualityReport):
     )
 
 
-def smooth(mesh_or_points, cells=None, *, fixed=None, hex_rule: str = "corner", **options) -> SmoothResult:
+SMOOTHER_OPTIONS = ("fixed", "detect_boundary", "hex_rule", "fix_lower_dim", "boundary", "feature_angle",
+                    "regions", "geometry", "entities", "reorder", "name")
+
+
+def smooth(mesh_or_points, cells=None, **options) -> SmoothResult:
     """Smooth a mesh in one call.
 
     ``mesh_or_points`` is a :class:`meshio.Mesh` (the result then carries a new
     ``mesh`` with the smoothed points and ``quality``, ``quality_shape`` and
     ``det_min`` cell data) or an array of points with ``cells``. ``options`` are
-    those of :meth:`Smoother.smooth`.
+    those of :class:`Smoother` (``fixed``, ``boundary``, ...) and of
+    :meth:`Smoother.smooth` (``theta``, ``target``, ``max_sweeps``, ...).
     """
-    sm = Smoother(mesh_or_points, cells, fixed=fixed, hex_rule=hex_rule)
-    return sm.smooth(**options)
+    setup = {k: options.pop(k) for k in SMOOTHER_OPTIONS if k in options}
+    return Smoother(mesh_or_points, cells, **setup).smooth(**options)
+
+
+def smooth_points(points, cells, **options) -> np.ndarray:
+    """Arrays in, arrays out: the smoothed coordinates (same shape as ``points``).
+
+    ``cells``: one integer array (the cell type follows from its width and the
+    dimension), a dict ``{meshio type: array}`` or a list of ``(type, array)``
+    blocks. ``fixed``: node indices or a boolean mask held in place; the boundary is
+    detected and held as well unless ``detect_boundary=False``. Other options as in
+    :func:`smooth`. For repeated calls on one connectivity build a
+    :class:`Smoother` once and call its :meth:`Smoother.smooth`.
+    """
+    return smooth(points, cells, **options).points

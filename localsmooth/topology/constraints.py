@@ -83,7 +83,7 @@ def _edge_corners(points, seg, n, angle_deg, on_curve):
 
 
 def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle=DEFAULT_FEATURE_ANGLE,
-                      regions=None, shapes=(), shape_nodes=()):
+                      regions=None, shapes=(), shape_nodes=(), detect_boundary=True):
     """Constraint arrays (internal numbering) and the class name of every node.
 
     ``movable``: nodes that are not held (not user-fixed, not of pass-through
@@ -101,7 +101,11 @@ def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle
     allf = np.concatenate(parts)
     on_boundary = np.zeros(n, bool)
     on_boundary[allf[allf >= 0]] = True
+    if not detect_boundary:
+        on_boundary[:] = False
+        allf = allf[:0]
     cls = np.where(movable, 0, 6)
+    # held boundary nodes (user-fixed, Gmsh model points, ...) end polylines like corners
     kind = np.zeros(n, np.int64)
     loc = np.zeros(n, np.int64)
     seg = np.zeros((1, 2), np.int64)
@@ -119,6 +123,7 @@ def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle
         face_of_tri = np.concatenate([np.flatnonzero(is_tri), np.flatnonzero(~is_tri), np.flatnonzero(~is_tri)])
         if slide:
             seg, corner, tri_patch = _ridges(gx, faces, tri, face_of_tri, feature_angle, on_boundary, n)
+    corner |= on_boundary & ~movable
     boundary_movable = on_boundary & movable
     if slide:
         if dim == 2:
@@ -220,3 +225,42 @@ def _ridges(gx, faces, tri, face_of_tri, angle_deg, on_boundary, n):
             parent[ra] = rb
     patch = np.array([find(i) for i in range(tri.shape[0])], dtype=np.int64)
     return seg, corner, patch
+
+
+def constraints_from_entities(points, dim, movable, node_dim, segments, triangles, tri_entity):
+    """Constraints from an explicit entity structure (for example a Gmsh model's):
+    nodes of entity dimension 0 are corners, of dimension 1 slide on the given
+    segments (curves), of dimension 2 in a volume mesh slide on the given triangles,
+    grouped into patches by ``tri_entity``; nodes of the mesh dimension are free.
+    All arrays are in the internal numbering."""
+    n = points.shape[0]
+    gx = np.zeros((n, 3))
+    gx[:, :dim] = points
+    seg = np.ascontiguousarray(np.asarray(segments, np.int64).reshape(-1, 2))
+    tri = np.ascontiguousarray(np.asarray(triangles, np.int64).reshape(-1, 3))
+    if tri.shape[0] == 0:
+        tri = np.zeros((1, 3), np.int64)
+        tri_entity = np.zeros(1, np.int64)
+    corner = (node_dim == 0) | ((node_dim < dim) & ~movable)
+    kind = np.zeros(n, np.int64)
+    cls = np.where(movable, 0, 6)
+    curve = movable & (node_dim == 1) & (dim >= 2) & (node_dim < dim)
+    surf = movable & (node_dim == 2) & (dim == 3)
+    kind[curve] = POLYLINE
+    kind[surf] = SURFACE
+    cls[curve] = 1 if dim == 2 else 3
+    cls[surf] = 2
+    cls[movable & (node_dim == 0)] = 4
+    seg_ptr, seg_rows = _csr(seg, n) if seg.size else (np.zeros(n + 1, np.int64), np.zeros(1, np.int64))
+    tri_ptr, tri_rows = _csr(tri, n)
+    loc = np.zeros(n, np.int64)
+    if curve.any():
+        if np.any(np.diff(seg_ptr)[curve] == 0):
+            raise ValueError("a node on a curve entity has no segment of that curve")
+        loc[curve] = seg_rows[seg_ptr[np.flatnonzero(curve)]]
+    if surf.any():
+        loc[surf] = tri_rows[tri_ptr[np.flatnonzero(surf)]]
+    con = Constraints(kind, loc, gx, seg, seg_ptr, seg_rows, corner, tri,
+                      np.ascontiguousarray(tri_entity, dtype=np.int64), tri_ptr, tri_rows,
+                      np.zeros(1, np.int64), np.zeros((1, 10)))
+    return con, cls
