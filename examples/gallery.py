@@ -86,7 +86,9 @@ def plot(results):
     fig.tight_layout()
     fig.savefig(os.path.join(DOCS, "target.png"), dpi=80)
     plt.close(fig)
-    demo = ls.smooth(ls.read(ls.cli.demo_path()))
+    from localsmooth.cli import demo_path
+
+    demo = ls.smooth(ls.read(demo_path()))
     fig = before_after(demo, title="demo mesh")
     fig.savefig(os.path.join(DOCS, "demo.png"), dpi=70)
     plt.close(fig)
