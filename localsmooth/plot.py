@@ -80,18 +80,28 @@ def plot_histogram(reports, labels=None, *, ax=None, bins=40, which="q_theta"):
     return ax
 
 
-def plot_history(history, *, ax=None):
-    """``Q_min`` and ``min det S`` (right axis) against sweeps, from a result's history."""
+def plot_history(history, *, ax=None, energy=True):
+    """``Q_min``, ``Q_0`` min, ``J_min`` (min det S) and, on a second axis, ``I_h``
+    (relative to its first finite value) against sweeps, from a result's history."""
     ax = _ax(ax)
-    k = [r.sweep for r in history]
-    ax.plot(k, [r.q_min for r in history], "o-", label="Q_min")
-    ax.plot(k, [r.q0_min for r in history], "s--", label="Q_0 min")
+    k = np.array([r.sweep for r in history])
+    ax.plot(k, [r.q_min for r in history], "o-", ms=3, label="Q_min")
+    ax.plot(k, [r.q0_min for r in history], "s--", ms=3, label="Q_0 min")
+    det = np.array([r.det_min for r in history])
+    ax.plot(k, det / np.abs(det).max(), "^:", ms=3, label="J_min / max |J_min|")
     ax.set_xlabel("sweep")
-    ax.set_ylabel("quality")
-    ax2 = ax.twinx()
-    ax2.plot(k, [r.det_min for r in history], "^:", color="C3", label="J_min")
-    ax2.set_ylabel("min det S", color="C3")
-    ax.legend(loc="lower right")
+    ax.set_ylabel("quality, scaled J_min")
+    lines, labels = ax.get_legend_handles_labels()
+    if energy:
+        e = np.array([r.energy for r in history], dtype=float)
+        finite = np.isfinite(e)
+        if finite.any():
+            ax2 = ax.twinx()
+            ax2.plot(k[finite], e[finite] / e[finite][0], "-", color="C4", label="I_h / I_h(first)")
+            ax2.set_ylabel("I_h (relative)", color="C4")
+            l2, lab2 = ax2.get_legend_handles_labels()
+            lines, labels = lines + l2, labels + lab2
+    ax.legend(lines, labels, loc="center right")
     return ax
 
 

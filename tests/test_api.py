@@ -146,3 +146,26 @@ def test_cli_steps_time_series(tmp_path):
     err = io.StringIO()
     assert main(["smooth", str(src), str(tmp_path / "o.vtu"), "--steps", "x_{0}_{1}.vtu"],
                 out=io.StringIO(), err=err) == 2
+
+
+def test_ctrl_c_stops_after_the_current_sweep(tmp_path, monkeypatch):
+    pts, cells, _ = perturbed("tri", 8, 0.2, 7)
+
+    def interrupt(rec):
+        if rec.sweep == 2:
+            raise KeyboardInterrupt
+
+    res = ls.smooth(pts, cells, max_sweeps=50, tol=0, callback=interrupt)
+    assert res.reason == "interrupted" and res.sweeps == 2 and res.valid
+    two = ls.smooth(pts, cells, max_sweeps=2, tol=0)
+    assert np.array_equal(res.points, two.points)
+    # the CLI still writes the mesh of the last complete sweep, and says so
+    import localsmooth.cli as cli
+
+    monkeypatch.setattr(cli, "_progress", lambda err: interrupt)
+    src = tmp_path / "in.vtu"
+    ls.write(src, meshio.Mesh(pts, list(cells.items())))
+    err = io.StringIO()
+    code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "--tol", "0"], out=io.StringIO(), err=err)
+    assert code == 130 and "interrupted" in err.getvalue()
+    np.testing.assert_array_equal(ls.read(tmp_path / "o.vtu").points[:, :2], two.points)

@@ -232,3 +232,73 @@ def test_cli_slide_and_geometry(tmp_path):
     err = io.StringIO()
     code = main(["smooth", str(src), str(tmp_path / "o2.vtu"), "--geometry", "blob:1"], out=io.StringIO(), err=err)
     assert code == 2 and "blob:1" in err.getvalue()
+
+
+def test_python_projector():
+    pts, cells, lines = g.plate_with_hole(n_around=32, n_radial=8, jitter=0.3)
+    hole = np.unique(lines[: len(lines) // 2])
+    ang = np.arctan2(pts[hole, 1], pts[hole, 0]) + np.random.default_rng(1).uniform(-0.06, 0.06, hole.size)
+    pts[hole] = 0.3 * np.column_stack([np.cos(ang), np.sin(ang)])
+    calls = []
+
+    def onto_circle(x):
+        calls.append(len(x))
+        return 0.3 * x / np.linalg.norm(x, axis=1)[:, None]
+
+    sm = ls.Smoother(pts, cells, geometry=[onto_circle])
+    assert sm.class_counts()["analytic"] == hole.size
+    res = sm.smooth(max_sweeps=100)
+    assert calls and res.valid
+    assert np.abs(np.linalg.norm(res.points[hole], axis=1) - 0.3).max() < 1e-15
+    exact = ls.Smoother(pts, cells, geometry=[Circle((0, 0), 0.3)]).smooth(max_sweeps=100)
+    assert res.after.q_theta_min == pytest.approx(exact.after.q_theta_min, rel=1e-3)
+    with pytest.raises(TypeError, match="geometry entries"):
+        ls.Smoother(pts, cells, geometry=[42])
+
+
+def test_tet_box_volume_is_kept():
+    x, c, _ = box_with_slid_surface("tet", 5, 4)
+    res = ls.Smoother(x, c, boundary="slide").smooth(max_sweeps=60)
+    t = c["tetra"]
+    vol = lambda y: np.abs(np.einsum("ij,ij->i", np.cross(y[t[:, 1]] - y[t[:, 0]], y[t[:, 2]] - y[t[:, 0]]),  # noqa: E731
+                                     y[t[:, 3]] - y[t[:, 0]])).sum() / 6
+    assert vol(res.points) == pytest.approx(vol(x), rel=1e-12)
+    assert vol(x) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_hex_ball_slides_on_its_triangulated_surface():
+    p, c = g.box_mesh(4, "hex")
+    x = p - 0.5
+    r_inf = np.abs(x).max(axis=1)
+    ball = x * np.where(r_inf > 0, r_inf / np.maximum(np.linalg.norm(x, axis=1), 1e-300), 0.0)[:, None]
+    sm = ls.Smoother(ball, c, boundary="slide", feature_angle=60.0)
+    counts = sm.class_counts()
+    assert counts.get("surface", 0) > 0
+    res = sm.smooth(max_sweeps=60)
+    assert res.valid and all(r.n_inverted == 0 for r in res.history)
+    # every sliding node is on the original boundary triangulation (quads split in two)
+    from localsmooth.topology.boundary import boundary_facets
+    f, _, _ = boundary_facets(sm.model.conn, sm.model.ctype)
+    tris = np.concatenate([f[:, [0, 1, 2]], f[:, [0, 2, 3]]])
+    A, B, C = ball[tris[:, 0]], ball[tris[:, 1]], ball[tris[:, 2]]
+
+    def dist_to_triangles(y):
+        best = np.inf
+        for a, b, cc in zip(A, B, C):
+            # sample-free exact distance via barycentric clamp on the plane, then edges
+            n = np.cross(b - a, cc - a)
+            n /= np.linalg.norm(n)
+            q = y - ((y - a) @ n) * n
+            m = np.column_stack([b - a, cc - a])
+            uv = np.linalg.lstsq(m, q - a, rcond=None)[0]
+            if uv.min() >= 0 and uv.sum() <= 1:
+                best = min(best, abs((y - a) @ n))
+            else:
+                for s, e in ((a, b), (b, cc), (cc, a)):
+                    t = np.clip((y - s) @ (e - s) / ((e - s) @ (e - s)), 0, 1)
+                    best = min(best, np.linalg.norm(y - (s + t * (e - s))))
+        return best
+
+    sliding = np.flatnonzero(np.isin(sm.node_class, ["surface", "ridge"]))
+    assert max(dist_to_triangles(res.points[i]) for i in sliding) < 1e-12 * 0.25
+    assert not np.allclose(res.points[sliding], ball[sliding])

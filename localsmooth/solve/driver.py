@@ -54,6 +54,7 @@ from ..topology.colouring import colour_classes, greedy_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
 from ..topology.ordering import locality_orders
 from . import kernels
+from .sliding import CALLABLE, callable_sweep
 from .sweep import sweep
 
 CRITERIA = ("both", "qmin", "energy")
@@ -191,11 +192,13 @@ class Smoother:
         boundary faces meet at a ridge (3D); default 30.
     regions
         One label per cell (caller's cell order), e.g. material ids: facets between
-        regions are kept like boundaries. Default: the ``gmsh:physical`` cell data
-        of a meshio mesh, if present.
+        regions are kept like boundaries. Default for a meshio mesh: its
+        ``gmsh:physical`` cell data, else its cell sets, if any.
     geometry
-        Analytic shapes (:mod:`localsmooth.geometry`) that nodes slide on exactly:
-        a shape (attached to the boundary nodes on it) or ``(nodes, shape)``.
+        Geometry that nodes slide on exactly: analytic shapes
+        (:mod:`localsmooth.geometry`) or Python projectors ``f(points (m, dim)) ->
+        (m, dim)``; each entry a shape or projector (attached to the boundary nodes
+        on it) or ``(nodes, shape)``.
     entities
         An explicit constraint structure instead of the classification from the
         boundary facets: a dict with ``node_dim`` (entity dimension of every node),
@@ -251,7 +254,7 @@ class Smoother:
             held |= model.lower_dim_nodes[self.node_order]
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
-        shapes, shape_nodes = self._shapes(geometry, conn, ctype)
+        shapes, shape_nodes, projectors = self._shapes(geometry, conn, ctype)
         if entities is not None:
             r = self._node_rank
             self.constraints, cls = constraints_from_entities(
@@ -265,7 +268,15 @@ class Smoother:
                 np.ascontiguousarray(model.points[self.node_order]), conn, ctype, model.dim, movable,
                 slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
                 shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes],
+                callable_nodes=[m_[self.node_order] for _, m_ in projectors],
                 detect_boundary=detect_boundary)
+        # nodes bound to Python projectors, internal ids (a node's last binding wins)
+        kind = self.constraints.kind
+        self._projectors = []
+        for fn, m_ in projectors:
+            ids = np.flatnonzero(m_[self.node_order] & (kind == CALLABLE))
+            if ids.size:
+                self._projectors.append((fn, ids))
         moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
         colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, moving)
         self.colour_ptr, self.colour_nodes = colour_classes(colour)
@@ -284,6 +295,14 @@ class Smoother:
         if regions is None and m.source is not None and "gmsh:physical" in m.source.cell_data:
             data = m.source.cell_data["gmsh:physical"]
             regions = np.concatenate([np.asarray(data[b.index]) for b in m.blocks])
+        elif regions is None and m.source is not None and getattr(m.source, "cell_sets", None):
+            # one label per combination of the meshio cell sets a cell belongs to
+            member = np.zeros((m.n_cells, len(m.source.cell_sets)), bool)
+            for j, per_block in enumerate(m.source.cell_sets.values()):
+                for b in m.blocks:
+                    if b.index < len(per_block) and len(per_block[b.index]):
+                        member[b.start + np.asarray(per_block[b.index], dtype=np.int64), j] = True
+            regions = np.unique(member, axis=0, return_inverse=True)[1].ravel()
         if regions is None:
             return None
         r = np.asarray(regions).ravel()
@@ -293,26 +312,38 @@ class Smoother:
         return r if np.unique(r).size > 1 else None
 
     def _shapes(self, geometry, conn, ctype):
-        """Analytic shapes and the (caller-numbered) node masks attached to them."""
+        """Analytic shapes with their node masks, and Python projectors with theirs
+        (masks in the caller's numbering)."""
         m = self.model
-        shapes, masks = [], []
+        shapes, masks, projectors = [], [], []
         if not geometry:
-            return shapes, masks
+            return shapes, masks, projectors
         bnd = boundary_nodes(conn, ctype, m.n_points)[self._node_rank]
         scale = float(np.ptp(m.points, axis=0).max()) or 1.0
         for entry in geometry:
             nodes, shape = (None, entry) if not isinstance(entry, tuple) else entry
-            if not isinstance(shape, SHAPES):
-                raise TypeError(f"geometry entries must be shapes of localsmooth.geometry, got {shape!r}")
+            if isinstance(shape, SHAPES):
+                distance = shape.distance
+            elif callable(shape):
+                fn = shape
+
+                def distance(x, fn=fn):
+                    return np.linalg.norm(np.asarray(fn(x), dtype=float) - x, axis=1)
+            else:
+                raise TypeError("geometry entries must be shapes of localsmooth.geometry or callables "
+                                f"projecting (m, dim) points, got {shape!r}")
             if nodes is None:
-                mask = bnd & (shape.distance(m.points) <= 1e-9 * scale)
+                mask = bnd & (distance(m.points) <= 1e-9 * scale)
             elif callable(nodes):
                 mask = np.asarray(nodes(m.points), dtype=bool)
             else:
                 mask = _node_mask(nodes, m.n_points, "geometry")
-            masks.append(mask)
-            shapes.append(shape)
-        return shapes, masks
+            if isinstance(shape, SHAPES):
+                shapes.append(shape)
+                masks.append(mask)
+            else:
+                projectors.append((shape, mask))
+        return shapes, masks, projectors
 
     def class_counts(self) -> dict:
         """Number of nodes of each constraint class (``CLASS_NAMES``)."""
@@ -487,6 +518,8 @@ class Smoother:
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
                 sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
                       cp, prm, con, scratch, moved)
+                for fn, ids in self._projectors:
+                    moved[0] += callable_sweep(x, ids, fn, self.topology, TABLES, cp, prm, scratch[0], m.dim)
                 vals = self._evaluate(x, th, v, eps)
                 rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
                                   float(vals.det_min.min()), int(vals.n_inverted.sum()),

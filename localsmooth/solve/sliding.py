@@ -18,7 +18,11 @@ Constraints, per node (``Constraints.kind``):
   node's surface patch (bounded by ridges); the projection walks over triangles
   sharing a vertex with the current one, within the patch;
 * ``ANALYTIC``: a line, circle, plane, sphere or cylinder (``localsmooth.geometry``),
-  projected in closed form.
+  projected in closed form;
+* ``CALLABLE``: a Python function projecting points onto the user's geometry. Such
+  nodes are skipped by the compiled sweep and updated afterwards, one by one, by
+  :func:`callable_sweep` (the same step, with the tangent space taken from the
+  projector's finite-difference Jacobian).
 """
 
 from __future__ import annotations
@@ -29,9 +33,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .._jit import njit, njit_inline
-from .kernels import _C0, _C1, _C2, _D, node_terms_2d, node_terms_3d, patch_value
+from .kernels import _A, _C0, _C1, _C2, _D, node_terms_2d, node_terms_3d, patch_value
 
-FREE, POLYLINE, SURFACE, ANALYTIC = 0, 1, 2, 3
+FREE, POLYLINE, SURFACE, ANALYTIC, CALLABLE = 0, 1, 2, 3, 4
 
 
 class Constraints(NamedTuple):
@@ -391,3 +395,56 @@ def slide_node(i, x, topo, tab, cp, prm, buf, con, dim):
             return 1
         t *= 0.5
     return 0
+
+
+def callable_sweep(x, nodes, projector, topo, tab, cp, prm, buf, dim):
+    """Update the nodes bound to a Python ``projector`` ((m, dim) -> (m, dim)) in order.
+
+    Returns the number of nodes that moved. Slow (Python per node) but only used for
+    the few boundary nodes a caller binds to a geometry of their own.
+    """
+    moved = 0
+    terms = node_terms_2d if dim == 2 else node_terms_3d
+    for i in nodes:
+        out = terms(i, x, topo, tab, cp, buf, prm.eps)
+        m = out[0]
+        if m <= 0:
+            continue
+        e0 = out[1]
+        g = np.array(out[2:2 + dim])
+        hv = out[2 + dim:]
+        H = np.array([[hv[0], hv[1]], [hv[1], hv[2]]]) if dim == 2 else np.array(
+            [[hv[0], hv[1], hv[2]], [hv[1], hv[3], hv[4]], [hv[2], hv[4], hv[5]]])
+        xi = x[i, :dim].copy()
+        scale = max(1e-300, float(np.sqrt(buf[:m, _A].max())) * 1e-6)  # ~1e-6 of the patch size
+        eye = np.eye(dim)
+        plus = projector(xi[None, :] + scale * eye)
+        minus = projector(xi[None, :] - scale * eye)
+        jac = (np.asarray(plus) - np.asarray(minus)).T / (2 * scale)  # columns: d P / d x_k
+        u, sv, _ = np.linalg.svd(jac)
+        T = u[:, sv > 0.5]  # the tangent space: singular values 1 there, 0 across
+        if T.shape[1] == 0:
+            continue
+        gt = T.T @ g
+        Ht = T.T @ H @ T
+        try:
+            c = np.linalg.cholesky(Ht)
+            st = -np.linalg.solve(c.T, np.linalg.solve(c, gt))
+        except np.linalg.LinAlgError:
+            st = -gt / max(np.trace(H), 1e-300)
+        p = T @ st
+        gp = float(g @ p)
+        if not gp < 0.0:
+            continue
+        t = 1.0
+        for _ in range(prm.max_backtracks):
+            q = np.asarray(projector((xi + t * p)[None, :]), dtype=float)[0]
+            dl = np.zeros(3)
+            dl[:dim] = q - xi
+            et = patch_value(buf, m, dim, dl[0], dl[1], dl[2], prm.eps)
+            if et < e0 and et <= e0 + prm.armijo * t * gp:
+                x[i, :dim] = q
+                moved += 1
+                break
+            t *= 0.5
+    return moved

@@ -6,7 +6,7 @@ from numba import prange
 
 from .._jit import njit_parallel
 from .kernels import update_node_2d, update_node_3d
-from .sliding import FREE, slide_node
+from .sliding import CALLABLE, FREE, slide_node
 
 
 @njit_parallel
@@ -30,7 +30,10 @@ def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, cp, prm, con, scratch, mo
             k = 0
             for ii in range(lo, hi):
                 i = colour_nodes[ii]
-                if con.kind[i] != FREE:
+                kind = con.kind[i]
+                if kind == CALLABLE:
+                    continue  # updated in Python after the sweep (sliding.callable_sweep)
+                if kind != FREE:
                     k += slide_node(i, x, topo, tab, cp, prm, buf, con, dim)
                 elif dim == 2:
                     k += update_node_2d(i, x, topo, tab, cp, prm, buf)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..solve.sliding import ANALYTIC, POLYLINE, SURFACE, Constraints
+from ..solve.sliding import ANALYTIC, CALLABLE, POLYLINE, SURFACE, Constraints
 from .boundary import boundary_facets, facets
 
 CLASS_NAMES = ("interior", "curve", "surface", "ridge", "corner", "analytic", "fixed")
@@ -83,13 +83,13 @@ def _edge_corners(points, seg, n, angle_deg, on_curve):
 
 
 def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle=DEFAULT_FEATURE_ANGLE,
-                      regions=None, shapes=(), shape_nodes=(), detect_boundary=True):
+                      regions=None, shapes=(), shape_nodes=(), callable_nodes=(), detect_boundary=True):
     """Constraint arrays (internal numbering) and the class name of every node.
 
     ``movable``: nodes that are not held (not user-fixed, not of pass-through
     cells, used by a cell). ``slide``: boundary nodes slide (else they are fixed).
     ``shapes``/``shape_nodes``: analytic shapes and the boolean masks of the nodes
-    attached to each. Returns ``(Constraints, class_index (n,) into CLASS_NAMES)``.
+    attached to each; ``callable_nodes``: masks of nodes bound to Python projectors. Returns ``(Constraints, class_index (n,) into CLASS_NAMES)``.
     """
     n = points.shape[0]
     gx = np.zeros((n, 3))
@@ -158,6 +158,10 @@ def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle
         sel = mask & movable
         kind[sel] = ANALYTIC
         loc[sel] = j
+        cls[sel] = 5
+    for mask in callable_nodes:
+        sel = mask & movable
+        kind[sel] = CALLABLE
         cls[sel] = 5
     con = Constraints(kind, loc, gx, np.ascontiguousarray(seg, dtype=np.int64), seg_ptr, seg_rows, corner,
                       np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(tri_patch, dtype=np.int64),
