@@ -110,13 +110,13 @@ def time_kernels(kind, n_nodes, threads, repeats):
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
+            sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
             ts.append(time.perf_counter() - t0)
         y = x0.copy()
         tl = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            kernels.laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.colour_nodes, n_chunks)
+            kernels.laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, n_chunks)
             tl.append(time.perf_counter() - t0)
         te = []
         for _ in range(repeats):
@@ -130,7 +130,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
         tsl = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            sweep(xs, sms.topology, TABLES, m.dim, sms.colour_ptr, sms.colour_nodes, cps, prm, sms.constraints,
+            sweep(xs, sms.topology, TABLES, m.dim, sms.colour_ptr, sms.block_ptr, sms.colour_nodes, cps, prm, sms.constraints,
                   scratch, moved)
             tsl.append(time.perf_counter() - t0)
         nf = out["free"]

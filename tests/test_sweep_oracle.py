@@ -24,9 +24,11 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     moved = np.zeros(4, np.int64)
     xk = x0.copy()
     xo = x0.copy()
-    classes = [sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]] for c in range(sm.n_colours)]
+    # the kernel's order of updates: colour by colour, block by block, node by node
+    bp, cptr = sm.block_ptr, sm.colour_ptr
+    classes = [sm.colour_nodes[bp[cptr[c]]:bp[cptr[c + 1]]] for c in range(sm.n_colours)]
     for _ in range(n_sweeps):
-        sweep(xk, tp, TABLES, sm.model.dim, sm.colour_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
+        sweep(xk, tp, TABLES, sm.model.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
         naive_sweep.sweep(xo, tp.conn, tp.ctype, classes, th, v)
     return x0, xk, xo
 
@@ -59,10 +61,10 @@ def test_laplacian_sweep_matches_definition():
     tp = sm.topology
     x = sm._points(None)
     y = x.copy()
-    kernels.laplacian_sweep(y, tp, TABLES, 2, sm.colour_ptr, sm.colour_nodes, 3)
+    kernels.laplacian_sweep(y, tp, TABLES, 2, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, 3)
     z = x.copy()
     for c in range(sm.n_colours):
-        for i in sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]]:
+        for i in sm.colour_nodes[sm.block_ptr[sm.colour_ptr[c]]:sm.block_ptr[sm.colour_ptr[c + 1]]]:
             others = [j for cell in tp.conn for j in cell[cell >= 0] if i in cell and j != i]
             z[i] = z[others].mean(axis=0)
     np.testing.assert_allclose(y, z, rtol=0, atol=1e-14)

@@ -6,7 +6,12 @@ from localsmooth import generate as g
 from localsmooth.metric.cells import TABLES
 from localsmooth.topology.adjacency import node_adjacency
 from localsmooth.topology.boundary import boundary_facets, boundary_nodes
-from localsmooth.topology.colouring import check_colouring, colour_classes, greedy_colouring
+from localsmooth.topology.colouring import (
+    check_block_colouring,
+    check_colouring,
+    colour_classes,
+    greedy_colouring,
+)
 
 from meshes import perturbed
 
@@ -25,29 +30,47 @@ def test_adjacency_matches_brute_force(kind):
 
 
 @pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
-def test_colouring_is_proper_and_covers_free_nodes(kind):
+def test_node_colouring_is_proper_and_covers_free_nodes(kind):
     pts, cells, fixed = perturbed(kind, 12)
-    sm = Smoother(pts, cells)
+    sm = Smoother(pts, cells, block_size=1)  # one node per block: the classical node colouring
     nv = TABLES.n_verts[sm.model.ctype]
     assert check_colouring(sm.model.conn, nv, sm.colour)
     assert np.array_equal(sm.colour >= 0, sm.free)
     assert np.array_equal(sm.free, ~fixed)
-    # each colour class ascending, all free nodes exactly once
+    assert np.array_equal(sm.block_ptr, np.arange(sm.free.sum() + 1))
     for c in range(sm.n_colours):
         cls = sm.colour_nodes[sm.colour_ptr[c]:sm.colour_ptr[c + 1]]  # internal numbering
         assert np.all(np.diff(cls) > 0)
         assert np.all(sm.colour[sm.node_order[cls]] == c)
     assert np.array_equal(np.sort(sm.node_order[sm.colour_nodes]), np.flatnonzero(sm.free))
-    # the kernels' colouring is proper in the internal numbering too
     tp = sm.topology
     internal = np.full(len(pts), -1)
     internal[sm.colour_nodes] = np.repeat(np.arange(sm.n_colours), np.diff(sm.colour_ptr))
     assert check_colouring(tp.conn, TABLES.n_verts[tp.ctype], internal)
 
 
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
+@pytest.mark.parametrize("block_size", [2, 7, 64])
+def test_block_colouring_is_proper(kind, block_size):
+    pts, cells, fixed = perturbed(kind, 14)
+    sm = Smoother(pts, cells, block_size=block_size)
+    tp = sm.topology
+    nv = TABLES.n_verts[tp.ctype]
+    assert check_block_colouring(tp.conn, nv, sm.colour_nodes, sm.block_ptr, sm.colour_ptr)
+    sizes = np.diff(sm.block_ptr)
+    assert sizes.max() == block_size and sizes.min() >= 1
+    for b in range(len(sizes)):
+        blk = sm.colour_nodes[sm.block_ptr[b]:sm.block_ptr[b + 1]]
+        assert np.all(np.diff(blk) > 0)  # a block is a run of consecutive movable nodes
+    assert np.array_equal(np.sort(sm.node_order[sm.colour_nodes]), np.flatnonzero(sm.free))
+    # the check does fail on a bad colouring: two neighbouring blocks given one colour
+    bad_ptr = np.array([0, len(sizes)])
+    assert not check_block_colouring(tp.conn, nv, sm.colour_nodes, sm.block_ptr, bad_ptr)
+
+
 def test_check_colouring_detects_conflict():
     pts, cells, _ = perturbed("tri", 4)
-    sm = Smoother(pts, cells)
+    sm = Smoother(pts, cells, block_size=1)
     nv = TABLES.n_verts[sm.model.ctype]
     colour = sm.colour.copy()
     assert check_colouring(sm.model.conn, nv, colour)
@@ -61,7 +84,7 @@ def test_check_colouring_detects_conflict():
 def test_greedy_colouring_of_structured_triangles_uses_few_colours():
     # right-diagonal triangles: every node has 6 neighbours, greedy needs at most 7 colours
     p, c = g.rectangle_triangles(20, 20, pattern="right")
-    sm = Smoother(p, c)
+    sm = Smoother(p, c, block_size=1)
     assert 3 <= sm.n_colours <= 7
     ptr, cell, _ = node_adjacency(sm.model.conn, sm.model.ctype, len(p))
     col = greedy_colouring(sm.model.conn, TABLES.n_verts[sm.model.ctype], ptr, cell, np.ones(len(p), bool))

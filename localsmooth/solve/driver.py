@@ -50,7 +50,7 @@ from ..quality import QualityReport, cell_weights, evaluate
 from ..topology.adjacency import max_patch_points, node_adjacency
 from ..topology.boundary import boundary_nodes
 from ..geometry import SHAPES
-from ..topology.colouring import colour_classes, greedy_colouring
+from ..topology.colouring import block_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
 from ..topology.ordering import locality_orders
 from . import kernels
@@ -61,6 +61,13 @@ CRITERIA = ("both", "qmin", "energy")
 TARGETS = ("mean", "initial")
 UNTANGLE = ("auto", "always", "never")
 BOUNDARY = ("fixed", "slide")
+
+
+def default_block_size(n_moving: int) -> int:
+    """Blocks of 1024 nodes, smaller on small meshes so that every colour still has
+    blocks to share among threads: ``min(1024, max(16, n_moving // 64))``. It depends
+    on the mesh only, never on the number of threads."""
+    return min(1024, max(16, n_moving // 64))
 MOVING = ("interior", "curve", "surface", "ridge", "analytic")
 EPS_FLOOR = 1e-3
 EPS_NEGATIVE = 1.0
@@ -210,17 +217,28 @@ class Smoother:
         sorted by their first node (default ``True``; see
         :mod:`localsmooth.topology.ordering`). Inputs and results always use the
         caller's numbering.
+    block_size
+        Nodes per block of the parallel Gauss-Seidel sweep: consecutive movable
+        nodes (in the internal, space-filling order) form a block, blocks are
+        coloured so that blocks of one colour share no cell, the blocks of a colour
+        run in parallel and the nodes of a block one after another. Large blocks
+        keep the memory accesses local (measured: 1.5 times faster sweeps on 10^6
+        triangles, twice as fast on tetrahedra); ``1`` is the classical node
+        colouring. Default: :func:`default_block_size`. Results do not depend on the
+        number of threads for any block size.
 
-    Attributes ``boundary``, ``fixed``, ``free`` and ``colour`` are per node in the
-    caller's numbering; ``topology``, ``colour_ptr`` and ``colour_nodes`` are the
-    kernels' arrays in the internal numbering (``node_order[i]`` is the caller's id
-    of internal node ``i``, ``cell_order[c]`` that of internal cell ``c``).
+    Attributes ``boundary``, ``fixed``, ``free`` and ``colour`` (the colour of the
+    node's block) are per node in the caller's numbering; ``topology``,
+    ``colour_ptr``, ``block_ptr`` and ``colour_nodes`` are the kernels' arrays in the
+    internal numbering (``node_order[i]`` is the caller's id of internal node ``i``,
+    ``cell_order[c]`` that of internal cell ``c``).
     """
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, detect_boundary: bool = True,
                  hex_rule: str = "corner",
                  fix_lower_dim: bool = True, boundary: str = "fixed", feature_angle: float = 30.0,
-                 regions=None, geometry=(), entities=None, reorder: bool = True, name: str | None = None):
+                 regions=None, geometry=(), entities=None, reorder: bool = True, block_size: int | None = None,
+                 name: str | None = None):
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
@@ -278,8 +296,13 @@ class Smoother:
             if ids.size:
                 self._projectors.append((fn, ids))
         moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
-        colour = greedy_colouring(conn, TABLES.n_verts[ctype], ptr, ncell, moving)
-        self.colour_ptr, self.colour_nodes = colour_classes(colour)
+        if block_size is None:
+            block_size = default_block_size(int(moving.sum()))
+        if int(block_size) < 1:
+            raise ValueError("block_size must be >= 1")
+        self.block_size = int(block_size)
+        self.colour_ptr, self.block_ptr, self.colour_nodes, colour = block_colouring(
+            conn, TABLES.n_verts[ctype], moving, self.block_size)
         self._max_pts = max_patch_points(conn, ctype, ptr, ncell, ncorner)
         self._weights = cell_weights(ctype)
         self._initial_loc = self.constraints.loc.copy()
@@ -516,7 +539,7 @@ class Smoother:
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
-                sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.colour_nodes,
+                sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                       cp, prm, con, scratch, moved)
                 for fn, ids in self._projectors:
                     moved[0] += callable_sweep(x, ids, fn, self.topology, TABLES, cp, prm, scratch[0], m.dim)
@@ -659,7 +682,7 @@ def _result_mesh(model: MeshModel, points, report: QualityReport):
 
 
 SMOOTHER_OPTIONS = ("fixed", "detect_boundary", "hex_rule", "fix_lower_dim", "boundary", "feature_angle",
-                    "regions", "geometry", "entities", "reorder", "name")
+                    "regions", "geometry", "entities", "reorder", "block_size", "name")
 
 
 def smooth(mesh_or_points, cells=None, **options) -> SmoothResult:

@@ -527,21 +527,22 @@ def update_node_3d(i, x, topo, tab, cp, prm, buf):
 
 
 @njit_parallel
-def laplacian_sweep(x, topo, tab, dim, colour_ptr, colour_nodes, n_chunks):
+def laplacian_sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, n_chunks):
     """Gauss-Seidel sweep of plain neighbour averaging over the same adjacency.
 
     The node moves to the mean of the other vertices of its patch cells (each
-    counted once per cell). This is the floor no node-local method can beat and
-    is only used by the benchmarks; it does not guard validity.
+    counted once per cell), with the blocks and colours of :func:`sweep.sweep`.
+    This is the floor no node-local method can beat and is only used by the
+    benchmarks; it does not guard validity.
     """
     for col in range(colour_ptr.shape[0] - 1):
         start = colour_ptr[col]
         count = colour_ptr[col + 1] - start
         for ch in prange(n_chunks):
-            lo = start + (count * ch) // n_chunks
-            hi = start + (count * (ch + 1)) // n_chunks
-            for ii in range(lo, hi):
-                i = colour_nodes[ii]
+            b_lo = start + (count * ch) // n_chunks
+            b_hi = start + (count * (ch + 1)) // n_chunks
+            for ii in range(block_ptr[b_lo], block_ptr[b_hi]):
+                i = nodes[ii]
                 s0 = 0.0
                 s1 = 0.0
                 s2 = 0.0

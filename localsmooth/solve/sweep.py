@@ -10,12 +10,15 @@ from .sliding import CALLABLE, FREE, slide_node
 
 
 @njit_parallel
-def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, cp, prm, con, scratch, moved):
+def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved):
     """One Gauss-Seidel sweep over all colours; ``moved[chunk]`` counts moved nodes.
 
-    ``scratch`` has shape ``(n_chunks, max_patch_points, N_TERMS)``; each colour is
-    split into ``n_chunks`` contiguous chunks that run in parallel. Nodes whose
-    ``con.kind`` is not ``FREE`` slide on their constraint.
+    The blocks of one colour (``colour_ptr``) share no cell, so they run in
+    parallel; the nodes of a block (``nodes[block_ptr[b]:block_ptr[b+1]]``) are
+    updated one after another, in index order. ``scratch`` has shape
+    ``(n_chunks, max_patch_points, N_TERMS)``: each colour is split into
+    ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``FREE``
+    slide on their constraint.
     """
     n_chunks = scratch.shape[0]
     for ch in range(n_chunks):
@@ -24,12 +27,12 @@ def sweep(x, topo, tab, dim, colour_ptr, colour_nodes, cp, prm, con, scratch, mo
         start = colour_ptr[col]
         count = colour_ptr[col + 1] - start
         for ch in prange(n_chunks):
-            lo = start + (count * ch) // n_chunks
-            hi = start + (count * (ch + 1)) // n_chunks
+            b_lo = start + (count * ch) // n_chunks
+            b_hi = start + (count * (ch + 1)) // n_chunks
             buf = scratch[ch]
             k = 0
-            for ii in range(lo, hi):
-                i = colour_nodes[ii]
+            for ii in range(block_ptr[b_lo], block_ptr[b_hi]):
+                i = nodes[ii]
                 kind = con.kind[i]
                 if kind == CALLABLE:
                     continue  # updated in Python after the sweep (sliding.callable_sweep)
