@@ -6,12 +6,7 @@ from localsmooth import generate as g
 from localsmooth.metric.cells import TABLES
 from localsmooth.topology.adjacency import node_adjacency
 from localsmooth.topology.boundary import boundary_facets, boundary_nodes
-from localsmooth.topology.colouring import (
-    check_block_colouring,
-    check_colouring,
-    colour_classes,
-    greedy_colouring,
-)
+from localsmooth.topology.colouring import block_colouring, check_block_colouring, check_colouring
 
 from meshes import perturbed
 
@@ -86,11 +81,11 @@ def test_greedy_colouring_of_structured_triangles_uses_few_colours():
     p, c = g.rectangle_triangles(20, 20, pattern="right")
     sm = Smoother(p, c, block_size=1)
     assert 3 <= sm.n_colours <= 7
-    ptr, cell, _ = node_adjacency(sm.model.conn, sm.model.ctype, len(p))
-    col = greedy_colouring(sm.model.conn, TABLES.n_verts[sm.model.ctype], ptr, cell, np.ones(len(p), bool))
-    assert check_colouring(sm.model.conn, TABLES.n_verts[sm.model.ctype], col)
-    cp, cn = colour_classes(col)
-    assert cp[-1] == len(p)
+    conn, ctype = sm.model.conn, sm.model.ctype
+    cptr, bptr, nodes, col = block_colouring(conn, TABLES.n_verts[ctype], np.ones(len(p), bool), 1)
+    assert check_colouring(conn, TABLES.n_verts[ctype], col)
+    assert bptr[-1] == len(p) and np.array_equal(np.sort(nodes), np.arange(len(p)))
+    assert cptr[-1] == len(p)
 
 
 def test_boundary_of_rectangle():

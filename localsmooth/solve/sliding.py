@@ -54,14 +54,6 @@ class Constraints(NamedTuple):
     shape_par: np.ndarray  # (nsh, 10) parameters
 
 
-def no_constraints(n: int) -> Constraints:
-    """Every node free (the fixed-boundary case)."""
-    z = np.zeros(1, np.int64)
-    return Constraints(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros((1, 3)),
-                       np.zeros((1, 2), np.int64), z, z, np.zeros(1, np.bool_), np.zeros((1, 3), np.int64),
-                       z, z, z, z, np.zeros(1, np.int64), np.zeros((1, 10)))
-
-
 # ----------------------------------------------------------------------------
 # small vector helpers (3-tuples; 2D points have a zero third coordinate)
 
