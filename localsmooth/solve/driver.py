@@ -63,11 +63,13 @@ UNTANGLE = ("auto", "always", "never")
 BOUNDARY = ("fixed", "slide")
 
 
-def default_block_size(n_moving: int) -> int:
-    """Blocks of 1024 nodes, smaller on small meshes so that every colour still has
-    blocks to share among threads: ``min(1024, max(16, n_moving // 64))``. It depends
-    on the mesh only, never on the number of threads."""
-    return min(1024, max(16, n_moving // 64))
+def default_block_size(n_moving: int, dim: int) -> int:
+    """``min(cap, max(16, n_moving // 64))`` with ``cap`` 16384 in 2D and 1024 in 3D:
+    the sizes measured fastest on large meshes (bench/results/README.md), smaller
+    on small meshes so that every colour still has blocks to share among threads.
+    It depends on the mesh only, never on the number of threads."""
+    cap = 16384 if dim == 2 else 1024
+    return min(cap, max(16, n_moving // 64))
 MOVING = ("interior", "curve", "surface", "ridge", "analytic")
 EPS_FLOOR = 1e-3
 EPS_NEGATIVE = 1.0
@@ -297,7 +299,7 @@ class Smoother:
                 self._projectors.append((fn, ids))
         moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
         if block_size is None:
-            block_size = default_block_size(int(moving.sum()))
+            block_size = default_block_size(int(moving.sum()), model.dim)
         if int(block_size) < 1:
             raise ValueError("block_size must be >= 1")
         self.block_size = int(block_size)
