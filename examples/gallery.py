@@ -25,13 +25,9 @@ def theta_case():
 
 def target_case():
     """Quads graded towards x = 1 (widths shrink by 0.8 per column): target mean vs initial."""
-    n = 12
-    w = 0.8 ** np.arange(n)
-    x = np.r_[0, np.cumsum(w)] / w.sum()
-    p, q = g.rectangle_quads(n, n)
-    p[:, 0] = x[np.rint(p[:, 0] * n).astype(int)]
+    p, q, w = g.graded_quads(12, 0.8)
     fixed = g.boundary_mask_rectangle(p)
-    p2 = g.perturb(p, 0.2 * w.min() / w.sum(), fixed, seed=5)
+    p2 = g.perturb(p, 0.2 * w.min(), fixed, seed=5)
     sm = ls.Smoother(p2, q)
     return sm, {t: sm.smooth(theta=0.8, target=t, max_sweeps=200) for t in ("mean", "initial")}
 

@@ -43,6 +43,16 @@ def rectangle_triangles(nx: int, ny: int, lx: float = 1.0, ly: float = 1.0, patt
     return grid_points(nx, ny, lx, ly), np.concatenate([a, b])
 
 
+def graded_quads(n: int = 12, ratio: float = 0.8):
+    """Unit-square quads whose column widths shrink geometrically by ``ratio`` from
+    left to right (rows uniform): ``(points, quads, widths)``."""
+    w = ratio ** np.arange(n)
+    x = np.r_[0, np.cumsum(w)] / w.sum()
+    p, q = rectangle_quads(n, n)
+    p[:, 0] = x[np.rint(p[:, 0] * n).astype(int)]
+    return p, q, w / w.sum()
+
+
 def equilateral_triangles(nx: int, ny: int):
     """Mesh of equilateral triangles with unit edges (rows shifted by half an edge)."""
     rows = []

@@ -189,12 +189,9 @@ def test_theta_and_target_arrays_match_scalars():
 def test_target_initial_keeps_grading():
     # quads graded geometrically in x: column widths shrink by 0.8 from left to right
     n = 12
-    w = 0.8 ** np.arange(n)
-    x = np.r_[0, np.cumsum(w)] / w.sum()
-    p, q = g.rectangle_quads(n, n)
-    p[:, 0] = x[np.rint(p[:, 0] * n).astype(int)]
+    p, q, w = g.graded_quads(n, 0.8)
     fixed = g.boundary_mask_rectangle(p)
-    p2 = g.perturb(p, 0.2 * w.min() / w.sum(), fixed, seed=5)
+    p2 = g.perturb(p, 0.2 * w.min(), fixed, seed=5)
     middle_row = (np.arange(len(q)) // n) == n // 2  # farthest from the fixed boundary
 
     def log_grading(pts):

@@ -437,12 +437,10 @@ def patch_value(buf, m, dim, p0, p1, p2, eps):
 
 
 @njit_inline
-def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
-    gp = g0 * p0 + g1 * p1 + g2 * p2
-    if not gp < 0.0:
-        return 0
-    # exact feasibility cap: det S_q(t p) = d_q + t c_q.p > 0 for t < d_q / (-c_q.p);
-    # the first trial step is min(1, safety * t_max)
+def first_step(buf, m, dim, p0, p1, p2, prm):
+    """First trial step along ``p``: ``min(1, safety * t_max)`` with the exact
+    feasibility cap ``t_max = min_{c_q.p < 0} d_q / (-c_q.p)`` of the barrier form
+    (``det S_q(t p) = d_q + t c_q.p``); 1 in the penalised form, which has no cap."""
     t = 1.0
     for r in range(m if prm.eps == 0.0 else 0):
         cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
@@ -450,6 +448,15 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
             cq += buf[r, _C2] * p2
         if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
             t = prm.safety * buf[r, _D] / (-cq)
+    return t
+
+
+@njit_inline
+def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
+    gp = g0 * p0 + g1 * p1 + g2 * p2
+    if not gp < 0.0:
+        return 0
+    t = first_step(buf, m, dim, p0, p1, p2, prm)
     for _ in range(prm.max_backtracks):
         et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
         if et < e0 and et <= e0 + prm.armijo * t * gp:

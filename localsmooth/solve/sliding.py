@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._jit import njit, njit_inline
-from .kernels import _A, _C0, _C1, _C2, _D, node_terms_2d, node_terms_3d, patch_value
+from .kernels import _A, first_step, node_terms_2d, node_terms_3d, patch_value
 
 FREE, POLYLINE, SURFACE, ANALYTIC, CALLABLE = 0, 1, 2, 3, 4
 
@@ -368,13 +368,7 @@ def slide_node(i, x, topo, tab, cp, prm, buf, con, dim):
     if not gp < 0.0:
         return 0
     # first trial step: the linear feasibility cap along p (barrier form)
-    t = 1.0
-    for r in range(m if prm.eps == 0.0 else 0):
-        cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
-        if dim == 3:
-            cq += buf[r, _C2] * p2
-        if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
-            t = prm.safety * buf[r, _D] / (-cq)
+    t = first_step(buf, m, dim, p0, p1, p2, prm)
     for _ in range(prm.max_backtracks):
         loc, q0, q1, q2 = project(con, i, x0 + t * p0, x1 + t * p1, x2 + t * p2)
         et = patch_value(buf, m, dim, q0 - x0, q1 - x1, q2 - x2, prm.eps)
