@@ -68,3 +68,58 @@ def test_laplacian_sweep_matches_definition():
             others = [j for cell in tp.conn for j in cell[cell >= 0] if i in cell and j != i]
             z[i] = z[others].mean(axis=0)
     np.testing.assert_allclose(y, z, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.05])
+@pytest.mark.parametrize("kind", ["mixed", "hybrid"])
+def test_monitor_matches_the_per_cell_evaluation(kind, eps):
+    from localsmooth.quality import evaluate
+
+    if kind == "mixed":
+        pts, cells, fixed = perturbed("mixed", 9, 0.24, 4)
+        pts, _ = g.tangle(pts, ~fixed, 0.05, (2.0, 3.0), h=1 / 9, seed=2)  # some inverted cells
+    else:
+        pts, cells = g.box_mesh(3, "hybrid")
+        pts, _ = g.tangle(pts, ~ls_boundary(pts, cells), 0.1, (1.0, 2.0), h=1 / 3, seed=2)
+    sm = Smoother(pts, cells)
+    tp = sm.topology
+    x = sm._points(None)
+    th = np.linspace(0.1, 0.8, sm.model.n_cells)
+    v = sm._target(x, "initial")
+    vals = evaluate(x, tp.conn, tp.ctype, sm.model.dim, th, v, eps)
+    out = np.empty((7, 5))
+    kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, sm.model.dim,
+                          kernels.cell_params(th, v, TABLES.sigma[tp.ctype]), eps, out)
+    assert out[:, 0].min() == vals.q_theta.min() or out[:, 0].min() == pytest.approx(vals.q_theta.min(), rel=1e-14)
+    assert out[:, 1].min() == pytest.approx(vals.q_0.min(), rel=1e-14)
+    assert out[:, 2].min() == vals.det_min.min()
+    assert out[:, 3].sum() == vals.n_inverted.sum() > 0
+    energy = out[:, 4].sum()
+    if eps == 0.0:
+        assert np.isinf(energy) and np.isinf(vals.energy.sum())
+    else:
+        assert energy == pytest.approx(vals.energy.sum(), rel=1e-12)
+
+
+def ls_boundary(pts, cells):
+    return Smoother(pts, cells).boundary
+
+
+def test_monitor_energy_on_a_valid_mesh():
+    from localsmooth.quality import evaluate
+
+    pts, cells, _ = perturbed("mixed", 9, 0.24, 5)
+    sm = Smoother(pts, cells)
+    tp = sm.topology
+    x = sm._points(None)
+    th = np.full(sm.model.n_cells, 0.4)
+    v = sm._target(x, "mean")
+    vals = evaluate(x, tp.conn, tp.ctype, 2, th, v)
+    out = np.empty((5, 5))
+    kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, 2, kernels.cell_params(th, v, TABLES.sigma[tp.ctype]), 0.0, out)
+    assert out[:, 3].sum() == 0
+    assert out[:, 4].sum() == pytest.approx(vals.energy.sum(), rel=1e-12)
+    assert out[:, 0].min() == pytest.approx(vals.q_theta.min(), rel=1e-14)
+    res = sm.smooth(max_sweeps=3, tol=0)
+    assert res.history[-1].energy == pytest.approx(res.after.energy, rel=1e-12)
+    assert res.history[-1].q_min == pytest.approx(res.after.q_theta_min, rel=1e-14)

@@ -74,6 +74,7 @@ MOVING = ("interior", "curve", "surface", "ridge", "analytic")
 EPS_FLOOR = 1e-3
 EPS_NEGATIVE = 1.0
 UNTANGLE_PATIENCE = 25
+MONITOR_CHUNKS = 64  # fixed, so that the monitor's sums do not depend on the thread count
 
 
 @dataclass(frozen=True)
@@ -522,7 +523,7 @@ class Smoother:
             raise self.inverted_error(before)
         phase = "untangle" if (untangle == "always" or before.n_inverted_points) else "smooth"
         v_mean = float(v.mean())
-        eps = self._eps(vals, v_mean) if phase == "untangle" else 0.0
+        eps = self._eps(before.det_min, v_mean) if phase == "untangle" else 0.0
         e0 = float(self._evaluate(x, th, v, eps).energy.sum()) if eps else before.energy
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, e0, 0, 0.0, phase, eps)]
@@ -538,6 +539,8 @@ class Smoother:
             scratch = np.empty((n_chunks, self._max_pts, kernels.N_TERMS))
             moved = np.zeros(n_chunks, np.int64)
 
+            monitor = np.empty((MONITOR_CHUNKS, 5))
+
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
@@ -545,16 +548,17 @@ class Smoother:
                       cp, prm, con, scratch, moved)
                 for fn, ids in self._projectors:
                     moved[0] += callable_sweep(x, ids, fn, self.topology, TABLES, cp, prm, scratch[0], m.dim)
-                vals = self._evaluate(x, th, v, eps)
-                rec = SweepRecord(k, float(vals.q_theta.min()), float(vals.q_0.min()),
-                                  float(vals.det_min.min()), int(vals.n_inverted.sum()),
-                                  float(vals.energy.sum()), int(moved.sum()), time.perf_counter() - t0,
+                kernels.monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, float(eps),
+                                      monitor)
+                rec = SweepRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
+                                  float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
+                                  float(monitor[:, 4].sum()), int(moved.sum()), time.perf_counter() - t0,
                                   phase, float(eps))
                 history.append(rec)
                 if snapshot is not None:
                     xs = x[self._node_rank]
                     snapshot(k, m.full_points(xs) if points is None else _restore_layout(points, xs))
-                return vals, rec
+                return rec
 
             best_x = x.copy() if phase == "untangle" else None
             best_key = (before.n_inverted_points, -before.det_min)
@@ -567,7 +571,7 @@ class Smoother:
                     since_best = 0
                     best_n, best_d = before.n_inverted_points, before.det_min  # progress, separately
                     for k in range(1, int(max_untangle_sweeps) + 1):
-                        vals, rec = one_sweep(k, eps, "untangle")
+                        rec = one_sweep(k, eps, "untangle")
                         n_untangle = k
                         key = (rec.n_inverted, -rec.det_min)
                         if key < best_key:
@@ -582,12 +586,13 @@ class Smoother:
                         if callback is not None and callback(rec) is False:
                             reason = "callback"
                             break
-                        if rec.n_inverted == 0 and np.all(vals.det_min > untangle_margin * v):
+                        if rec.n_inverted == 0 and np.all(
+                                self._evaluate(x, th, v).det_min > untangle_margin * v):
                             met = True
                             break
                         if since_best >= UNTANGLE_PATIENCE:
                             break
-                        eps = self._eps(vals, v_mean)
+                        eps = self._eps(rec.det_min, v_mean)
                     in_untangle = False
                     if not met:
                         x[:] = best_x
@@ -596,7 +601,7 @@ class Smoother:
                 if reason == "max_sweeps":
                     # barrier form from here on: no sweep can fold the mesh again
                     for k in range(k + 1, k + int(max_sweeps) + 1):
-                        vals, rec = one_sweep(k, 0.0, "smooth")
+                        rec = one_sweep(k, 0.0, "smooth")
                         if callback is not None and callback(rec) is False:
                             reason = "callback"
                             break
@@ -618,10 +623,9 @@ class Smoother:
                             start_points, n_untangle, inverted)
 
     @staticmethod
-    def _eps(vals, v_mean) -> float:
+    def _eps(det_min, v_mean) -> float:
         """The penalty parameter for the next untangle sweep (module docstring)."""
-        d_neg = max(0.0, -float(vals.det_min.min()))
-        return max(EPS_FLOOR * v_mean, EPS_NEGATIVE * d_neg)
+        return max(EPS_FLOOR * v_mean, EPS_NEGATIVE * max(0.0, -float(det_min)))
 
     @staticmethod
     def _converged(history: Sequence[SweepRecord], criterion, tol, energy_tol):

@@ -223,6 +223,52 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_i
             energy[c] = esum
 
 
+@njit_parallel
+def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
+    """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
+    chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
+    sum sigma E)`` (the energy as in :func:`evaluate_cells`). Chunk boundaries depend
+    only on the mesh, so combining the chunks in order is deterministic."""
+    n_chunks = out.shape[0]
+    n = conn.shape[0]
+    max_q = tab.col_head.shape[1]
+    for ch in prange(n_chunks):
+        qmin = 1.0
+        q0min = 1.0
+        dmin = np.inf
+        ninv = 0
+        esum = 0.0
+        for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
+            t = ctype[c]
+            w = tab.sigma[t]
+            th = cp.theta[c]
+            v = cp.v[c]
+            for q in range(tab.n_q[t]):
+                tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
+                if d < dmin:
+                    dmin = d
+                if eps > 0.0:
+                    esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
+                if not d > 0.0:
+                    ninv += 1
+                    qmin = 0.0
+                    q0min = 0.0
+                    continue
+                b = point_distortion(tr, d, dim)
+                e = (1.0 - th) * b + th * 0.5 * (v / d + d / v)
+                if eps == 0.0:
+                    esum += w * e
+                if 1.0 / e < qmin:
+                    qmin = 1.0 / e
+                if 1.0 / b < q0min:
+                    q0min = 1.0 / b
+        out[ch, 0] = qmin
+        out[ch, 1] = q0min
+        out[ch, 2] = dmin
+        out[ch, 3] = ninv
+        out[ch, 4] = esum if (ninv == 0 or eps > 0.0) else np.inf
+
+
 # ----------------------------------------------------------------------------
 # the node-local update
 
