@@ -8,7 +8,8 @@ and 2 threads, measures
   mesh first);
 * the same for a Laplacian (neighbour-average) sweep over the same adjacency and
   colouring, the floor no node-local method can beat, and the ratio of the two;
-* the global monitor (``evaluate``, run after every sweep by the driver);
+* the global monitor (``kernels.monitor_cells``, run after every sweep by the driver;
+  results recorded before it existed timed the per-cell ``evaluate`` instead);
 * peak resident memory per node of a whole smoothing run (separate process);
 * the time from ``import localsmooth`` to the first smoothed mesh with a warm
   numba cache (separate process).
@@ -38,7 +39,6 @@ sys.path.insert(0, os.path.dirname(HERE))
 import localsmooth as ls  # noqa: E402
 from localsmooth import generate as g  # noqa: E402
 from localsmooth.metric.cells import TABLES  # noqa: E402
-from localsmooth.quality import evaluate  # noqa: E402
 from localsmooth.solve import kernels
 from localsmooth.solve.sweep import sweep  # noqa: E402
 
@@ -119,9 +119,10 @@ def time_kernels(kind, n_nodes, threads, repeats):
             kernels.laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, n_chunks)
             tl.append(time.perf_counter() - t0)
         te = []
+        mon = np.empty((64, 5))
         for _ in range(repeats):
             t0 = time.perf_counter()
-            evaluate(x, tp.conn, tp.ctype, m.dim, th, v)
+            kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, m.dim, cp, 0.0, mon)
             te.append(time.perf_counter() - t0)
         # the same mesh with sliding boundary nodes (curves in 2D, surfaces and ridges in 3D)
         sms = ls.Smoother(pts, cells, hex_rule=rule, boundary="slide")
