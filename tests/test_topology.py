@@ -123,8 +123,7 @@ def test_boundary_of_hex_block():
 
 
 def test_nonmanifold_edge_nodes_are_fixed():
-    # three triangles sharing edge (0, 1)
-    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 1.0], [0.5, -1.0], [0.5, 2.0]])
+    # three triangles sharing edge (0, 1) (nodes 2, 3, 4 on both sides of it)
     tris = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
     b, _, bad = boundary_facets(tris, np.zeros(3, np.int64))
     assert len(bad) == 1 and set(bad[0][:2]) == {0, 1}

@@ -33,7 +33,6 @@ from numba import prange
 
 from .._jit import njit_inline, njit_parallel
 from ..metric.local import (
-    chi,
     penalised_derivs_2d,
     penalised_derivs_3d,
     penalised_energy,
