@@ -301,4 +301,10 @@ def main(argv=None, *, out=None, err=None) -> int:
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper
     """Console-script entry point."""
-    sys.exit(main())
+    try:
+        code = main()
+        sys.stdout.flush()
+    except BrokenPipeError:  # output piped into a command that stopped reading (head)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_OK
+    sys.exit(code)
