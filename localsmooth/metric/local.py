@@ -51,9 +51,15 @@ def point_distortion(tr, d, n):
 
 
 @njit
+def energy_from_distortion(beta, d, theta, v):
+    """``E_theta = (1 - theta) beta + theta mu`` with ``mu = (v / d + d / v) / 2``."""
+    return (1.0 - theta) * beta + theta * 0.5 * (v / d + d / v)
+
+
+@njit
 def point_energy(tr, d, n, theta, v):
     """``E_theta`` from ``tr(S^T S)`` and ``det S`` (``d > 0``)."""
-    return (1.0 - theta) * point_distortion(tr, d, n) + theta * 0.5 * (v / d + d / v)
+    return energy_from_distortion(point_distortion(tr, d, n), d, theta, v)
 
 
 @njit

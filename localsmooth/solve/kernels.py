@@ -33,11 +33,11 @@ from numba import prange
 
 from .._jit import njit_inline, njit_parallel
 from ..metric.local import (
+    energy_from_distortion,
     penalised_derivs_2d,
     penalised_derivs_3d,
     penalised_energy,
     point_distortion,
-    point_energy,
     weighted_derivs_2d,
     weighted_derivs_3d,
     weighted_energy,
@@ -88,51 +88,58 @@ class SweepParams(NamedTuple):
 
 
 @njit_inline
-def _s_2d(x, conn, c, cols, wd, r, wo):
-    """``S = J W^{-1}`` of cell ``c`` for the point described by row ``r`` of ``cols``
-    (vertex pairs) and ``wd`` (``W^{-1}`` row-major from column ``wo``)."""
+def _j_2d(x, conn, c, cols, r):
+    """Physical columns ``J = [x[head_j] - x[tail_j]]`` of cell ``c`` for the point
+    described by row ``r`` of ``cols`` (head, tail, head, tail local vertices)."""
     a0 = conn[c, cols[r, 0]]
     z0 = conn[c, cols[r, 1]]
     a1 = conn[c, cols[r, 2]]
     z1 = conn[c, cols[r, 3]]
-    j00 = x[a0, 0] - x[z0, 0]
-    j10 = x[a0, 1] - x[z0, 1]
-    j01 = x[a1, 0] - x[z1, 0]
-    j11 = x[a1, 1] - x[z1, 1]
-    w00 = wd[r, wo]
-    w01 = wd[r, wo + 1]
-    w10 = wd[r, wo + 3]
-    w11 = wd[r, wo + 4]
-    return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
+    return x[a0, 0] - x[z0, 0], x[a0, 1] - x[z0, 1], x[a1, 0] - x[z1, 0], x[a1, 1] - x[z1, 1]
 
 
 @njit_inline
-def _s_3d(x, conn, c, cols, wd, r, wo):
-    """3D form of :func:`_s_2d`."""
+def _j_3d(x, conn, c, cols, r):
+    """3D form of :func:`_j_2d`: ``(j00, j10, j20, j01, j11, j21, j02, j12, j22)``."""
     a0 = conn[c, cols[r, 0]]
     z0 = conn[c, cols[r, 1]]
     a1 = conn[c, cols[r, 2]]
     z1 = conn[c, cols[r, 3]]
     a2 = conn[c, cols[r, 4]]
     z2 = conn[c, cols[r, 5]]
-    j00 = x[a0, 0] - x[z0, 0]
-    j10 = x[a0, 1] - x[z0, 1]
-    j20 = x[a0, 2] - x[z0, 2]
-    j01 = x[a1, 0] - x[z1, 0]
-    j11 = x[a1, 1] - x[z1, 1]
-    j21 = x[a1, 2] - x[z1, 2]
-    j02 = x[a2, 0] - x[z2, 0]
-    j12 = x[a2, 1] - x[z2, 1]
-    j22 = x[a2, 2] - x[z2, 2]
-    w00 = wd[r, wo]
-    w01 = wd[r, wo + 1]
-    w02 = wd[r, wo + 2]
-    w10 = wd[r, wo + 3]
-    w11 = wd[r, wo + 4]
-    w12 = wd[r, wo + 5]
-    w20 = wd[r, wo + 6]
-    w21 = wd[r, wo + 7]
-    w22 = wd[r, wo + 8]
+    return (
+        x[a0, 0] - x[z0, 0], x[a0, 1] - x[z0, 1], x[a0, 2] - x[z0, 2],
+        x[a1, 0] - x[z1, 0], x[a1, 1] - x[z1, 1], x[a1, 2] - x[z1, 2],
+        x[a2, 0] - x[z2, 0], x[a2, 1] - x[z2, 1], x[a2, 2] - x[z2, 2],
+    )
+
+
+@njit_inline
+def _s_2d(x, conn, c, tab, r):
+    """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
+    j00, j10, j01, j11 = _j_2d(x, conn, c, tab.q_cols, r)
+    wd = tab.q_winv
+    w00 = wd[r, 0]
+    w01 = wd[r, 1]
+    w10 = wd[r, 3]
+    w11 = wd[r, 4]
+    return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
+
+
+@njit_inline
+def _s_3d(x, conn, c, tab, r):
+    """3D form of :func:`_s_2d`."""
+    j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, tab.q_cols, r)
+    wd = tab.q_winv
+    w00 = wd[r, 0]
+    w01 = wd[r, 1]
+    w02 = wd[r, 2]
+    w10 = wd[r, 3]
+    w11 = wd[r, 4]
+    w12 = wd[r, 5]
+    w20 = wd[r, 6]
+    w21 = wd[r, 7]
+    w22 = wd[r, 8]
     return (
         j00 * w00 + j01 * w10 + j02 * w20,
         j00 * w01 + j01 * w11 + j02 * w21,
@@ -149,11 +156,11 @@ def _s_3d(x, conn, c, cols, wd, r, wo):
 @njit_inline
 def _point_tr_det(x, conn, c, r, tab, dim):
     if dim == 2:
-        s00, s01, s10, s11 = _s_2d(x, conn, c, tab.q_cols, tab.q_winv, r, 0)
+        s00, s01, s10, s11 = _s_2d(x, conn, c, tab, r)
         tr = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
         d = s00 * s11 - s01 * s10
     else:
-        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab.q_cols, tab.q_winv, r, 0)
+        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab, r)
         tr = (
             s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
             + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
@@ -170,67 +177,71 @@ def _point_tr_det(x, conn, c, r, tab, dim):
 # evaluation of the whole mesh
 
 
+@njit_inline
+def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
+    """``(max E_theta, max beta, min det S, inverted points, sum sigma E, sum sigma det S)``
+    over the quadrature points of cell ``c``; the maxima skip inverted points. The
+    energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0`` and the
+    penalised form of the untangling phase for ``eps > 0``."""
+    max_q = tab.col_head.shape[1]
+    t = ctype[c]
+    w = tab.sigma[t]
+    th = cp.theta[c]
+    v = cp.v[c]
+    emax = 0.0
+    bmax = 0.0
+    dmin = np.inf
+    ninv = 0
+    esum = 0.0
+    dsum = 0.0
+    for q in range(tab.n_q[t]):
+        tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
+        dsum += w * d
+        if d < dmin:
+            dmin = d
+        if eps > 0.0:
+            esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
+        if not d > 0.0:
+            ninv += 1
+            continue
+        b = point_distortion(tr, d, dim)
+        e = energy_from_distortion(b, d, th, v)
+        if eps == 0.0:
+            esum += w * e
+        if e > emax:
+            emax = e
+        if b > bmax:
+            bmax = b
+    if ninv > 0 and eps == 0.0:
+        esum = np.inf
+    return emax, bmax, dmin, ninv, esum, dsum
+
+
 @njit_parallel
 def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
-    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S``.
+    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`).
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
-    The energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0``
-    and the penalised form of the untangling phase for ``eps > 0``.
     """
-    max_q = tab.col_head.shape[1]
     for c in prange(conn.shape[0]):
-        t = ctype[c]
-        w = tab.sigma[t]
-        th = cp.theta[c]
-        v = cp.v[c]
-        emax = 0.0
-        bmax = 0.0
-        dmin = np.inf
-        ninv = 0
-        esum = 0.0
-        dsum = 0.0
-        for q in range(tab.n_q[t]):
-            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
-            dsum += w * d
-            if d < dmin:
-                dmin = d
-            if eps > 0.0:
-                esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
-            if not d > 0.0:
-                ninv += 1
-                continue
-            e = point_energy(tr, d, dim, th, v)
-            b = point_distortion(tr, d, dim)
-            if eps == 0.0:
-                esum += w * e
-            if e > emax:
-                emax = e
-            if b > bmax:
-                bmax = b
+        emax, bmax, dmin, ninv, esum, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
         det_min[c] = dmin
         n_inv[c] = ninv
         det_sum[c] = dsum
-        if ninv > 0:
-            q_theta[c] = 0.0
-            q_0[c] = 0.0
-            energy[c] = esum if eps > 0.0 else np.inf
-        else:
-            q_theta[c] = 1.0 / emax
-            q_0[c] = 1.0 / bmax
-            energy[c] = esum
+        energy[c] = esum
+        q_theta[c] = 0.0 if ninv > 0 else 1.0 / emax
+        q_0[c] = 0.0 if ninv > 0 else 1.0 / bmax
 
 
 @njit_parallel
 def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
-    sum sigma E)`` (the energy as in :func:`evaluate_cells`). Chunk boundaries depend
-    only on the mesh, so combining the chunks in order is deterministic."""
+    sum sigma E)`` (as in :func:`evaluate_cells`). Chunk boundaries depend only on the
+    mesh, so combining the chunks in order is deterministic."""
     n_chunks = out.shape[0]
     n = conn.shape[0]
-    max_q = tab.col_head.shape[1]
     for ch in prange(n_chunks):
         qmin = 1.0
         q0min = 1.0
@@ -238,34 +249,21 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
         ninv = 0
         esum = 0.0
         for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
-            t = ctype[c]
-            w = tab.sigma[t]
-            th = cp.theta[c]
-            v = cp.v[c]
-            for q in range(tab.n_q[t]):
-                tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
-                if d < dmin:
-                    dmin = d
-                if eps > 0.0:
-                    esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
-                if not d > 0.0:
-                    ninv += 1
-                    qmin = 0.0
-                    q0min = 0.0
-                    continue
-                b = point_distortion(tr, d, dim)
-                e = (1.0 - th) * b + th * 0.5 * (v / d + d / v)
-                if eps == 0.0:
-                    esum += w * e
-                if 1.0 / e < qmin:
-                    qmin = 1.0 / e
-                if 1.0 / b < q0min:
-                    q0min = 1.0 / b
+            emax, bmax, dc, nc, ec, _ = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
+            dmin = min(dmin, dc)
+            ninv += nc
+            esum += ec
+            if nc > 0:
+                qmin = 0.0
+                q0min = 0.0
+            else:
+                qmin = min(qmin, 1.0 / emax)
+                q0min = min(q0min, 1.0 / bmax)
         out[ch, 0] = qmin
         out[ch, 1] = q0min
         out[ch, 2] = dmin
         out[ch, 3] = ninv
-        out[ch, 4] = esum if (ninv == 0 or eps > 0.0) else np.inf
+        out[ch, 4] = esum
 
 
 # ----------------------------------------------------------------------------
@@ -300,14 +298,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         ck = cp.ck[c]
         cl = cp.cl[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            a0 = conn[c, cols[r, 0]]
-            z0 = conn[c, cols[r, 1]]
-            a1 = conn[c, cols[r, 2]]
-            z1 = conn[c, cols[r, 3]]
-            j00 = x[a0, 0] - x[z0, 0]
-            j10 = x[a0, 1] - x[z0, 1]
-            j01 = x[a1, 0] - x[z1, 0]
-            j11 = x[a1, 1] - x[z1, 1]
+            j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
             # <J^T J, M>
             a = ((j00 * j00 + j10 * j10) * inc[r, 8] + 2.0 * (j00 * j01 + j10 * j11) * inc[r, 9]
                  + (j01 * j01 + j11 * j11) * inc[r, 11])
@@ -374,21 +365,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         ck = cp.ck[c]
         cl = cp.cl[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            a0 = conn[c, cols[r, 0]]
-            z0 = conn[c, cols[r, 1]]
-            a1 = conn[c, cols[r, 2]]
-            z1 = conn[c, cols[r, 3]]
-            a2 = conn[c, cols[r, 4]]
-            z2 = conn[c, cols[r, 5]]
-            j00 = x[a0, 0] - x[z0, 0]
-            j10 = x[a0, 1] - x[z0, 1]
-            j20 = x[a0, 2] - x[z0, 2]
-            j01 = x[a1, 0] - x[z1, 0]
-            j11 = x[a1, 1] - x[z1, 1]
-            j21 = x[a1, 2] - x[z1, 2]
-            j02 = x[a2, 0] - x[z2, 0]
-            j12 = x[a2, 1] - x[z2, 1]
-            j22 = x[a2, 2] - x[z2, 2]
+            j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
             # <J^T J, M>
             g_00 = j00 * j00 + j10 * j10 + j20 * j20
             g_01 = j00 * j01 + j10 * j11 + j20 * j21
