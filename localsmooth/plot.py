@@ -124,3 +124,145 @@ def before_after(result, path=None, *, title=None):
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+def vertex_quality_map(vertices, moving: int, xs, ys, *, theta: float = 0.0, target: float = 1.0,
+                       cell_type: str | None = None) -> np.ndarray:
+    """Quality of one cell as a function of the position of one of its vertices.
+
+    ``vertices`` are the cell's vertices ``(k, 2)`` in meshio order (3: triangle, 4:
+    quad); vertex ``moving`` is placed at every point of the grid ``xs x ys``. Returns
+    an array ``(len(ys), len(xs))`` of the cell's quality under the library's metric:
+    ``Q_theta`` of the worst quadrature point (for a quad the lower bound of Lemma 1,
+    the minimum over its four corner matrices), with target size ``target`` (``v``),
+    0 where the cell is degenerate or inverted. Not plotted; see
+    :func:`plot_vertex_quality`.
+    """
+    from .metric.cells import MESHIO_TYPES, TABLES
+    from .quality import evaluate
+
+    verts = np.asarray(vertices, dtype=float)
+    if verts.ndim != 2 or verts.shape[1] != 2 or verts.shape[0] not in (3, 4):
+        raise ValueError("vertices must be an array (3, 2) or (4, 2)")
+    if cell_type is None:
+        cell_type = "triangle" if verts.shape[0] == 3 else "quad"
+    code = MESHIO_TYPES[cell_type]
+    if TABLES.n_verts[code] != verts.shape[0]:
+        raise ValueError(f"a {cell_type} has {TABLES.n_verts[code]} vertices, got {verts.shape[0]}")
+    if not 0 <= moving < verts.shape[0]:
+        raise ValueError(f"moving must be a vertex index in [0, {verts.shape[0]})")
+    if not 0.0 <= theta < 1.0 or not target > 0:
+        raise ValueError("theta must lie in [0, 1) and target be positive")
+    X, Y = np.meshgrid(np.asarray(xs, float), np.asarray(ys, float))
+    grid = np.column_stack([X.ravel(), Y.ravel()])
+    k = verts.shape[0]
+    others = [i for i in range(k) if i != moving]
+    # fixed vertices first, then one copy of the moving vertex per grid point
+    pts = np.ascontiguousarray(np.vstack([verts[others], grid]))
+    conn = np.empty((grid.shape[0], k), np.int64)
+    for col, i in enumerate(others):
+        conn[:, i] = col
+    conn[:, moving] = len(others) + np.arange(grid.shape[0])
+    m = conn.shape[0]
+    vals = evaluate(pts, conn, np.full(m, code, np.int64), 2, np.full(m, float(theta)), np.full(m, float(target)))
+    return vals.q_theta.reshape(X.shape)
+
+
+def plot_vertex_quality(vertices, moving: int, xs, ys, *, theta: float = 0.0, target: float = 1.0,
+                        levels=(0.2, 0.4, 0.6, 0.8, 0.9, 0.95), ax=None, filled: bool = True,
+                        cmap="viridis", colorbar: bool = True):
+    """Level sets of a cell's quality as a function of one vertex's position (the
+    paper's Figs. 1 and 3): contours of :func:`vertex_quality_map`, with the fixed
+    vertices marked."""
+    ax = _ax(ax)
+    Q = vertex_quality_map(vertices, moving, xs, ys, theta=theta, target=target)
+    X, Y = np.meshgrid(xs, ys)
+    if filled:
+        cf = ax.contourf(X, Y, Q, levels=[0.0, *levels, 1.0], cmap=cmap, vmin=0.0, vmax=1.0)
+        if colorbar:
+            ax.figure.colorbar(cf, ax=ax, label="Q_theta", shrink=0.8)
+    cs = ax.contour(X, Y, Q, levels=list(levels), colors="k", linewidths=0.6)
+    ax.clabel(cs, fmt="%.2g", fontsize=7)
+    verts = np.asarray(vertices, float)
+    fixed = np.delete(verts, moving, axis=0)
+    ax.plot(fixed[:, 0], fixed[:, 1], "ro", ms=4)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    return ax
+
+
+def plot_minima(histories, labels=None, *, targets=1.0, axes=None, marker="o"):
+    """``Q_min`` and ``J_min`` against sweeps for one or several runs (the paper's
+    Figs. 7 and 9), on two axes (made side by side if ``axes`` is None).
+
+    ``J_min`` is the minimum ``det S`` over all quadrature points (``det_min`` of the
+    history) divided by the run's target size ``v`` (``targets``: one number, or one
+    per run), so 1 means the smallest cell has the target size. Returns the axes.
+    """
+    if axes is None:
+        plt = _plt()
+        _, axes = plt.subplots(1, 2, figsize=(10, 4))
+    histories = list(histories)
+    if histories and hasattr(histories[0], "q_min"):  # one history, not a list of them
+        histories = [histories]
+    labels = labels or [f"run {i}" for i in range(len(histories))]
+    targets = np.broadcast_to(np.asarray(targets, float), (len(histories),))
+    for h, lab, v in zip(histories, labels, targets):
+        k = np.array([r.sweep for r in h])
+        axes[0].plot(k, [r.q_min for r in h], marker + "-", ms=3, label=lab)
+        axes[1].plot(k, np.array([r.det_min for r in h]) / v, marker + "-", ms=3, label=lab)
+    axes[0].set_ylabel("Q_min")
+    axes[1].set_ylabel("J_min = min det S / v")
+    for ax in axes:
+        ax.set_xlabel("sweep")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    return axes
+
+
+def plot_cutaway(model, points=None, values=None, *, ax=None, centre=(0.0, 0.0, 0.0), octant=(1, 1, 1),
+                 cmap="viridis", vmin=0.0, vmax=1.0, label="Q_theta", colorbar=True, elev=25.0, azim=35.0,
+                 linewidth=0.2):
+    """3D cutaway of a volume mesh (the paper's Fig. 12): the cells whose centroid lies
+    in one octant around ``centre`` are removed (``octant`` gives the sign of each
+    coordinate) and the boundary faces of the remaining cells are drawn, coloured by
+    ``values`` (one per cell) of their cell; the faces of the layers of cells next to
+    the three cut planes face the viewer."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from .topology.boundary import boundary_facets
+
+    if model.dim != 3:
+        raise ValueError("plot_cutaway needs a 3D mesh")
+    if ax is None:
+        plt = _plt()
+        fig = plt.figure(figsize=(6, 6))
+        ax = fig.add_subplot(projection="3d")
+    x = model.points if points is None else np.asarray(points, float)[:, :3]
+    conn = model.conn
+    cent = np.array([x[c[c >= 0]].mean(axis=0) for c in conn])
+    sign = np.asarray(octant, float)
+    cut = np.all((cent - np.asarray(centre, float)) * sign > 0, axis=1)
+    keep = np.flatnonzero(~cut)
+    f, owner, _ = boundary_facets(conn[keep], model.ctype[keep])
+    polys = [x[r[r >= 0]] for r in f]
+    pc = Poly3DCollection(polys, edgecolor="k", linewidth=linewidth, cmap=cmap)
+    if values is not None:
+        pc.set_array(np.asarray(values, float)[keep][owner])
+        pc.set_clim(vmin, vmax)
+    else:
+        pc.set_facecolor("0.85")
+    ax.add_collection3d(pc)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    if values is not None and colorbar:
+        ax.figure.colorbar(pc, ax=ax, label=label, shrink=0.6)
+    return ax
