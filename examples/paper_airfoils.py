@@ -64,7 +64,7 @@ def compute(m: int = 8, n_layers: int = 10, first: float = 2e-3, thetas=(0.2, 0.
     per_cell = sm.target_sizes(mesh.unfolded_points, "initial")
     runs = {}
     for th in thetas:
-        fixed_up, near = repair(mesh, th)
+        fixed_up, _ = repair(mesh, th)
         for name, target in (("mean", "mean"), ("per-cell", per_cell)):
             res = sm.smooth(fixed_up.points, theta=th, target=target, max_sweeps=max_sweeps)
             t1 = first_layer_thickness(res.points, mesh)

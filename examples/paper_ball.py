@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from paper_common import figure, log_spread, out_dir_from_argv, save, write_vtu
+from paper_common import log_spread, out_dir_from_argv, save, write_vtu
 
 import localsmooth as ls
 from localsmooth import generate as g

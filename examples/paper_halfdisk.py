@@ -36,8 +36,11 @@ def compute(thetas=(0.8, 0.2), max_sweeps: int = 300, snapshots=(1, 2, 3)):
     runs = {}
     for th in thetas:
         snaps = {}
-        res = sm.smooth(theta=th, max_sweeps=max_sweeps,
-                        snapshot=lambda k, x: snaps.__setitem__(k, x.copy()) if k in snapshots else None)
+        def keep(k, x, snaps=snaps):
+            if k in snapshots:
+                snaps[k] = x.copy()
+
+        res = sm.smooth(theta=th, max_sweeps=max_sweeps, snapshot=keep)
         h = res.history
         worst_q = int(np.argmin(res.after.cell_q_theta))
         worst_j = int(np.argmin(res.after.cell_det_min))

@@ -15,7 +15,6 @@ its global Newton iterations.
 
 from __future__ import annotations
 
-import numpy as np
 
 from paper_common import figure, out_dir_from_argv, save, write_vtu
 
