@@ -40,7 +40,7 @@ The iteration (:func:`newton`):
    the inertia of the matrix. ``lambda = 0`` is tried first; while a pivot is not
    positive (``H`` not positive definite) or the matrix is singular, ``lambda`` is
    raised (Levenberg shift: a tenth of the last shift that was needed, at least
-   ``1e-8``, then ten times more each try) until the factorisation proves the
+   ``1e-4``, then ten times more each try) until the factorisation proves the
    shifted matrix positive definite; ``p = -(H + lambda D)^{-1} g`` is then a
    descent direction. ``diag(H) > 0`` always holds, because each node's 2x2 / 3x3
    block is the (convex) node-patch Hessian. ``solver='cg'``: truncated Newton,
@@ -81,6 +81,7 @@ from .solve import kernels
 from .solve.driver import CRITERIA, MONITOR_CHUNKS, Smoother, _restore_layout
 
 SOLVERS = ("direct", "cg")
+MAX_BACKTRACKS = 30  # step halvings of the line search, as in the node-local sweep
 N_CHUNKS = 64  # fixed cell chunks of the parallel kernels (results independent of threads)
 
 
@@ -607,7 +608,7 @@ def _direct_direction(H, g, last_shift):
             p = lu.solve(-g)
             if np.all(np.isfinite(p)) and g @ p < 0.0:
                 return p, shift, k + 1
-        shift = max(1e-8, 0.1 * last_shift) if shift == 0.0 else 10.0 * shift
+        shift = max(1e-4, 0.1 * last_shift) if shift == 0.0 else 10.0 * shift
     return -g / scale, np.inf, 40
 
 
@@ -633,36 +634,82 @@ def _node_blocks(H, dim, n_nodes):
     return inv
 
 
+@njit
+def _pcg(data, indices, indptr, minv, g, eta, maxiter, p):
+    """Block-Jacobi preconditioned CG on ``H p = -g`` from ``p = 0`` (CSR ``H``, node
+    block inverses ``minv``), stopped at ``|r| <= eta |g|`` or at the first direction
+    of non-positive curvature (then ``p`` is the iterate so far, or the preconditioned
+    gradient at the first step). Returns the number of iterations. Serial: on few,
+    shared cores the start of a parallel region per product costs more than it saves
+    (measured), and the result cannot depend on the number of threads."""
+    n = g.size
+    dim = minv.shape[1]
+    nb = n // dim
+    r = np.empty(n)
+    z = np.empty(n)
+    d = np.empty(n)
+    hd = np.empty(n)
+    gg = 0.0
+    for k in range(n):
+        r[k] = -g[k]
+        p[k] = 0.0
+        gg += g[k] * g[k]
+    tol2 = eta * eta * gg
+    for b in range(nb):
+        for i in range(dim):
+            s = 0.0
+            for j in range(dim):
+                s += minv[b, i, j] * r[b * dim + j]
+            z[b * dim + i] = s
+    rz = 0.0
+    for k in range(n):
+        d[k] = z[k]
+        rz += r[k] * z[k]
+    for it in range(maxiter):
+        for row in range(n):
+            s = 0.0
+            for e in range(indptr[row], indptr[row + 1]):
+                s += data[e] * d[indices[e]]
+            hd[row] = s
+        curv = 0.0
+        for k in range(n):
+            curv += d[k] * hd[k]
+        if not curv > 0.0:
+            if it == 0:
+                for k in range(n):
+                    p[k] = z[k]
+            return it + 1
+        alpha = rz / curv
+        rr = 0.0
+        for k in range(n):
+            p[k] += alpha * d[k]
+            r[k] -= alpha * hd[k]
+            rr += r[k] * r[k]
+        if rr <= tol2:
+            return it + 1
+        for b in range(nb):
+            for i in range(dim):
+                s = 0.0
+                for j in range(dim):
+                    s += minv[b, i, j] * r[b * dim + j]
+                z[b * dim + i] = s
+        rz_new = 0.0
+        for k in range(n):
+            rz_new += r[k] * z[k]
+        beta = rz_new / rz
+        for k in range(n):
+            d[k] = z[k] + beta * d[k]
+        rz = rz_new
+    return maxiter
+
+
 def _cg_direction(H, g, dim, eta, maxiter):
     """Truncated Newton direction by block-Jacobi preconditioned CG (module docstring);
     returns ``(p, iterations)``."""
-    n_nodes = g.size // dim
-    Minv = _node_blocks(H, dim, n_nodes)
-
-    def prec(r):
-        return np.einsum("kij,kj->ki", Minv, r.reshape(n_nodes, dim)).ravel()
-
-    p = np.zeros_like(g)
-    r = -g
-    z = prec(r)
-    d = z.copy()
-    rz = r @ z
-    gnorm = np.linalg.norm(g)
-    for j in range(maxiter):
-        Hd = H @ d
-        curv = d @ Hd
-        if not curv > 0.0:
-            return (z if j == 0 else p), j + 1
-        alpha = rz / curv
-        p += alpha * d
-        r -= alpha * Hd
-        if np.linalg.norm(r) <= eta * gnorm:
-            return p, j + 1
-        z = prec(r)
-        rz_new = r @ z
-        d = z + (rz_new / rz) * d
-        rz = rz_new
-    return p, maxiter
+    minv = np.ascontiguousarray(_node_blocks(H, dim, g.size // dim))
+    p = np.empty_like(g)
+    it = _pcg(H.data, H.indices, H.indptr, minv, g, float(eta), int(maxiter), p)
+    return p, int(it)
 
 
 def newton(
@@ -755,7 +802,7 @@ def newton(
                 out = np.empty(N_CHUNKS)
                 step_kernel(x, P, topo.conn, topo.ctype, TABLES, dim, tcap, out)
                 t = min(1.0, safety * float(out.min()))
-                for _ in range(60):
+                for _ in range(MAX_BACKTRACKS):
                     if not t > 0.0:
                         break
                     xt = x + t * P
