@@ -363,3 +363,21 @@ def test_refusals():
             R.newton(sm, p, **kw)
     with pytest.raises(TypeError):
         R.newton(p)
+
+
+def test_results_do_not_depend_on_the_number_of_threads():
+    import numba
+
+    p, cells, rule = MESHES["hybrid"]
+    sm = ls.Smoother(p, cells)
+    old = numba.get_num_threads()
+    runs = []
+    try:
+        for n in sorted({1, old}):
+            numba.set_num_threads(n)
+            runs.append([R.newton(sm, p, theta=0.3, tol=0, max_iter=60, solver=s) for s in R.SOLVERS])
+    finally:
+        numba.set_num_threads(old)
+    for a, b in zip(runs[0], runs[-1]):
+        assert np.array_equal(a.points, b.points)
+        assert [r.energy for r in a.history] == [r.energy for r in b.history]
