@@ -284,7 +284,7 @@ def test_indefinite_hessian_is_shifted_and_still_converges():
     """On the perturbed hybrid mesh the first Hessians are indefinite (measured): the
     Levenberg shift is used, I_h decreases monotonically, and the iteration ends with
     unshifted full steps."""
-    p, cells, rule = MESHES["hybrid"]
+    p, cells, _ = MESHES["hybrid"]
     sm = ls.Smoother(p, cells)
     res = R.newton(sm, p, theta=0.3, tol=0, max_iter=60)
     shifts = np.array([r.shift for r in res.history[1:]])
@@ -336,7 +336,7 @@ def test_default_stopping_rule_is_that_of_smooth():
 
 
 def test_layout_numbering_and_no_free_nodes():
-    p, cells, fixed = perturbed("quad", 6, 0.2, seed=4)
+    p, cells, _ = perturbed("quad", 6, 0.2, seed=4)
     p3 = np.column_stack([p, np.full(len(p), 0.25)])
     sm = ls.Smoother(p3, cells, reorder=True)
     res = R.newton(sm, p3, tol=0)
@@ -368,7 +368,7 @@ def test_refusals():
 def test_results_do_not_depend_on_the_number_of_threads():
     import numba
 
-    p, cells, rule = MESHES["hybrid"]
+    p, cells, _ = MESHES["hybrid"]
     sm = ls.Smoother(p, cells)
     old = numba.get_num_threads()
     runs = []
