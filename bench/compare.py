@@ -596,6 +596,11 @@ def main(argv=None):
         specs.append(dict(kind=name, nodes=args.real_nodes, distortion="random"))
     results = []
     info = machine()
+    stem = Path(args.out)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    # distortion-major order, so that a cut-short run has every cell type's first cases
+    order = {d: i for i, d in enumerate(DISTORTIONS)}
+    specs.sort(key=lambda s: (s["kind"] in REAL, order[s["distortion"]], s["nodes"]))
     for spec in specs:
         ct = {"plate_holes": "triangle", "airfoil": "triangle", "ball": "tetra"}.get(spec["kind"], spec["kind"])
         tangled = spec["distortion"] == "tangled"
@@ -613,8 +618,7 @@ def main(argv=None):
                 f"{r['seconds']:.3f} s, Q_t min {r['before']['qt_min']:.4f} -> {r['after']['qt_min']:.4f}, "
                 f"{r['after']['inverted_cells']} inverted")
             print(f"{spec['kind']:>11} {spec['nodes']:>8g} {spec['distortion']:>8} {tool:>18}: {msg}", flush=True)
-    stem = Path(args.out)
-    stem.parent.mkdir(parents=True, exist_ok=True)
+            write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"))
     write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"))
     plots(results, stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
     return 0

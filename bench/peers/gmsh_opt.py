@@ -18,7 +18,11 @@ discrete model around the mesh:
   the cells one discrete volume carrying the interior nodes.
 
 Boundary nodes (model points, curves, and in 3D the surface) are never moved by
-these methods; only nodes inside the highest-dimensional entity move. The time
+these methods; only nodes inside the highest-dimensional entity move. Methods are
+applied with ``force=True`` (also to discrete entities, which Netgen skips
+otherwise); a method that changes the nodes or the connectivity (Netgen's
+optimiser swaps and remeshes) raises ``RuntimeError``: its output is not the same
+mesh relocated. The time
 reported is that of the ``optimize()`` call alone (model construction, node and
 element transfer excluded).
 """
@@ -174,11 +178,21 @@ def optimize(points, cells, ctype: str, method: str, *, niter: int = 1, feature_
         else:
             build_model_3d(gmsh, pts, cells, ctype)
         t0 = time.perf_counter()
-        gmsh.model.mesh.optimize(method, niter=int(niter))
+        # force: apply the method to discrete entities too (Netgen skips them otherwise)
+        gmsh.model.mesh.optimize(method, force=True, niter=int(niter))
         seconds = time.perf_counter() - t0
         tags, coords, _ = gmsh.model.mesh.getNodes()
+        tags = np.asarray(tags, np.int64)
+        _, enodes = gmsh.model.mesh.getElementsByType(GMSH_ELEMENT[ctype])
+        new_cells = np.asarray(enodes, np.int64).reshape(-1, np.asarray(cells).shape[1]) - 1
+        if (tags.size != len(pts) or tags.min() != 1 or tags.max() != len(pts)
+                or not np.array_equal(np.unique(np.sort(new_cells, axis=1), axis=0),
+                                      np.unique(np.sort(np.asarray(cells), axis=1), axis=0))):
+            raise RuntimeError(f"Gmsh's {method} changed the nodes or the connectivity ({tags.size} nodes, "
+                               f"{len(new_cells)} cells after, {len(pts)} and {len(cells)} before): "
+                               "not a relocation of the same mesh")
         out = np.empty((len(pts), 3))
-        out[np.asarray(tags, np.int64) - 1] = np.asarray(coords).reshape(-1, 3)
+        out[tags - 1] = np.asarray(coords).reshape(-1, 3)
         gmsh.model.remove()
     finally:
         if not was:
