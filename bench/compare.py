@@ -39,6 +39,8 @@ import inspect
 import json
 import os
 import platform
+import re
+import shlex
 import subprocess
 import sys
 import time
@@ -405,8 +407,10 @@ def _fmt(x, f="{:.4f}"):
     return f.format(x)
 
 
-def write_report(results, info, args, path_md, path_json):
-    path_json.write_text(json.dumps(dict(machine=info, args=vars(args), results=results), indent=1))
+def write_report(results, info, args, path_md, path_json, command=None):
+    command = command or shlex.join(sys.argv[1:])
+    path_json.write_text(json.dumps(dict(machine=info, args=vars(args), command=command, results=results),
+                                    indent=1))
     cases = []
     for r in results:
         key = (r["kind"], r["nodes"], r["distortion"])
@@ -418,7 +422,7 @@ def write_report(results, info, args, path_md, path_json):
           "```",
           "python bench/compare.py --sizes-2d 1e4 1e5 1e6 --sizes-3d 1e4 3e5 --real-nodes 1e5 --time-limit 1800",
           "```", "",
-          f"This file was written by: `python bench/compare.py {' '.join(sys.argv[1:])}`", ""]
+          f"This file was written by: `python bench/compare.py {command}`", ""]
     if args.note:
         L += [f"**Note.** {args.note}", ""]
     L += ["## Machine", "",
@@ -429,10 +433,10 @@ def write_report(results, info, args, path_md, path_json):
           "fixed; every output is measured by localsmooth's evaluator (theta = 0.5, size target of the",
           "input mesh). `time` is the tool's own work (see bench/compare.py for what each includes;",
           "mesh construction and start-up are excluded); `peak MB` the process's VmHWM (the Python",
-          "process with the mesh, the evaluator and the tool); `MB/node` is (VmHWM - VmRSS before the",
+          "process with the mesh, the evaluator and the tool); `kB/node` is (VmHWM - VmRSS before the",
           "tool) per node, the tool's own growth. `moved` counts nodes the tool moved; `iter` is",
           "sweeps (localsmooth), Newton iterations (newton, TMOP), optimiser passes (Gmsh).", ""]
-    head = ("| tool | status | time s | iter | peak MB | MB/node | Q_0 min | Q_0 mean | Q_t min | Q_t mean "
+    head = ("| tool | status | time s | iter | peak MB | kB/node | Q_0 min | Q_0 mean | Q_t min | Q_t mean "
             "| min det S | inv. cells | I_h | moved |")
     for key in cases:
         rows = [r for r in results if (r["kind"], r["nodes"], r["distortion"]) == key]
@@ -446,16 +450,16 @@ def write_report(results, info, args, path_md, path_json):
         L += [head, "|" + "---|" * 14]
         for r in rows:
             if r["status"] != "ok":
-                note = str(r.get("note", "")).replace("|", "/")
+                note = re.sub(r"\x1b\[[0-9;]*m", "", str(r.get("note", ""))).replace("|", "/")
                 L.append(f"| {r['tool']} | {r['status']}: {note} |" + " |" * 12)
                 continue
             a = r["after"]
-            mbn = (r["peak_mb"] - r["rss_before_mb"]) * 1024 / r["n_nodes"]
+            kbn = (r["peak_mb"] - r["rss_before_mb"]) * 1024 / r["n_nodes"]
             st = "ok" if r.get("converged") in (True, None) else "not converged"
             if r.get("note") and r["tool"].startswith(("localsmooth", "newton")):
                 st += f" ({r['note']})"
             L.append(f"| {r['tool']} | {st} | {_fmt(r['seconds'], '{:.3f}')} | {_fmt(r.get('iterations'), '{}')} "
-                     f"| {r['peak_mb']:.0f} | {mbn * 1024:.2f} kB | {_fmt(a['q0_min'])} | {_fmt(a['q0_mean'])} "
+                     f"| {r['peak_mb']:.0f} | {kbn:.2f} | {_fmt(a['q0_min'])} | {_fmt(a['q0_mean'])} "
                      f"| {_fmt(a['qt_min'])} | {_fmt(a['qt_mean'])} | {_fmt(a['det_min'], '{:.4g}')} "
                      f"| {a['inverted_cells']} | {_fmt(a['energy'], '{:.8g}')} | {r['moved']} |")
         L.append("")
@@ -471,6 +475,16 @@ def _time_to(trace, qmin):
     return None
 
 
+def _fastest_to(ls_rows, qmin):
+    """(time, tool) of the localsmooth run that first reaches ``qmin``, or (None, None)."""
+    best = (None, None)
+    for r in ls_rows:
+        t = _time_to(r.get("trace"), qmin)
+        if t is not None and (best[0] is None or t < best[0]):
+            best = (t, r["tool"])
+    return best
+
+
 def targets_section(results):
     """The issue's targets, evaluated on whatever sizes were run."""
     L = ["## Targets", ""]
@@ -478,37 +492,44 @@ def targets_section(results):
     by_case = {}
     for r in ok:
         by_case.setdefault((r["kind"], r["nodes"], r["distortion"]), []).append(r)
-    L += ["Per case: localsmooth's best final Q_theta min against the best peer's (every tool that is",
-          "not localsmooth or the reference Newton), and the ratio of the best peer's time to",
-          "localsmooth-2t's time to first reach that peer's Q_theta min (from its sweep history).", "",
-          "| case | nodes | localsmooth Q_t min | best peer | its Q_t min | its time s | ls time to it s "
-          "| ratio | TMOP time / ls time | TMOP MB/node / ls MB/node |", "|" + "---|" * 10]
+    L += ["Per case: the best final Q_theta min of the localsmooth runs; the best peer (highest final",
+          "Q_theta min among the tools other than localsmooth and the reference Newton that moved",
+          "nodes and left no cell inverted) with its time; the first time any localsmooth run reaches",
+          "99 % of that peer's Q_theta min and the peer's time over it (the issue asks >= 10 at",
+          "10^6 / 3*10^5 nodes), and the same for the peer's exact Q_theta min; TMOP's time over the",
+          "fastest localsmooth run's time to 99 % of TMOP's Q_theta min (issue: >= 25) and TMOP's",
+          "memory growth per node over that run's (issue: >= 2).", "",
+          "| case | nodes | ls Q_t min | best peer | its Q_t min | its time s | ls to 99 % s | ratio "
+          "| ls to 100 % s | ratio | TMOP / ls time | TMOP / ls memory |", "|" + "---|" * 12]
     for key, rows in by_case.items():
         ls = [r for r in rows if r["tool"].startswith("localsmooth")]
         peers = [r for r in rows if not r["tool"].startswith(("localsmooth", "newton")) and r["moved"] > 0
                  and r["after"]["inverted_cells"] == 0]
         if not ls:
             continue
-        ls2 = next((r for r in ls if r["tool"] == "localsmooth-2t"), ls[0])
-        best_ls = max(r["after"]["qt_min"] for r in ls)
+        cells = [_fmt(max(r["after"]["qt_min"] for r in ls))]
         if peers:
             bp = max(peers, key=lambda r: (r["after"]["qt_min"], -r["seconds"]))
-            t_to = _time_to(ls2.get("trace"), bp["after"]["qt_min"])
-            ratio = bp["seconds"] / t_to if t_to else None
-            bp_cells = (bp["tool"], _fmt(bp["after"]["qt_min"]), _fmt(bp["seconds"], "{:.3f}"),
-                        _fmt(t_to, "{:.3f}") if t_to else "not reached", _fmt(ratio, "{:.1f}"))
+            q = bp["after"]["qt_min"]
+            cells += [bp["tool"], _fmt(q), _fmt(bp["seconds"], "{:.3f}")]
+            for frac in (0.99, 1.0):
+                t, tool = _fastest_to(ls, frac * q)
+                cells += [f"{t:.3f} ({tool})" if t else "not reached", _fmt(bp["seconds"] / t, "{:.1f}") if t else "-"]
         else:
-            bp_cells = ("-",) * 5
+            cells += ["-"] * 7
         tm = next((r for r in rows if r["tool"] == "tmop"), None)
         if tm:
-            tr = tm["seconds"] / ls2["seconds"]
-            mls = max(ls2["peak_mb"] - ls2["rss_before_mb"], 1e-9)
-            mr = (tm["peak_mb"] - tm["rss_before_mb"]) / mls
-            tcells = (_fmt(tr, "{:.1f}"), _fmt(mr, "{:.1f}"))
+            t, tool = _fastest_to(ls, 0.99 * tm["after"]["qt_min"])
+            lr = next((r for r in ls if r["tool"] == tool), None)
+            cells.append(_fmt(tm["seconds"] / t, "{:.1f}") if t else "not reached")
+            if lr:
+                mls = max(lr["peak_mb"] - lr["rss_before_mb"], 1e-9)
+                cells.append(_fmt((tm["peak_mb"] - tm["rss_before_mb"]) / mls, "{:.1f}"))
+            else:
+                cells.append("-")
         else:
-            tcells = ("-", "-")
-        L.append(f"| {key[0]} {key[2]} | {ls2['n_nodes']} | {_fmt(best_ls)} | " + " | ".join(bp_cells) + " | "
-                 + " | ".join(tcells) + " |")
+            cells += ["-", "-"]
+        L.append(f"| {key[0]} {key[2]} | {ls[0]['n_nodes']} | " + " | ".join(cells) + " |")
     L += ["", "The issue's targets are stated for the 10^6-node 2D and 3*10^5-node 3D cases on a quiet",
           "machine; rows at other sizes are indicative only.", ""]
     return L
@@ -578,7 +599,17 @@ def main(argv=None):
     ap.add_argument("--time-limit", type=float, default=600.0, help="seconds per tool and case (whole process)")
     ap.add_argument("--note", default="", help="a note printed at the top of the results")
     ap.add_argument("--out", default=str(RESULTS / "compare"), help="path stem of the results")
+    ap.add_argument("--from-json", help="rewrite the tables and plots from a results JSON, running nothing")
     args = ap.parse_args(argv)
+    if args.from_json:
+        data = json.loads(Path(args.from_json).read_text())
+        stem = Path(args.out)
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        saved = argparse.Namespace(**data["args"])
+        write_report(data["results"], data["machine"], saved, stem.with_suffix(".md"), stem.with_suffix(".json"),
+                     command=data.get("command"))
+        plots(data["results"], stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
+        return 0
     if args.worker:
         res = worker(json.loads(args.worker))
         print("RESULT " + json.dumps(res))
