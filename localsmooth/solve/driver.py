@@ -54,10 +54,12 @@ from ..topology.colouring import block_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
 from ..topology.ordering import locality_orders
 from . import kernels
-from .sliding import CALLABLE, callable_sweep
+from .multilevel import COARSE_BUFFER, TRIAL_BATCH, build_hierarchy, coarse_sweep, dense_scratch
+from .sliding import CALLABLE, FREE, callable_sweep
 from .sweep import sweep
 
 CRITERIA = ("both", "qmin", "energy")
+CYCLES = ("adaptive", "full")
 TARGETS = ("mean", "initial")
 UNTANGLE = ("auto", "always", "never")
 BOUNDARY = ("fixed", "slide")
@@ -75,6 +77,89 @@ EPS_FLOOR = 1e-3
 EPS_NEGATIVE = 1.0
 UNTANGLE_PATIENCE = 25
 MONITOR_CHUNKS = 64  # fixed, so that the monitor's sums do not depend on the thread count
+MAX_LEVELS = 30
+AUTO_LEVELS_MIN_NODES = 1000  # levels='auto' below this many moving nodes: single-level sweeps
+PROBE_RATIO = 0.9
+PAYOFF = 0.5
+MAX_WAIT = 16  # fixed, so that the monitor's sums do not depend on the thread count
+
+
+class LevelSchedule:
+    """Which coarse levels a multilevel cycle visits (coarsest first, then the fine
+    sweep).
+
+    ``cycle='full'`` visits every level in every cycle. ``cycle='adaptive'`` decides
+    from what each level paid: a level's *rate* is the decrease of ``I_h`` it
+    achieved per unit of work (twice its support's quadrature points, the cost of
+    its two passes), compared with the rate of the fine sweep in the same cycle
+    (per point of the moving nodes' patches). Coarse levels are *probed* only once
+    the fine sweeps stall, i.e. a fine sweep gains more than :data:`PROBE_RATIO` of
+    what the previous one gained (a smooth, mesh-wide distortion: the ratio is
+    about 1; local distortion: the ratio stays well below until convergence); the
+    hierarchy is built at the first probe. Once coarse levels have been used,
+    convergence (the stopping rule) reached after a cycle that left levels out is
+    only accepted when a following cycle over every level meets it as well. A level stays in the cycle while its
+    rate is at least :data:`PAYOFF` times the fine rate; after a visit that did not
+    pay it waits 1, 2, 4, ... cycles (up to :data:`MAX_WAIT`) before the next probe.
+    All quantities are sums in a fixed order, so the schedule, like the sweeps,
+    does not depend on the number of threads. In the untangle phase every level is
+    visited in every cycle: the penalised functional changes with ``eps`` from sweep
+    to sweep, so rates are not comparable there, and coarse moves are what spreads a
+    folded mesh out.
+    """
+
+    def __init__(self, build, max_levels: int, fine_cost: float, cycle: str = "adaptive"):
+        self._build = build
+        self.max_levels = max_levels
+        self.cycle = cycle
+        self.hier = None
+        self.n = 0
+        self.fine_cost = max(1.0, float(fine_cost))
+        self.fine_gains: list = []
+        self._full_next = False
+
+    def _ensure(self):
+        if self.hier is None:
+            self.hier = self._build()
+            self.n = min(self.max_levels, self.hier.n_levels) - 1
+            self.costs = [2.0 * max(1.0, float(lev.dof_points.sum())) for lev in self.hier.levels[: self.n]]
+            self.active = [False] * self.n
+            self.next_probe = [0] * self.n
+            self.wait = [1] * self.n
+        return self.n
+
+    def confirmed(self, visited_levels: int) -> bool:
+        """Whether convergence seen after a cycle of ``visited_levels`` levels stands;
+        if not (coarse levels were left out), the next cycle visits every level."""
+        if self.hier is None or visited_levels >= self.n + 1:
+            return True  # no coarse level was ever needed, or all were visited
+        self._full_next = True
+        return False
+
+    def levels_for(self, k: int, phase: str) -> tuple:
+        if phase != "smooth" or self.cycle == "full" or self._full_next:
+            self._full_next = False
+            return tuple(range(self._ensure() - 1, -1, -1))
+        g = self.fine_gains
+        slow = len(g) >= 2 and g[-1] > PROBE_RATIO * g[-2]
+        if self.hier is None and not slow:
+            return ()
+        return tuple(i for i in range(self._ensure() - 1, -1, -1)
+                     if self.active[i] or (slow and k >= self.next_probe[i]))
+
+    def update(self, k: int, phase: str, visited, gains, fine_gain: float) -> None:
+        if phase != "smooth":
+            self.fine_gains = []
+            return
+        self.fine_gains.append(max(0.0, fine_gain))
+        fine_rate = max(0.0, fine_gain) / self.fine_cost
+        for i, g in zip(visited, gains):
+            if g > 0.0 and g / self.costs[i] >= PAYOFF * fine_rate:
+                self.active[i], self.wait[i] = True, 1
+            else:
+                self.active[i] = False
+                self.next_probe[i] = k + self.wait[i]
+                self.wait[i] = min(2 * self.wait[i], MAX_WAIT)
 
 
 @dataclass(frozen=True)
@@ -91,6 +176,7 @@ class SweepRecord:
     seconds: float  # wall time of the sweep and its evaluation
     phase: str = "smooth"  # 'untangle' (penalised form) or 'smooth' (barrier form)
     eps: float = 0.0  # the penalty parameter of the sweep (0 in the smooth phase)
+    levels: int = 1  # levels of the cycle this record follows (1: a plain fine sweep)
 
 
 HISTORY_FIELDS = tuple(SweepRecord.__dataclass_fields__)
@@ -315,6 +401,9 @@ class Smoother:
         self.free = moving[self._node_rank]
         self.fixed = ~self.free
         self.colour = colour[self._node_rank]
+        self._hierarchy = None
+        # work of one fine sweep: quadrature points over the patches of the moving nodes
+        self._fine_cost = float(TABLES.vq_count[ctype[ncell], ncorner][np.repeat(moving, np.diff(ptr))].sum())
 
     def _regions(self, regions):
         m = self.model
@@ -490,6 +579,8 @@ class Smoother:
         max_untangle_sweeps: int = 200,
         untangle_margin: float = 1e-3,
         safety: float = 0.9,
+        levels="auto",
+        cycle: str = "adaptive",
     ) -> SmoothResult:
         """Smooth ``points`` (default: the model's points) and return a :class:`SmoothResult`.
 
@@ -515,6 +606,9 @@ class Smoother:
             raise ValueError("safety must lie in (0, 1)")
         m = self.model
         x = self._points(points)
+        n_levels = self._levels(levels)
+        if cycle not in CYCLES:
+            raise ValueError(f"cycle must be one of {CYCLES}, got {cycle!r}")
         th, th_scalar = self._theta(theta)
         v = self._target(x, target)
         vals = self._evaluate(x, th, v)
@@ -540,10 +634,26 @@ class Smoother:
             moved = np.zeros(n_chunks, np.int64)
 
             monitor = np.empty((MONITOR_CHUNKS, 5))
+            wk = np.empty((n_chunks, 8))
+            de = np.empty((n_chunks, TRIAL_BATCH))
+            ml = n_levels > 1
+            coarse_buf = np.empty((n_chunks, COARSE_BUFFER if ml else 1, kernels.N_TERMS))
+            dense = dense_scratch(m.n_points if ml else 1)
+
+            gain = np.zeros((n_chunks, 2))
+            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle) if ml else None
 
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
+                n_moved = 0
+                visited = schedule.levels_for(k, phase) if schedule is not None else ()
+                gains = []
+                for li in visited:
+                    g, n_l = coarse_sweep(x, self.topology, TABLES, m.dim, schedule.hier.levels[li], cp, prm, wk,
+                                          de, coarse_buf, dense, gain)
+                    gains.append(g)
+                    n_moved += n_l
                 sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                       cp, prm, con, scratch, moved)
                 for fn, ids in self._projectors:
@@ -552,8 +662,10 @@ class Smoother:
                                       monitor)
                 rec = SweepRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
                                   float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
-                                  float(monitor[:, 4].sum()), int(moved.sum()), time.perf_counter() - t0,
-                                  phase, float(eps))
+                                  float(monitor[:, 4].sum()), n_moved + int(moved.sum()),
+                                  time.perf_counter() - t0, phase, float(eps), 1 + len(visited))
+                if schedule is not None:
+                    schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - rec.energy)
                 history.append(rec)
                 if snapshot is not None:
                     xs = x[self._node_rank]
@@ -606,6 +718,8 @@ class Smoother:
                             reason = "callback"
                             break
                         stop = self._converged(history, criterion, tol, energy_tol)
+                        if stop and schedule is not None and not schedule.confirmed(rec.levels):
+                            continue  # the next cycle visits every level; it must converge too
                         if stop:
                             reason, converged = stop, True
                             break
@@ -621,6 +735,26 @@ class Smoother:
         inverted = self.describe_inverted(after, x) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
                             start_points, n_untangle, inverted)
+
+    def hierarchy(self):
+        """The coarse levels of the multilevel cycle (:mod:`localsmooth.solve.multilevel`),
+        built on first use and kept: they depend on the connectivity only. Nodes that
+        slide or are fixed take no part in coarse moves."""
+        if self._hierarchy is None:
+            movable = np.zeros(self.model.n_points, bool)
+            movable[self.colour_nodes] = True
+            movable &= self.constraints.kind == FREE
+            self._hierarchy = build_hierarchy(self.topology, movable)
+        return self._hierarchy
+
+    def _levels(self, levels) -> int:
+        """Largest number of levels of a cycle for the ``levels`` option (the hierarchy
+        itself is built when a cycle first needs it)."""
+        if isinstance(levels, str) and levels == "auto":
+            return MAX_LEVELS if self.colour_nodes.size >= AUTO_LEVELS_MIN_NODES else 1
+        if isinstance(levels, (bool, np.bool_)) or not isinstance(levels, (int, np.integer)) or levels < 1:
+            raise ValueError(f"levels must be 'auto' or an integer >= 1, got {levels!r}")
+        return int(levels)
 
     @staticmethod
     def _eps(det_min, v_mean) -> float:

@@ -492,12 +492,9 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
 
 
 @njit_inline
-def update_node_2d(i, x, topo, tab, cp, prm, buf):
-    """One damped Newton step for node ``i`` (2D). Returns 1 if it moved."""
-    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
-    if m <= 0:
-        return 0
-    # Newton direction, with a diagonal shift if H is not positive definite
+def newton_direction_2d(g0, g1, h00, h01, h11):
+    """``p = -H^{-1} g`` for the symmetric 2x2 ``H``, with a growing diagonal shift if
+    ``H`` is not positive definite (the scaled gradient direction as the last resort)."""
     tr = h00 + h11
     if not tr > 0.0:
         tr = 1.0
@@ -513,15 +510,12 @@ def update_node_2d(i, x, topo, tab, cp, prm, buf):
             p1 = -(a * g1 - h01 * g0) / det
             break
         shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
-    return _line_search(i, x, buf, m, 2, e0, g0, g1, 0.0, p0, p1, 0.0, prm)
+    return p0, p1
 
 
 @njit_inline
-def update_node_3d(i, x, topo, tab, cp, prm, buf):
-    """One damped Newton step for node ``i`` (3D). Returns 1 if it moved."""
-    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf, prm.eps)
-    if m <= 0:
-        return 0
+def newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22):
+    """3D form of :func:`newton_direction_2d` (Cholesky of ``H + shift I``)."""
     tr = h00 + h11 + h22
     if not tr > 0.0:
         tr = 1.0
@@ -552,6 +546,26 @@ def update_node_3d(i, x, topo, tab, cp, prm, buf):
                     p0 = (y0 - l10 * p1 - l20 * p2) / l00
                     break
         shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
+    return p0, p1, p2
+
+
+@njit_inline
+def update_node_2d(i, x, topo, tab, cp, prm, buf):
+    """One damped Newton step for node ``i`` (2D). Returns 1 if it moved."""
+    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
+    if m <= 0:
+        return 0
+    p0, p1 = newton_direction_2d(g0, g1, h00, h01, h11)
+    return _line_search(i, x, buf, m, 2, e0, g0, g1, 0.0, p0, p1, 0.0, prm)
+
+
+@njit_inline
+def update_node_3d(i, x, topo, tab, cp, prm, buf):
+    """One damped Newton step for node ``i`` (3D). Returns 1 if it moved."""
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf, prm.eps)
+    if m <= 0:
+        return 0
+    p0, p1, p2 = newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22)
     return _line_search(i, x, buf, m, 3, e0, g0, g1, g2, p0, p1, p2, prm)
 
 

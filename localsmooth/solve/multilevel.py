@@ -1,0 +1,902 @@
+r"""Multilevel coarse moves: smooth, mesh-wide corrections with the node-local kernel.
+
+A Gauss-Seidel sweep of single-node moves removes local distortion quickly but
+needs a number of sweeps that grows with the mesh for a smooth distortion spanning
+it. A *coarse move* displaces a whole set of nodes ``k`` by ``w_k delta`` with one
+common ``delta`` and fixed weights ``w_k`` in ``[0, 1]`` (DESIGN.md section 7). In
+every cell it touches, ``S`` changes by ``delta h^T`` with
+
+.. math::  h = \sum_k w_k h_k = W^{-T} \sum_k w_k g_k ,
+
+so ``det S`` stays affine and ``tr(S^T S)`` quadratic in ``delta``: a coarse move is
+the same convex 2x2 / 3x3 problem as a node move, with the same exact feasibility
+bound, and every level keeps validity and the monotone decrease of ``I_h``.
+
+The hierarchy (:func:`build_hierarchy`), built once per topology:
+
+1. the node graph of the cell edges; fixed and sliding nodes are *held* (sliding
+   nodes move only in the single-node sweep, along their constraint);
+2. greedy aggregation of each level's graph (a node all of whose neighbours are
+   still free starts an aggregate with them, leftovers join a neighbouring
+   aggregate), never mixing held and movable nodes, so held aggregates exist at
+   every level;
+3. the tentative prolongator (aggregate indicators) smoothed by one damped Jacobi
+   step of the graph Laplacian, ``P = (I - omega D^{-1} L) P_tent`` with
+   ``omega = 2/3``: non-negative weights that sum to one, except next to held
+   aggregates, whose columns are dropped, so that the weights taper to zero
+   towards fixed boundaries at the scale of each level;
+4. fine-node weights of level ``l`` as the product ``Phi_l = P_0 P_1 ... P_{l-1}``
+   (weights below :data:`DROP` are dropped), each coarse unknown (*dof*) with the
+   list of cells its support touches, and a greedy colouring of the dofs (two dofs
+   conflict when their supports share a cell), so that one colour's moves are
+   independent and run in parallel, like the nodes of a sweep.
+
+A coarse update (:func:`coarse_sweep`) gathers value, gradient and Hessian of the
+weighted energy of the support's cells in ``delta`` (points with ``h = 0``, e.g.
+cells inside a flat part of the weights, do not change and are skipped), takes
+the Newton direction, and evaluates the exact energy change at the trial steps
+``1, 1/2, ..., 2^{1 - N_TRIALS}`` (:data:`TRIAL_BATCH` of them per further pass over
+the support, the next batch only if none was accepted); the largest
+trial step that keeps every ``det S`` above ``(1 - safety)`` of its current value
+(barrier form) and satisfies the Armijo condition is taken, otherwise the dof does
+not move. The penalised form of the untangling phase works the same way without
+the feasibility bound.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import prange
+
+from .._jit import njit, njit_inline, njit_parallel
+from ..metric.cells import DIM, MAX_Q, N_TYPES, N_VERTS, TABLES, quadrature_columns
+from ..metric.local import (
+    penalised_derivs_2d,
+    penalised_derivs_3d,
+    penalised_energy,
+    weighted_derivs_2d,
+    weighted_derivs_3d,
+    weighted_energy,
+)
+from .kernels import (
+    _A, _B0, _B1, _B2, _C0, _C1, _C2, _CA, _CK, _CL, _D, _GAM,
+    _j_2d, _j_3d, first_step, newton_direction_2d, newton_direction_3d, patch_value,
+)
+
+#: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
+OMEGA = 2.0 / 3.0
+SMOOTHING_STEPS = 3
+#: graph radius of the aggregates
+AGGREGATE_RADIUS = 1
+FIRST_RADIUS = 1
+#: fine-node weights below this are dropped from a level
+DROP = 1e-3
+#: trial steps of a coarse move: 1, 1/2, ..., 2^(1 - N_TRIALS), evaluated in batches of
+#: TRIAL_BATCH per pass over the support (the next batch only if none was accepted)
+N_TRIALS = 12
+TRIAL_BATCH = 4
+#: points of a dof's support kept in the per-chunk buffer (larger supports recompute)
+COARSE_BUFFER = 4096
+#: stop coarsening when a level keeps more than this fraction of the dofs
+MIN_COARSENING = 0.85
+
+
+class Level(NamedTuple):
+    """One coarse level, as plain arrays (internal node numbering).
+
+    ``dof_node[dof_ptr[a]:dof_ptr[a + 1]]`` are the nodes of dof ``a`` (ascending) and
+    ``dof_w`` their weights; ``dofs[colour_ptr[c]:colour_ptr[c + 1]]`` the dofs of
+    colour ``c`` (ascending); ``dof_points[a]`` the number of quadrature points of the
+    cells that dof ``a``'s support touches. The cells themselves are found from the
+    nodes' adjacency when needed, each from the first of its vertices in the support.
+    """
+
+    dof_ptr: np.ndarray  # (n_dofs + 1,) int64
+    dof_node: np.ndarray  # int32
+    dof_w: np.ndarray  # float32
+    colour_ptr: np.ndarray  # int64
+    dofs: np.ndarray  # int64
+    dof_points: np.ndarray  # int64
+
+
+class Hierarchy(NamedTuple):
+    """The coarse levels, finest first (the fine level itself is the ordinary sweep)."""
+
+    levels: tuple
+    setup_time: float
+
+    @property
+    def n_levels(self) -> int:
+        """Number of levels including the fine one."""
+        return 1 + len(self.levels)
+
+    def dof_counts(self) -> list:
+        return [int(lev.dof_ptr.size - 1) for lev in self.levels]
+
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for lev in self.levels for a in lev))
+
+
+# ----------------------------------------------------------------------------
+# setup
+
+
+def _type_edges(t: int) -> np.ndarray:
+    """Local vertex pairs of the edges of cell type ``t``."""
+    nv = int(N_VERTS[t])
+    if nv == int(DIM[t]) + 1:  # simplex: every pair
+        return np.array([(a, b) for a in range(nv) for b in range(a + 1, nv)], np.int64)
+    pairs = {tuple(sorted(col)) for cols in quadrature_columns(t) for col in cols}
+    return np.array(sorted(pairs), np.int64)
+
+
+_EDGES = [_type_edges(t) for t in range(N_TYPES)]
+
+
+def node_graph(conn: np.ndarray, ctype: np.ndarray, n: int):
+    """CSR ``(ptr, adj)`` of the graph of cell edges over ``n`` nodes (sorted, no loops)."""
+    heads, tails = [], []
+    for t in np.unique(ctype):
+        cc = conn[ctype == t]
+        for a, b in _EDGES[int(t)]:
+            heads.append(cc[:, a])
+            tails.append(cc[:, b])
+    if not heads:
+        return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    i = np.concatenate(heads + tails).astype(np.int64)
+    j = np.concatenate(tails + heads).astype(np.int64)
+    return _csr_from_pairs(i, j, n)
+
+
+def _csr_from_pairs(i, j, n):
+    keep = i != j
+    key = np.sort(i[keep] * np.int64(n) + j[keep])
+    if key.size:
+        key = key[np.concatenate(([True], key[1:] != key[:-1]))]
+    rows = key // n
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=ptr[1:])
+    return ptr, np.ascontiguousarray(key % n)
+
+
+@njit
+def _aggregate(ptr, adj, held, radius):
+    """Greedy aggregation; returns ``(aggregate of each node, number of aggregates)``.
+
+    A node whose graph neighbourhood of the given radius (same held state) is still
+    unassigned starts an aggregate with that neighbourhood; the nodes left over join
+    the aggregate of a neighbour, or form their own."""
+    n = ptr.size - 1
+    agg = np.full(n, -1, np.int64)
+    mark = np.full(n, -1, np.int64)
+    queue = np.empty(n, np.int64)
+    na = 0
+    for i in range(n):
+        if agg[i] >= 0:
+            continue
+        # breadth-first ball of the radius around i
+        queue[0] = i
+        mark[i] = i
+        head = 0
+        tail = 1
+        level_end = 1
+        depth = 0
+        ok = True
+        while head < tail and ok:
+            if head == level_end:
+                depth += 1
+                level_end = tail
+            if depth >= radius:
+                break
+            u = queue[head]
+            head += 1
+            for e in range(ptr[u], ptr[u + 1]):
+                j = adj[e]
+                if held[j] != held[i] or mark[j] == i:
+                    continue
+                if agg[j] >= 0:
+                    ok = False
+                    break
+                mark[j] = i
+                queue[tail] = j
+                tail += 1
+        if ok:
+            for s in range(tail):
+                agg[queue[s]] = na
+            na += 1
+    first = agg.copy()
+    for i in range(n):
+        if agg[i] >= 0:
+            continue
+        for e in range(ptr[i], ptr[i + 1]):
+            j = adj[e]
+            if held[j] == held[i] and first[j] >= 0:
+                agg[i] = first[j]
+                break
+        if agg[i] < 0:
+            agg[i] = na
+            na += 1
+    return agg, na
+
+
+@njit
+def _prolongator(ptr, adj, agg, held_agg, omega):
+    """Rows of ``P = (I - omega D^-1 L) P_tent`` over the nodes of one level, columns of
+    held aggregates dropped. Returns CSR ``(p_ptr, p_col, p_val)``."""
+    n = ptr.size - 1
+    cap = n + adj.size
+    p_ptr = np.zeros(n + 1, np.int64)
+    p_col = np.empty(cap, np.int64)
+    p_val = np.empty(cap)
+    pos = 0
+    for i in range(n):
+        deg = ptr[i + 1] - ptr[i]
+        start = pos
+        own = agg[i]
+        if not held_agg[own]:
+            p_col[pos] = own
+            p_val[pos] = 1.0 - omega if deg > 0 else 1.0
+            pos += 1
+        for e in range(ptr[i], ptr[i + 1]):
+            a = agg[adj[e]]
+            if held_agg[a]:
+                continue
+            w = omega / deg
+            found = False
+            for r in range(start, pos):
+                if p_col[r] == a:
+                    p_val[r] += w
+                    found = True
+                    break
+            if not found:
+                p_col[pos] = a
+                p_val[pos] = w
+                pos += 1
+        p_ptr[i + 1] = pos
+    return p_ptr, p_col[:pos].copy(), p_val[:pos].copy()
+
+
+@njit
+def _jacobi(ptr, adj, held, omega):
+    """CSR of ``I - omega D^-1 L`` over the nodes of one level, held rows zero."""
+    n = ptr.size - 1
+    j_ptr = np.zeros(n + 1, np.int64)
+    j_col = np.empty(n + adj.size, np.int64)
+    j_val = np.empty(n + adj.size)
+    pos = 0
+    for i in range(n):
+        deg = ptr[i + 1] - ptr[i]
+        if not held[i]:
+            j_col[pos] = i
+            j_val[pos] = 1.0 - omega if deg > 0 else 1.0
+            pos += 1
+            for e in range(ptr[i], ptr[i + 1]):
+                j_col[pos] = adj[e]
+                j_val[pos] = omega / deg
+                pos += 1
+        j_ptr[i + 1] = pos
+    return j_ptr, j_col[:pos].copy(), j_val[:pos].copy()
+
+
+@njit
+def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop):
+    """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed."""
+    n = f_ptr.size - 1
+    acc = np.zeros(n_cols)
+    mark = np.full(n_cols, -1, np.int64)
+    cols = np.empty(n_cols, np.int64)
+    out_ptr = np.zeros(n + 1, np.int64)
+    cap = max(16, 2 * f_col.size)
+    out_col = np.empty(cap, np.int64)
+    out_val = np.empty(cap)
+    pos = 0
+    for i in range(n):
+        m = 0
+        for e in range(f_ptr[i], f_ptr[i + 1]):
+            a = f_col[e]
+            w = f_val[e]
+            for r in range(p_ptr[a], p_ptr[a + 1]):
+                b = p_col[r]
+                if mark[b] != i:
+                    mark[b] = i
+                    acc[b] = 0.0
+                    cols[m] = b
+                    m += 1
+                acc[b] += w * p_val[r]
+        if pos + m > cap:
+            cap = 2 * (pos + m)
+            nc = np.empty(cap, np.int64)
+            nv = np.empty(cap)
+            nc[:pos] = out_col[:pos]
+            nv[:pos] = out_val[:pos]
+            out_col = nc
+            out_val = nv
+        for s in range(m):
+            b = cols[s]
+            if acc[b] >= drop:
+                out_col[pos] = b
+                out_val[pos] = acc[b]
+                pos += 1
+        out_ptr[i + 1] = pos
+    return out_ptr, out_col[:pos].copy(), out_val[:pos].copy()
+
+
+def _transpose(ptr, col, val, n_cols):
+    rows = np.repeat(np.arange(ptr.size - 1, dtype=np.int64), np.diff(ptr))
+    order = np.argsort(col, kind="stable")
+    t_ptr = np.zeros(n_cols + 1, np.int64)
+    np.cumsum(np.bincount(col, minlength=n_cols), out=t_ptr[1:])
+    return t_ptr, np.ascontiguousarray(rows[order]), np.ascontiguousarray(val[order])
+
+
+@njit
+def _support_stats(dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, n_q, node_ptr, node_cell, n_cells):
+    """Quadrature points of each dof's support cells, and a greedy colouring of the
+    dofs in which two dofs whose supports share a cell differ (a dof ``b`` shares
+    cell ``c`` with ``a`` exactly when a vertex of ``c`` has a weight of ``b``; the
+    rows ``phi_ptr``/``phi_dof`` give each node's dofs)."""
+    n_dofs = dof_ptr.size - 1
+    stamp = np.full(n_cells, -1, np.int64)
+    vstamp = np.full(phi_ptr.size - 1, -1, np.int64)
+    points = np.zeros(n_dofs, np.int64)
+    colour = np.full(n_dofs, -1, np.int64)
+    forbidden = np.full(n_dofs + 1, -1, np.int64)
+    for a in range(n_dofs):
+        for e in range(dof_ptr[a], dof_ptr[a + 1]):
+            j = dof_node[e]
+            for r in range(node_ptr[j], node_ptr[j + 1]):
+                c = node_cell[r]
+                if stamp[c] == a:
+                    continue
+                stamp[c] = a
+                t = ctype[c]
+                points[a] += n_q[t]
+                for k in range(n_verts[t]):
+                    v = conn[c, k]
+                    if vstamp[v] == a:
+                        continue
+                    vstamp[v] = a
+                    for f in range(phi_ptr[v], phi_ptr[v + 1]):
+                        b = phi_dof[f]
+                        if colour[b] >= 0:
+                            forbidden[colour[b]] = a
+        col = 0
+        while forbidden[col] == a:
+            col += 1
+        colour[a] = col
+    return points, colour
+
+
+def _level(phi_ptr, phi_dof, phi_val, n_dofs, topo) -> Level:
+    dof_ptr, dof_node, dof_w = _transpose(phi_ptr, phi_dof, phi_val, n_dofs)
+    points, colour = _support_stats(dof_ptr, dof_node, phi_ptr, phi_dof, topo.conn, topo.ctype, TABLES.n_verts,
+                                    TABLES.n_q, topo.node_ptr, topo.node_cell, topo.conn.shape[0])
+    n_col = int(colour.max()) + 1 if n_dofs else 0
+    colour_ptr = np.zeros(n_col + 1, np.int64)
+    np.cumsum(np.bincount(colour, minlength=n_col), out=colour_ptr[1:])
+    dofs = np.argsort(colour, kind="stable").astype(np.int64)
+    return Level(dof_ptr, dof_node.astype(np.int32), dof_w.astype(np.float32), colour_ptr, dofs, points)
+
+
+def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: int = 1) -> Hierarchy:
+    """Coarse levels for the nodes ``movable`` (internal numbering) of ``topo``.
+
+    Levels are added while the number of movable aggregates shrinks by at least
+    ``1 - MIN_COARSENING`` and more than ``min_dofs`` remain, up to ``max_levels``
+    levels in all (the fine one included).
+    """
+    import time
+
+    t0 = time.perf_counter()
+    n = topo.node_ptr.size - 1
+    ptr, adj = node_graph(topo.conn, topo.ctype, n)
+    held = ~np.asarray(movable, dtype=bool)
+    # Phi_0: identity on the movable nodes
+    phi_ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(~held, out=phi_ptr[1:])
+    phi_col = np.flatnonzero(~held).astype(np.int64)
+    phi_val = np.ones(phi_col.size)
+    n_free = int((~held).sum())
+    levels = []
+    while len(levels) + 1 < max_levels and n_free > min_dofs:
+        agg, na = _aggregate(ptr, adj, held, FIRST_RADIUS if not levels else AGGREGATE_RADIUS)
+        held_agg = np.zeros(na, bool)
+        held_agg[agg[held]] = True
+        na_free = int((~held_agg).sum())
+        if na_free == 0 or na_free > MIN_COARSENING * n_free:
+            break
+        p_ptr, p_col, p_val = _prolongator(ptr, adj, agg, held_agg, OMEGA)
+        for _ in range(SMOOTHING_STEPS - 1):
+            # one more damped Jacobi step on the level's graph (held rows stay zero)
+            j_ptr, j_col, j_val = _jacobi(ptr, adj, held, OMEGA)
+            p_ptr, p_col, p_val = _compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
+        phi_ptr, phi_col, phi_val = _compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
+        # dofs numbered among the movable aggregates only
+        renum = np.cumsum(~held_agg) - 1
+        lev_col = np.ascontiguousarray(renum[phi_col])
+        levels.append(_level(phi_ptr, lev_col, phi_val, na_free, topo))
+        # graph of the next level
+        i = np.repeat(np.arange(n, dtype=np.int64), np.diff(ptr))
+        ptr, adj = _csr_from_pairs(agg[i], agg[adj], na)
+        held = held_agg
+        n, n_free = na, na_free
+    return Hierarchy(tuple(levels), time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------
+# the coarse update
+
+
+# The helpers below take arrays, not the NamedTuples: reading an array out of a tuple
+# inside a hot loop costs a reference count update each time. ``dense`` holds the
+# weights of the dof being moved at its nodes and zero elsewhere.
+
+
+@njit_inline
+def _first_in_support(dense, conn, c, kj):
+    """True if vertex ``kj`` of cell ``c`` is its first vertex with a weight."""
+    for k in range(kj):
+        if dense[conn[c, k]] != 0.0:
+            return False
+    return True
+
+
+@njit_inline
+def _cell_weights(dense, conn, c, nv, wk):
+    """Weights at the vertices of cell ``c`` into ``wk``; False if all equal (the cell
+    then translates rigidly and its energy does not change)."""
+    first = dense[conn[c, 0]]
+    wk[0] = first
+    same = True
+    for k in range(1, nv):
+        w = dense[conn[c, k]]
+        wk[k] = w
+        if w != first:
+            same = False
+    return not same
+
+
+@njit_inline
+def _point_h(htab, t, q, nv, wk):
+    h0 = 0.0
+    h1 = 0.0
+    h2 = 0.0
+    for k in range(nv):
+        w = wk[k]
+        if w != 0.0:
+            h0 += w * htab[t, q, k, 0]
+            h1 += w * htab[t, q, k, 1]
+            h2 += w * htab[t, q, k, 2]
+    return h0, h1, h2
+
+
+@njit_inline
+def _point_terms(x, conn, c, cols, wd, r, dim, h0, h1, h2):
+    """``(a, b, gamma, d, c)`` of one point for the direction ``h`` (module docstring);
+    ``cols`` and ``wd`` are ``TABLES.q_cols`` and ``TABLES.q_winv``."""
+    if dim == 2:
+        j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
+        s00 = j00 * wd[r, 0] + j01 * wd[r, 3]
+        s01 = j00 * wd[r, 1] + j01 * wd[r, 4]
+        s10 = j10 * wd[r, 0] + j11 * wd[r, 3]
+        s11 = j10 * wd[r, 1] + j11 * wd[r, 4]
+        a = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
+        b0 = s00 * h0 + s01 * h1
+        b1 = s10 * h0 + s11 * h1
+        d = s00 * s11 - s01 * s10
+        # cof(S) = [[s11, -s10], [-s01, s00]]
+        c0 = s11 * h0 - s10 * h1
+        c1 = -s01 * h0 + s00 * h1
+        return a, b0, b1, 0.0, h0 * h0 + h1 * h1, d, c0, c1, 0.0
+    j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
+    s00 = j00 * wd[r, 0] + j01 * wd[r, 3] + j02 * wd[r, 6]
+    s01 = j00 * wd[r, 1] + j01 * wd[r, 4] + j02 * wd[r, 7]
+    s02 = j00 * wd[r, 2] + j01 * wd[r, 5] + j02 * wd[r, 8]
+    s10 = j10 * wd[r, 0] + j11 * wd[r, 3] + j12 * wd[r, 6]
+    s11 = j10 * wd[r, 1] + j11 * wd[r, 4] + j12 * wd[r, 7]
+    s12 = j10 * wd[r, 2] + j11 * wd[r, 5] + j12 * wd[r, 8]
+    s20 = j20 * wd[r, 0] + j21 * wd[r, 3] + j22 * wd[r, 6]
+    s21 = j20 * wd[r, 1] + j21 * wd[r, 4] + j22 * wd[r, 7]
+    s22 = j20 * wd[r, 2] + j21 * wd[r, 5] + j22 * wd[r, 8]
+    a = (s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11 + s12 * s12
+         + s20 * s20 + s21 * s21 + s22 * s22)
+    b0 = s00 * h0 + s01 * h1 + s02 * h2
+    b1 = s10 * h0 + s11 * h1 + s12 * h2
+    b2 = s20 * h0 + s21 * h1 + s22 * h2
+    k00 = s11 * s22 - s12 * s21
+    k01 = s12 * s20 - s10 * s22
+    k02 = s10 * s21 - s11 * s20
+    k10 = s02 * s21 - s01 * s22
+    k11 = s00 * s22 - s02 * s20
+    k12 = s01 * s20 - s00 * s21
+    k20 = s01 * s12 - s02 * s11
+    k21 = s02 * s10 - s00 * s12
+    k22 = s00 * s11 - s01 * s10
+    d = s00 * k00 + s01 * k01 + s02 * k02
+    c0 = k00 * h0 + k01 * h1 + k02 * h2
+    c1 = k10 * h0 + k11 * h1 + k12 * h2
+    c2 = k20 * h0 + k21 * h1 + k22 * h2
+    return a, b0, b1, b2, h0 * h0 + h1 * h1 + h2 * h2, d, c0, c1, c2
+
+
+@njit
+def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
+    """Value, gradient and Hessian in ``delta`` of the weighted energy of the cells
+    reached from the nodes ``lev.dof_node[e_lo:e_hi]`` of one dof (weights in
+    ``dense``; a cell is counted from its first vertex in the support) over the points that change
+    (``h != 0``). Returns ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``; with
+    ``store`` the points' terms go to the rows ``0 .. m-1`` of ``buf`` (the layout of
+    :func:`localsmooth.solve.kernels.node_terms_2d`). ``m = -1`` if a point is not
+    valid in the barrier form."""
+    conn = topo.conn
+    ctype = topo.ctype
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    n_verts = tab.n_verts
+    n_q = tab.n_q
+    htab = tab.h
+    cols = tab.q_cols
+    wd = tab.q_winv
+    dof_node = lev.dof_node
+    cpa = cp.ca
+    cpk = cp.ck
+    cpl = cp.cl
+    m = 0
+    e0 = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    h00 = 0.0
+    h01 = 0.0
+    h02 = 0.0
+    h11 = 0.0
+    h12 = 0.0
+    h22 = 0.0
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            if not _first_in_support(dense, conn, c, node_corner[r]):
+                continue
+            t = ctype[c]
+            nv = n_verts[t]
+            if not _cell_weights(dense, conn, c, nv, wk):
+                continue
+            ca = cpa[c]
+            ck = cpk[c]
+            cl = cpl[c]
+            for q in range(n_q[t]):
+                v0, v1, v2 = _point_h(htab, t, q, nv, wk)
+                if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+                    continue
+                pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, cols, wd, t * MAX_Q + q, dim, v0, v1, v2)
+                if not d > 0.0 and eps == 0.0:
+                    return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                if store:
+                    buf[m, _CA] = ca
+                    buf[m, _CK] = ck
+                    buf[m, _CL] = cl
+                    buf[m, _A] = pa
+                    buf[m, _B0] = b0
+                    buf[m, _B1] = b1
+                    buf[m, _B2] = b2
+                    buf[m, _GAM] = gam
+                    buf[m, _D] = d
+                    buf[m, _C0] = c0
+                    buf[m, _C1] = c1
+                    buf[m, _C2] = c2
+                m += 1
+                if dim == 2:
+                    if eps > 0.0:
+                        pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, eps)
+                    else:
+                        pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
+                    e0 += pe
+                    g0 += p0
+                    g1 += p1
+                    h00 += q00
+                    h01 += q01
+                    h11 += q11
+                else:
+                    if eps > 0.0:
+                        pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
+                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps)
+                    else:
+                        pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
+                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl)
+                    e0 += pe
+                    g0 += p0
+                    g1 += p1
+                    g2 += p2
+                    h00 += q00
+                    h01 += q01
+                    h02 += q02
+                    h11 += q11
+                    h12 += q12
+                    h22 += q22
+    return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+
+
+@njit
+def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
+    """Add to ``de[s]`` the exact energy change of the cells of ``e_lo:e_hi`` (as in
+    :func:`_gather`) at the trial
+    step ``2^-(lo + s)``, for the steps not below ``s_min`` (the first feasible one,
+    barrier form); returns the updated ``s_min``. Feasibility is monotone in the step,
+    so infeasible steps are always the largest ones."""
+    conn = topo.conn
+    ctype = topo.ctype
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    n_verts = tab.n_verts
+    n_q = tab.n_q
+    htab = tab.h
+    cols = tab.q_cols
+    wd = tab.q_winv
+    dof_node = lev.dof_node
+    cpa = cp.ca
+    cpk = cp.ck
+    cpl = cp.cl
+    eps = prm.eps
+    safety = prm.safety
+    n_tr = de.shape[0]
+    pp = d0 * d0 + d1 * d1 + d2 * d2
+    t_lo = 0.5 ** lo
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            if not _first_in_support(dense, conn, c, node_corner[r]):
+                continue
+            t = ctype[c]
+            nv = n_verts[t]
+            if not _cell_weights(dense, conn, c, nv, wk):
+                continue
+            ca = cpa[c]
+            ck = cpk[c]
+            cl = cpl[c]
+            for q in range(n_q[t]):
+                v0, v1, v2 = _point_h(htab, t, q, nv, wk)
+                if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+                    continue
+                pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, cols, wd, t * MAX_Q + q, dim, v0, v1, v2)
+                bp = b0 * d0 + b1 * d1 + b2 * d2
+                cq = c0 * d0 + c1 * d1 + c2 * d2
+                hp = gam * pp
+                if eps > 0.0:
+                    base = penalised_energy(pa, d, dim, ca, ck, cl, eps)
+                else:
+                    base = weighted_energy(pa, d, dim, ca, ck, cl)
+                tt = t_lo
+                for s in range(n_tr):
+                    if lo + s >= s_min:
+                        dt = d + tt * cq
+                        if eps == 0.0 and dt < (1.0 - safety) * d:
+                            s_min = lo + s + 1
+                        else:
+                            tr = pa + 2.0 * tt * bp + tt * tt * hp
+                            if eps > 0.0:
+                                de[s] += penalised_energy(tr, dt, dim, ca, ck, cl, eps) - base
+                            else:
+                                de[s] += weighted_energy(tr, dt, dim, ca, ck, cl) - base
+                    tt *= 0.5
+    return s_min
+
+
+@njit_inline
+def _direction(dim, g0, g1, g2, h00, h01, h02, h11, h12, h22):
+    if dim == 2:
+        d0, d1 = newton_direction_2d(g0, g1, h00, h01, h11)
+        return d0, d1, 0.0
+    return newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22)
+
+
+@njit_inline
+def _apply(a_dof, x, lev, dim, t, d0, d1, d2):
+    dof_node = lev.dof_node
+    dof_w = lev.dof_w
+    for e in range(lev.dof_ptr[a_dof], lev.dof_ptr[a_dof + 1]):
+        j = dof_node[e]
+        w = dof_w[e] * t
+        x[j, 0] += w * d0
+        x[j, 1] += w * d1
+        if dim == 3:
+            x[j, 2] += w * d2
+
+
+@njit
+def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
+    """One damped Newton move of dof ``a_dof``; returns the decrease of the weighted
+    energy (0 if it did not move, > 0 if it did). ``wk`` (at
+    least ``MAX_V``), ``de`` (``TRIAL_BATCH``), ``buf`` (points x ``N_TERMS``) are
+    scratch and ``dense`` (one value per node) is zero on entry and on return. A
+    support with at most ``buf.shape[0]`` points keeps their terms in ``buf`` and
+    takes the exact backtracking line search of a node move; a larger one evaluates
+    batches of trial steps (module docstring)."""
+    e_lo = lev.dof_ptr[a_dof]
+    e_hi = lev.dof_ptr[a_dof + 1]
+    dof_node = lev.dof_node
+    dof_w = lev.dof_w
+    for e in range(e_lo, e_hi):
+        dense[dof_node[e]] = dof_w[e]
+    gain = _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi)
+    for e in range(e_lo, e_hi):
+        dense[dof_node[e]] = 0.0
+    return gain
+
+
+@njit_inline
+def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi):
+    store = lev.dof_points[a_dof] <= buf.shape[0]
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather(
+        dense, x, topo, tab, dim, lev, cp, prm.eps, wk, buf, store, e_lo, e_hi)
+    if m <= 0:
+        return 0.0
+    d0, d1, d2 = _direction(dim, g0, g1, g2, h00, h01, h02, h11, h12, h22)
+    gp = g0 * d0 + g1 * d1 + g2 * d2
+    if not gp < 0.0:
+        return 0.0
+    if store:
+        t = first_step(buf, m, dim, d0, d1, d2, prm)
+        for _ in range(prm.max_backtracks):
+            et = patch_value(buf, m, dim, t * d0, t * d1, t * d2, prm.eps)
+            if et < e0 and et <= e0 + prm.armijo * t * gp:
+                _apply(a_dof, x, lev, dim, t, d0, d1, d2)
+                return e0 - et
+            t *= 0.5
+        return 0.0
+    n_tr = de.shape[0]
+    s_min = 0
+    for lo in range(0, N_TRIALS, n_tr):
+        if s_min >= lo + n_tr:
+            continue
+        for s in range(n_tr):
+            de[s] = 0.0
+        s_min = _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+        tt = 0.5 ** lo
+        for s in range(n_tr):
+            if lo + s >= s_min and de[s] < 0.0 and de[s] <= prm.armijo * tt * gp:
+                _apply(a_dof, x, lev, dim, tt, d0, d1, d2)
+                return -de[s]
+            tt *= 0.5
+    return 0.0
+
+
+@njit_parallel
+def wide_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense):
+    """:func:`coarse_update` of one dof with its nodes split into ``part.shape[0]``
+    fixed chunks processed in parallel (for colours with fewer dofs than chunks and a
+    support too large for the buffer). The chunks' partial sums are combined in
+    chunk order, so the result does not depend on the number of threads. ``dense``
+    is one row of zeros per node, shared by the chunks."""
+    n_chunks = part.shape[0]
+    e_lo = lev.dof_ptr[a_dof]
+    count = lev.dof_ptr[a_dof + 1] - e_lo
+    dof_node = lev.dof_node
+    dof_w = lev.dof_w
+    for e in range(e_lo, e_lo + count):
+        dense[dof_node[e]] = dof_w[e]
+    for ch in prange(n_chunks):
+        m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather(
+            dense, x, topo, tab, dim, lev, cp, prm.eps, wk[ch], part[ch:ch + 1], False,
+            e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
+        part[ch, 0] = m
+        part[ch, 1] = e0
+        part[ch, 2] = g0
+        part[ch, 3] = g1
+        part[ch, 4] = g2
+        part[ch, 5] = h00
+        part[ch, 6] = h01
+        part[ch, 7] = h02
+        part[ch, 8] = h11
+        part[ch, 9] = h12
+        part[ch, 10] = h22
+    moved = _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count)
+    for e in range(e_lo, e_lo + count):
+        dense[dof_node[e]] = 0.0
+    return moved
+
+
+@njit_inline
+def _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count):
+    n_chunks = part.shape[0]
+    tot = np.zeros(11)
+    for ch in range(n_chunks):
+        if part[ch, 0] < 0.0:
+            return 0.0
+        for k in range(11):
+            tot[k] += part[ch, k]
+    if tot[0] <= 0.0:
+        return 0.0
+    g0, g1, g2 = tot[2], tot[3], tot[4]
+    d0, d1, d2 = _direction(dim, g0, g1, g2, tot[5], tot[6], tot[7], tot[8], tot[9], tot[10])
+    gp = g0 * d0 + g1 * d1 + g2 * d2
+    if not gp < 0.0:
+        return 0.0
+    n_tr = de.shape[1]
+    s_min = 0
+    for lo in range(0, N_TRIALS, n_tr):
+        if s_min >= lo + n_tr:
+            continue
+        for ch in prange(n_chunks):
+            for s in range(n_tr):
+                de[ch, s] = 0.0
+            part[ch, 0] = _trials(dense, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], lo, s_min, d0, d1, d2,
+                                  e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
+        for ch in range(n_chunks):
+            s_min = max(s_min, int(part[ch, 0]))
+        tt = 0.5 ** lo
+        for s in range(n_tr):
+            acc = 0.0
+            for ch in range(n_chunks):
+                acc += de[ch, s]
+            if lo + s >= s_min and acc < 0.0 and acc <= prm.armijo * tt * gp:
+                _apply(a_dof, x, lev, dim, tt, d0, d1, d2)
+                return -acc
+            tt *= 0.5
+    return 0.0
+
+
+@njit_parallel
+def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
+    """Moves of the dofs ``lev.dofs[start:start + count]`` (one colour) in parallel over
+    ``wk.shape[0]`` fixed chunks, adding each chunk's energy decrease and number of
+    moved dofs to ``gain[chunk]``; with ``count`` below the number of chunks, one dof
+    per chunk, skipping dofs whose support does not fit the buffer (see
+    :func:`coarse_sweep`). ``dense`` has one zero row per thread."""
+    n_chunks = wk.shape[0]
+    cap = scratch.shape[1]
+    if count < n_chunks:
+        for ch in prange(count):
+            a = lev.dofs[start + ch]
+            if lev.dof_points[a] <= cap:
+                g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch],
+                                  dense[numba.get_thread_id()])
+                if g > 0.0:
+                    gain[ch, 0] += g
+                    gain[ch, 1] += 1.0
+        return
+    for ch in prange(n_chunks):
+        lo = start + (count * ch) // n_chunks
+        hi = start + (count * (ch + 1)) // n_chunks
+        row = dense[numba.get_thread_id()]
+        for jj in range(lo, hi):
+            g = coarse_update(lev.dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
+            if g > 0.0:
+                gain[ch, 0] += g
+                gain[ch, 1] += 1.0
+
+
+def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain) -> tuple:
+    """One sweep over the dofs of ``lev``, colour by colour; returns ``(decrease of
+    I_h, dofs moved)``. The dofs of a colour run in parallel, split into
+    ``wk.shape[0]`` fixed chunks; in a colour with fewer dofs than chunks, those whose
+    support does not fit the buffer (``scratch`` is ``(chunks, points, N_TERMS)``) run
+    one after another, each over parallel chunks of its nodes (:func:`wide_update`).
+    Either way the result does not depend on the number of threads (the decreases
+    are summed per chunk and then in chunk order). ``dense`` is ``(threads, nodes)``
+    of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)`` scratch."""
+    n_chunks = wk.shape[0]
+    gain[:] = 0.0
+    for col in range(lev.colour_ptr.size - 1):
+        start = int(lev.colour_ptr[col])
+        count = int(lev.colour_ptr[col + 1]) - start
+        if count < n_chunks:
+            for a in lev.dofs[start:start + count]:
+                if lev.dof_points[a] > scratch.shape[1]:
+                    g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, scratch[:, 0, :], dense[0])
+                    if g > 0.0:
+                        gain[0, 0] += g
+                        gain[0, 1] += 1.0
+        colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, start, count)
+    return float(gain[:, 0].sum()), int(gain[:, 1].sum())
+
+
+def dense_scratch(n_nodes: int) -> np.ndarray:
+    """Zeroed per-thread weight rows for :func:`coarse_sweep`."""
+    return np.zeros((numba.config.NUMBA_NUM_THREADS, n_nodes))
