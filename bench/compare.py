@@ -131,7 +131,9 @@ def real_mesh(name: str, n_nodes: float):
             raise ValueError(f"unknown real mesh {name!r}")
         occ.synchronize()
         # size from the wanted node count (equilateral triangles / regular tets)
-        h = np.sqrt(2.0 * area / n_nodes / (np.sqrt(3) / 2)) if dim == 2 else np.cbrt(6 * np.sqrt(2) * area / n_nodes / 1.0)
+        # (about 2 triangles per node; the 5.5 tetrahedra per node of a bulk tet mesh, less the
+        # surface share, which is large at these sizes: 9 measured at 10^4 nodes)
+        h = np.sqrt(2.0 * area / (np.sqrt(3) * n_nodes)) if dim == 2 else np.cbrt(6 * np.sqrt(2) * area / (9.0 * n_nodes))
         gmsh.option.setNumber("Mesh.MeshSizeMin", h)
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.model.mesh.generate(dim)
