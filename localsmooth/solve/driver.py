@@ -78,7 +78,7 @@ EPS_NEGATIVE = 1.0
 UNTANGLE_PATIENCE = 25
 MONITOR_CHUNKS = 64  # fixed, so that the monitor's sums do not depend on the thread count
 MAX_LEVELS = 30
-AUTO_LEVELS_MIN_NODES = 1000  # levels='auto' below this many moving nodes: single-level sweeps
+AUTO_LEVELS_MIN_NODES = 64  # levels="auto" below this many moving nodes: single-level sweeps
 PROBE_RATIO = 0.9
 PAYOFF = 0.5
 MAX_WAIT = 16  # fixed, so that the monitor's sums do not depend on the thread count

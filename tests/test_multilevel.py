@@ -1,0 +1,371 @@
+"""Multilevel coarse moves: hierarchy invariants, exactness of a coarse move against
+the NumPy oracle, the barrier and monotone I_h at every level, thread independence,
+mesh-independent cycle counts and agreement with the global Newton reference."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import localsmooth as ls
+from localsmooth import generate as g
+from localsmooth.metric.cells import TABLES
+from localsmooth.reference import newton
+from localsmooth.solve import kernels, multilevel as ml
+
+from meshes import perturbed
+import naive
+
+
+def bulge(points, a=0.12):
+    """The smooth mesh-wide distortion of the unit square (or cube): boundary fixed."""
+    p = np.array(points, dtype=float, copy=True)
+    x, y = p[:, 0].copy(), p[:, 1].copy()
+    if p.shape[1] == 2:
+        s = np.sin(np.pi * x)
+        p[:, 0] = x + a * s * np.sin(np.pi * y)
+        p[:, 1] = y + a * s * np.sin(2 * np.pi * y)
+        return p
+    z = p[:, 2].copy()
+    s = np.sin(np.pi * x) * np.sin(np.pi * z)
+    p[:, 0] = x + a * s * np.sin(np.pi * y)
+    p[:, 1] = y + a * s * np.sin(2 * np.pi * y)
+    p[:, 2] = z + a * np.sin(np.pi * x) * np.sin(np.pi * y) * np.sin(2 * np.pi * z)
+    return p
+
+
+def square(kind, n):
+    p, c = (g.rectangle_triangles if kind == "tri" else g.rectangle_quads)(n, n)
+    return bulge(p), c
+
+
+def box(kind, n):
+    p, c = g.box_mesh(n, kind)
+    return bulge(np.asarray(p, float), 0.08), c
+
+
+def internal(sm, points=None):
+    """Internal coordinates, cell parameters (theta 0.5, mean target) of a Smoother."""
+    pts = sm.model.points if points is None else points
+    x = np.ascontiguousarray(np.asarray(pts, float)[sm.node_order][:, : sm.model.dim])
+    th, _ = sm._theta(0.5)
+    v = sm._target(x, "mean")
+    return x, kernels.cell_params(th, v, TABLES.sigma[sm.topology.ctype])
+
+
+def energy(sm, x, cp):
+    return float(sm._evaluate(x, cp.theta, cp.v).energy.sum())
+
+
+def scratch(n_nodes, n_chunks=8, buffer=ml.COARSE_BUFFER):
+    return (np.empty((n_chunks, 8)), np.empty((n_chunks, ml.TRIAL_BATCH)),
+            np.empty((n_chunks, buffer, kernels.N_TERMS)), ml.dense_scratch(n_nodes), np.zeros((n_chunks, 2)))
+
+
+MESHES = {
+    "tri": lambda: square("tri", 12),
+    "quad": lambda: square("quad", 12),
+    "mixed": lambda: perturbed("mixed", 12, 0.2)[:2],
+    "tet": lambda: box("tet", 5),
+    "hex": lambda: box("hex", 5),
+    "hybrid": lambda: box("hybrid", 4),
+}
+
+
+# ----------------------------------------------------------------------------
+# the hierarchy
+
+
+@pytest.mark.parametrize("kind", sorted(MESHES))
+def test_hierarchy_weights_colouring(kind):
+    pts, cells = MESHES[kind]()
+    sm = ls.Smoother(pts, cells)
+    h = sm.hierarchy()
+    assert h.n_levels >= 2
+    n = sm.model.n_points
+    free = np.zeros(n, bool)
+    free[sm.colour_nodes] = True
+    counts = [n] + h.dof_counts()
+    assert all(b < a for a, b in zip(counts, counts[1:]))  # every level coarser
+    conn, nv = sm.topology.conn, TABLES.n_verts[sm.topology.ctype]
+    for lev in h.levels:
+        w = np.zeros((n, lev.dof_ptr.size - 1))
+        for a in range(lev.dof_ptr.size - 1):
+            sl = slice(lev.dof_ptr[a], lev.dof_ptr[a + 1])
+            w[lev.dof_node[sl], a] = lev.dof_w[sl]
+        assert np.all((w >= 0) & (w <= 1))
+        assert not w[~free].any()  # held nodes take no part
+        assert np.all(w.sum(axis=1) <= 1 + 1e-6)  # a partition of unity, tapered at held nodes
+        # dofs of one colour never share a cell
+        colour = np.empty(lev.dofs.size, np.int64)
+        for c in range(lev.colour_ptr.size - 1):
+            colour[lev.dofs[lev.colour_ptr[c]:lev.colour_ptr[c + 1]]] = c
+        for cell, k in zip(conn, nv):
+            touching = np.flatnonzero(w[cell[:k]].any(axis=0))
+            assert np.unique(colour[touching]).size == touching.size
+        # support point counts
+        touched = np.array([(w[cell[:k]] > 0).any(axis=0) for cell, k in zip(conn, nv)])  # (cells, dofs)
+        assert np.array_equal(lev.dof_points, TABLES.n_q[sm.topology.ctype] @ touched)
+
+
+@pytest.mark.parametrize("drop", [0.0, ml.DROP])
+def test_partition_of_unity_without_held_nodes(drop, monkeypatch):
+    monkeypatch.setattr(ml, "DROP", drop)
+    p, c = g.rectangle_triangles(10, 10)
+    sm = ls.Smoother(p, c, detect_boundary=False)
+    for lev in sm.hierarchy().levels:
+        s = np.bincount(lev.dof_node, weights=lev.dof_w.astype(float), minlength=sm.model.n_points)
+        # exact (to float32) without dropping; dropped weights lose at most a few DROP
+        assert np.all(s <= 1 + 1e-6) and np.all(s >= 1 - 1e-6 - 10 * drop)
+        if drop == 0.0:
+            assert np.allclose(s, 1.0, atol=1e-6)
+
+
+def test_hierarchy_built_once_and_only_when_needed():
+    pts, cells, _ = perturbed("tri", 16, 0.2)
+    sm = ls.Smoother(pts, cells)
+    r = sm.smooth(levels="auto")  # local distortion: the fine sweeps never stall
+    assert sm._hierarchy is None
+    assert all(rec.levels == 1 for rec in r.history)
+    h = sm.hierarchy()
+    sm.smooth(levels=4, cycle="full", max_sweeps=2, tol=0)
+    assert sm.hierarchy() is h
+
+
+# ----------------------------------------------------------------------------
+# one coarse move, against the NumPy oracle
+
+
+@pytest.mark.parametrize("kind", sorted(MESHES))
+def test_coarse_move_derivatives_and_gain(kind):
+    pts, cells = MESHES[kind]()
+    sm = ls.Smoother(pts, cells)
+    x, cp = internal(sm)
+    dim = sm.model.dim
+    lev = sm.hierarchy().levels[0]
+    a = int(np.argmax(np.diff(lev.dof_ptr)))
+    sl = slice(lev.dof_ptr[a], lev.dof_ptr[a + 1])
+    nodes, w = lev.dof_node[sl], lev.dof_w[sl].astype(float)
+    dense = np.zeros(x.shape[0])
+    dense[nodes] = w
+    buf = np.empty((ml.COARSE_BUFFER, kernels.N_TERMS))
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = ml._gather(
+        dense, x, sm.topology, TABLES, dim, lev, cp, 0.0, np.empty(8), buf, True, lev.dof_ptr[a], lev.dof_ptr[a + 1])
+    assert m > 0
+    grad = np.array([g0, g1, g2][:dim])
+    hess = np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])[:dim, :dim]
+    base = energy(sm, x, cp)
+
+    def moved(delta):
+        y = x.copy()
+        y[nodes] += w[:, None] * delta
+        return y
+
+    def I(delta):
+        return energy(sm, moved(delta), cp)
+
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=dim)
+    u /= np.linalg.norm(u)
+    h = 1e-4 * np.ptp(x, axis=0).max() / 12
+    # central differences of the global I_h along the coarse move
+    fd_g = (I(h * u) - I(-h * u)) / (2 * h)
+    fd_h = (I(h * u) - 2 * base + I(-h * u)) / h**2
+    assert fd_g == pytest.approx(grad @ u, rel=1e-5, abs=1e-7 * abs(base))
+    assert fd_h == pytest.approx(u @ hess @ u, rel=1e-4)
+    # the patch energy stored in the buffer is exact for any displacement
+    d = 0.3 * h * 10 * u
+    exact = kernels.patch_value(buf, m, dim, *np.pad(d, (0, 3 - dim)), 0.0)
+    assert exact - e0 == pytest.approx(I(d) - base, rel=1e-7, abs=1e-12 * abs(base))
+    # the NumPy oracle agrees with the kernels' evaluation of I_h along the move
+    codes = sm.topology.ctype
+    conn_list = [(cell[:TABLES.n_verts[t]], int(t)) for cell, t in zip(sm.topology.conn, codes)]
+    y = moved(d)
+    assert naive.mesh_energy(y, conn_list, 0.5, float(cp.v[0])) == pytest.approx(I(d), rel=1e-10)
+    # the move as a whole: the reported decrease is the true decrease of I_h
+    wk, de, cbuf, dn, gain = scratch(x.shape[0])
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    y = x.copy()
+    dec, n_moved = ml.coarse_sweep(y, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain)
+    assert n_moved > 0 and dec > 0
+    assert base - energy(sm, y, cp) == pytest.approx(dec, rel=1e-6)
+    assert not dn.any()  # the per-thread scratch is left zeroed
+
+
+def test_trial_step_path_matches_buffered_path():
+    """A support too large for the buffer takes the trial-step line search (and, in a
+    colour with few dofs, the parallel split over its nodes): still exact and monotone."""
+    pts, cells = square("tri", 24)
+    sm = ls.Smoother(pts, cells)
+    x, cp = internal(sm)
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    for lev in sm.hierarchy().levels:
+        for buffer in (ml.COARSE_BUFFER, 1):
+            wk, de, cbuf, dn, gain = scratch(x.shape[0], buffer=buffer)
+            y = x.copy()
+            e_before = energy(sm, y, cp)
+            dec, _ = ml.coarse_sweep(y, sm.topology, TABLES, 2, lev, cp, prm, wk, de, cbuf, dn, gain)
+            assert e_before - energy(sm, y, cp) == pytest.approx(dec, rel=1e-6, abs=1e-12 * e_before)
+            assert dec >= 0 and sm._evaluate(y, cp.theta, cp.v).n_inverted.sum() == 0
+
+
+# ----------------------------------------------------------------------------
+# guarantees at every level
+
+
+def _levels_monotone(pts, cells, eps=0.0):
+    sm = ls.Smoother(pts, cells)
+    x, cp = internal(sm, pts)
+    dim = sm.model.dim
+    prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+    wk, de, cbuf, dn, gain = scratch(x.shape[0])
+    e = energy(sm, x, cp)
+    for _ in range(2):
+        for lev in sm.hierarchy().levels[::-1]:
+            ml.coarse_sweep(x, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain)
+            vals = sm._evaluate(x, cp.theta, cp.v)
+            assert vals.n_inverted.sum() == 0
+            e_new = float(vals.energy.sum())
+            assert e_new <= e * (1 + 1e-13)
+            e = e_new
+    return sm, x
+
+
+@settings(max_examples=12, deadline=None)
+@given(kind=st.sampled_from(["tri", "quad", "mixed", "tet", "hex", "hybrid"]),
+       amp=st.floats(0.0, 0.24), smooth=st.booleans(), seed=st.integers(0, 2**16))
+def test_valid_stays_valid_and_energy_never_rises_at_every_level(kind, amp, smooth, seed):
+    if kind in ("tri", "quad", "mixed"):
+        pts, cells, fixed = perturbed(kind, 10, amp, seed)
+        if smooth:
+            pts = bulge(pts, 0.1)
+    else:
+        pts, cells = g.box_mesh(4, kind)
+        pts = np.asarray(pts, float)
+        if smooth:
+            pts = bulge(pts, 0.06)
+        pts = g.perturb_valid(pts, cells, amp, seed=seed)
+    sm, x = _levels_monotone(pts, cells)
+    held = ~np.isin(np.arange(sm.model.n_points), sm.colour_nodes)
+    x0 = np.asarray(pts, float)[sm.node_order][:, : sm.model.dim]
+    assert np.array_equal(x[held], x0[held])  # fixed nodes bit-identical
+
+
+def test_smooth_history_monotone_and_fixed_nodes_with_levels():
+    pts, cells = square("quad", 20)
+    res = ls.smooth(pts, cells, levels=10, cycle="full", max_sweeps=8, tol=0)
+    e = [r.energy for r in res.history]
+    assert all(b <= a * (1 + 1e-13) for a, b in zip(e, e[1:]))
+    assert res.valid and all(r.levels > 1 for r in res.history[1:])
+    b = g.boundary_mask_rectangle(pts)
+    assert np.array_equal(res.points[b], pts[b])
+
+
+@pytest.mark.parametrize("kind", ["tri", "hex"])
+def test_thread_count_independence(kind):
+    pts, cells = square(kind, 16) if kind == "tri" else box(kind, 5)
+    sm = ls.Smoother(pts, cells)
+    out = [sm.smooth(levels=20, cycle=cy, threads=t, max_sweeps=5, tol=0).points
+           for cy in ("full", "adaptive") for t in (1, 2)]
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[2], out[3])
+
+
+def test_sliding_nodes_take_no_part_in_coarse_moves():
+    p, q, b = g.annulus(8, 24)
+    sm = ls.Smoother(bulge(p / 2.5 + 0.5, 0.02), q, boundary="slide")
+    sliding = sm.constraints.kind[np.arange(sm.model.n_points)] != 0
+    for lev in sm.hierarchy().levels:
+        assert not np.isin(lev.dof_node, np.flatnonzero(sliding)).any()
+    r = sm.smooth(levels=10, cycle="full", max_sweeps=5, tol=0)
+    assert r.valid
+
+
+def test_option_errors():
+    pts, cells = square("tri", 6)
+    sm = ls.Smoother(pts, cells)
+    for bad in (0, -1, 1.5, "two", True):
+        with pytest.raises(ValueError, match="levels"):
+            sm.smooth(levels=bad)
+    with pytest.raises(ValueError, match="cycle"):
+        sm.smooth(levels=3, cycle="w")
+
+
+def test_levels_one_is_the_single_level_sweep():
+    pts, cells = square("tri", 12)
+    sm = ls.Smoother(pts, cells)
+    a = sm.smooth(levels=1, max_sweeps=5, tol=0)
+    b = ls.Smoother(pts, cells).smooth(levels=1, max_sweeps=5, tol=0)
+    assert np.array_equal(a.points, b.points) and sm._hierarchy is None
+
+
+# ----------------------------------------------------------------------------
+# what multilevel is for
+
+
+def cycles_to(res, e_final, rel=1e-6):
+    return next(r.sweep for r in res.history if r.energy <= e_final * (1 + rel))
+
+
+@pytest.mark.parametrize("kind,sizes", [("tri", (16, 32, 64)), ("quad", (16, 32, 64)),
+                                        ("tet", (10, 20)), ("hex", (5, 10, 15))])
+def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes):
+    counts, single = [], []
+    for n in sizes:
+        pts, cells = square(kind, n) if kind in ("tri", "quad") else box(kind, n)
+        sm = ls.Smoother(pts, cells)
+        ref = sm.smooth(levels=30, cycle="full", max_sweeps=60, tol=0)
+        e_final = ref.history[-1].energy
+        counts.append(cycles_to(ref, e_final))
+        one = sm.smooth(levels=1, max_sweeps=counts[-1], tol=0)
+        single.append(one.history[-1].energy / e_final - 1)
+    # bounded: never more cycles on the larger mesh (one cycle of slack for rounding)
+    assert all(b <= a + 1 for a, b in zip(counts, counts[1:])), counts
+    assert max(counts) <= 20
+    # while as many single-level sweeps leave the larger meshes ever further from the minimum
+    assert single[-1] > single[0] and single[-1] > 1e-4, single
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "hex"])
+def test_same_minimum_as_global_newton(kind):
+    pts, cells = square(kind, 10) if kind in ("tri", "quad") else box(kind, 4)
+    sm = ls.Smoother(pts, cells)
+    ml_res = sm.smooth(levels=10, cycle="full", max_sweeps=200, tol=0, energy_tol=1e-13, criterion="energy")
+    nw = newton(sm, max_iter=60, tol=0, energy_tol=1e-14, criterion="energy")
+    assert ml_res.history[-1].energy == pytest.approx(nw.history[-1].energy, rel=1e-8)
+
+
+def test_same_minimum_with_per_cell_targets():
+    p, c, widths = g.graded_quads(16, 0.85)
+    pts = g.perturb(p, 0.2 * widths.min(), g.boundary_mask_rectangle(p), seed=2)
+    sm = ls.Smoother(pts, c)
+    a = sm.smooth(levels=10, cycle="full", target="initial", theta=0.3, max_sweeps=300, tol=0,
+                  energy_tol=1e-13, criterion="energy")
+    nw = newton(sm, target="initial", theta=0.3, max_iter=60, tol=0, energy_tol=1e-14, criterion="energy")
+    assert a.history[-1].energy == pytest.approx(nw.history[-1].energy, rel=1e-8)
+
+
+def test_coarse_moves_unfold_the_collapsed_annulus_in_few_cycles():
+    counts = {}
+    for nr, na in [(6, 18), (12, 36), (24, 72)]:
+        pts, quads, b = g.annulus(nr, na)
+        folded = pts.copy()
+        folded[~b] = 0.0
+        with pytest.warns(UserWarning, match="shared"):
+            res = ls.smooth(folded, quads, theta=0.2, levels=30, max_sweeps=200)
+        assert res.valid and res.untangle_sweeps > 0
+        counts[nr] = next(r.sweep for r in res.history if r.n_inverted == 0)
+    # single-level sweeps need 21, 80 and 314 sweeps here (bench/results/untangle.md)
+    assert max(counts.values()) <= 5, counts
+
+
+def test_auto_uses_coarse_levels_for_smooth_distortion_only():
+    pts, cells = square("tri", 48)
+    res = ls.smooth(pts, cells, max_sweeps=60)
+    assert any(r.levels > 1 for r in res.history) and res.converged
+    # convergence is confirmed by a cycle over every level
+    assert res.history[-1].levels == max(r.levels for r in res.history)
+    one = ls.smooth(pts, cells, levels=1, max_sweeps=len(res.history) - 1, tol=0)
+    assert res.after.q_theta_min > one.after.q_theta_min + 0.1
+    rnd, c2, _ = perturbed("tri", 48, 0.2)
+    r2 = ls.smooth(rnd, c2)
+    assert all(r.levels == 1 for r in r2.history)
