@@ -43,6 +43,18 @@ def _positive_int(text):
     return v
 
 
+def _levels(text):
+    if text == "auto":
+        return text
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("must be 'auto' or an integer >= 1") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError("must be 'auto' or an integer >= 1")
+    return v
+
+
 def _target(text):
     if text in ("mean", "initial"):
         return text
@@ -121,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="maximum sweeps of the untangle phase (default 200)")
     p.add_argument("--allow-invalid", action="store_true",
                    help="exit 0 even if inverted cells remain (the best iterate is written either way)")
+    p.add_argument("--levels", type=_levels, default="auto",
+                   help="levels of the multilevel cycle: 'auto' (default: coarse levels join when the fine "
+                        "sweeps stall or the mesh is folded), 1 (single-level sweeps) or at most N levels")
+    p.add_argument("--cycle", choices=("adaptive", "full"), default="adaptive",
+                   help="visit the coarse levels that pay (default) or every level in every cycle")
     p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
     p.add_argument("-q", "--quiet", action="store_true", help="no per-sweep progress lines")
 
@@ -140,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _progress(out):
     def cb(rec):
         extra = f"  eps {rec.eps:.3g}" if rec.phase == "untangle" else ""
+        if rec.levels > 1:
+            extra += f"  levels {rec.levels}"
         print(
             f"sweep {rec.sweep:4d} {rec.phase:8s}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  "
             f"det_min {rec.det_min:.4g}  inverted {rec.n_inverted}  I_h {rec.energy:.10g}  "
@@ -202,6 +221,7 @@ def _smooth_file(args, out, err) -> int:
     res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
                     energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
                     untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
+                    levels=getattr(args, "levels", "auto"), cycle=getattr(args, "cycle", "adaptive"),
                     callback=None if args.quiet else _progress(err), snapshot=snapshot)
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)

@@ -126,3 +126,16 @@ def test_demo(tmp_path):
     before = ls.quality(ls.read(ls.cli.demo_path()))
     assert after.q0_min > before.q0_min + 0.5
     assert after.energy < before.energy
+
+
+def test_levels_option(tmp_path, mesh_file):
+    code, out, err = run("smooth", mesh_file, tmp_path / "a.vtu", "--levels", "3", "--cycle", "full",
+                         "--max-sweeps", "3", "--tol", "0")
+    assert code == EXIT_OK, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("sweep")]
+    assert len(lines) == 3 and all("levels 3" in ln for ln in lines)
+    code, out, err = run("smooth", mesh_file, tmp_path / "b.vtu", "--levels", "1", "--max-sweeps", "3")
+    assert code == EXIT_OK and "levels" not in err
+    for bad in ("0", "x"):
+        code, out, err = run("smooth", mesh_file, tmp_path / "c.vtu", "--levels", bad)
+        assert code == EXIT_USAGE and "--levels" in err

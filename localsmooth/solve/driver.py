@@ -30,6 +30,16 @@ neither the fewest inverted points nor the largest min ``det S`` seen so far has
 improved for ``UNTANGLE_PATIENCE`` sweeps; the best iterate (fewest inverted
 points, then largest min ``det S``) is returned (never one with more inverted
 points than the input) with ``reason='tangled'``.
+
+Multilevel cycles (:mod:`localsmooth.solve.multilevel`, DESIGN.md section 7). With
+``levels`` above 1 (or ``'auto'``) a record may follow a *cycle*: sweeps over coarse
+levels, coarsest first, each moving whole smooth bumps of nodes with the node
+kernel's exact step, then the fine sweep. Which coarse levels a cycle visits is
+decided by :class:`LevelSchedule`: none while the fine sweeps make good progress,
+those that pay once they stall, all of them in the untangle phase. ``'auto'`` allows
+every level on meshes with at least ``AUTO_LEVELS_MIN_NODES`` moving nodes; the
+hierarchy is built the first time a cycle needs it and kept by the
+:class:`Smoother`.
 """
 
 from __future__ import annotations
@@ -80,6 +90,7 @@ MONITOR_CHUNKS = 64  # fixed, so that the monitor's sums do not depend on the th
 MAX_LEVELS = 30
 AUTO_LEVELS_MIN_NODES = 64  # levels="auto" below this many moving nodes: single-level sweeps
 PROBE_RATIO = 0.9
+UNTANGLE_HALVING = 0.5
 PAYOFF = 0.5
 MAX_WAIT = 16  # fixed, so that the monitor's sums do not depend on the thread count
 
@@ -102,10 +113,13 @@ class LevelSchedule:
     rate is at least :data:`PAYOFF` times the fine rate; after a visit that did not
     pay it waits 1, 2, 4, ... cycles (up to :data:`MAX_WAIT`) before the next probe.
     All quantities are sums in a fixed order, so the schedule, like the sweeps,
-    does not depend on the number of threads. In the untangle phase every level is
-    visited in every cycle: the penalised functional changes with ``eps`` from sweep
-    to sweep, so rates are not comparable there, and coarse moves are what spreads a
-    folded mesh out.
+    does not depend on the number of threads. In the untangle phase the first sweeps
+    are fine sweeps; once a sweep leaves more than :data:`UNTANGLE_HALVING` of the
+    previous sweep's inverted points (the folds are not local), every level is visited
+    in every remaining untangle cycle: the penalised functional changes with ``eps``
+    from sweep to sweep, so rates are not comparable there, and coarse moves are what
+    spreads a folded mesh out (the collapsed annulus of the paper's section 6.3
+    unfolds in 2 to 4 cycles at every size against 21 to 314 single-level sweeps).
     """
 
     def __init__(self, build, max_levels: int, fine_cost: float, cycle: str = "adaptive"):
@@ -117,6 +131,8 @@ class LevelSchedule:
         self.fine_cost = max(1.0, float(fine_cost))
         self.fine_gains: list = []
         self._full_next = False
+        self._untangle_slow = False
+        self._inverted = np.inf
 
     def _ensure(self):
         if self.hier is None:
@@ -137,6 +153,8 @@ class LevelSchedule:
         return False
 
     def levels_for(self, k: int, phase: str) -> tuple:
+        if phase != "smooth" and self.cycle != "full" and not self._untangle_slow:
+            return ()
         if phase != "smooth" or self.cycle == "full" or self._full_next:
             self._full_next = False
             return tuple(range(self._ensure() - 1, -1, -1))
@@ -147,9 +165,12 @@ class LevelSchedule:
         return tuple(i for i in range(self._ensure() - 1, -1, -1)
                      if self.active[i] or (slow and k >= self.next_probe[i]))
 
-    def update(self, k: int, phase: str, visited, gains, fine_gain: float) -> None:
+    def update(self, k: int, phase: str, visited, gains, fine_gain: float, n_inverted: int = 0) -> None:
         if phase != "smooth":
             self.fine_gains = []
+            # coarse levels join the untangle phase once a sweep fails to halve the folds
+            self._untangle_slow = self._untangle_slow or n_inverted > UNTANGLE_HALVING * self._inverted
+            self._inverted = n_inverted
             return
         self.fine_gains.append(max(0.0, fine_gain))
         fine_rate = max(0.0, fine_gain) / self.fine_cost
@@ -642,6 +663,8 @@ class Smoother:
 
             gain = np.zeros((n_chunks, 2))
             schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle) if ml else None
+            if schedule is not None:
+                schedule._inverted = before.n_inverted_points
 
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
@@ -665,7 +688,8 @@ class Smoother:
                                   float(monitor[:, 4].sum()), n_moved + int(moved.sum()),
                                   time.perf_counter() - t0, phase, float(eps), 1 + len(visited))
                 if schedule is not None:
-                    schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - rec.energy)
+                    schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - rec.energy,
+                                    rec.n_inverted)
                 history.append(rec)
                 if snapshot is not None:
                     xs = x[self._node_rank]

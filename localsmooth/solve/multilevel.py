@@ -17,30 +17,40 @@ The hierarchy (:func:`build_hierarchy`), built once per topology:
 1. the node graph of the cell edges; fixed and sliding nodes are *held* (sliding
    nodes move only in the single-node sweep, along their constraint);
 2. greedy aggregation of each level's graph (a node all of whose neighbours are
-   still free starts an aggregate with them, leftovers join a neighbouring
+   still unassigned starts an aggregate with them, leftovers join a neighbouring
    aggregate), never mixing held and movable nodes, so held aggregates exist at
    every level;
-3. the tentative prolongator (aggregate indicators) smoothed by one damped Jacobi
-   step of the graph Laplacian, ``P = (I - omega D^{-1} L) P_tent`` with
-   ``omega = 2/3``: non-negative weights that sum to one, except next to held
-   aggregates, whose columns are dropped, so that the weights taper to zero
-   towards fixed boundaries at the scale of each level;
+3. the tentative prolongator (aggregate indicators) smoothed by
+   :data:`SMOOTHING_STEPS` damped Jacobi steps of the graph Laplacian,
+   ``P = (I - omega D^{-1} L)^k P_tent`` with ``omega = 2/3``, the columns of held
+   aggregates dropped (and, after the first step, the rows of held nodes kept
+   zero): non-negative weights that sum to one away from held nodes and taper
+   towards them at the scale of each level. One step gives plateau-shaped weights
+   whose cycle counts still grow with the mesh; three give smooth bumps (measured:
+   bench/results/multilevel.md);
 4. fine-node weights of level ``l`` as the product ``Phi_l = P_0 P_1 ... P_{l-1}``
-   (weights below :data:`DROP` are dropped), each coarse unknown (*dof*) with the
-   list of cells its support touches, and a greedy colouring of the dofs (two dofs
-   conflict when their supports share a cell), so that one colour's moves are
-   independent and run in parallel, like the nodes of a sweep.
+   (weights below :data:`DROP` are dropped), stored per coarse unknown (*dof*) as
+   its nodes and weights, and a greedy colouring of the dofs (two dofs conflict
+   when their supports share a cell), so that one colour's moves are independent
+   and run in parallel, like the nodes of a sweep. No list of cells is stored: a
+   dof's cells are reached from its nodes' adjacency, each cell from the first of
+   its vertices in the support.
 
-A coarse update (:func:`coarse_sweep`) gathers value, gradient and Hessian of the
-weighted energy of the support's cells in ``delta`` (points with ``h = 0``, e.g.
-cells inside a flat part of the weights, do not change and are skipped), takes
-the Newton direction, and evaluates the exact energy change at the trial steps
-``1, 1/2, ..., 2^{1 - N_TRIALS}`` (:data:`TRIAL_BATCH` of them per further pass over
-the support, the next batch only if none was accepted); the largest
-trial step that keeps every ``det S`` above ``(1 - safety)`` of its current value
-(barrier form) and satisfies the Armijo condition is taken, otherwise the dof does
-not move. The penalised form of the untangling phase works the same way without
-the feasibility bound.
+A coarse update (:func:`coarse_update`) scatters the dof's weights into a zeroed
+per-thread row, gathers value, gradient and Hessian of the weighted energy of the
+support's cells in ``delta`` (points with ``h = 0``, e.g. cells that translate
+rigidly, do not change and are skipped) and takes the Newton direction. A support
+of at most :data:`COARSE_BUFFER` points keeps their terms ``(a, b, gamma, d, c)``
+and takes exactly the node update's line search (step capped by the feasibility
+bound, Armijo backtracking). A larger one evaluates the exact energy change at the
+trial steps ``1, 1/2, ..., 2^{1 - N_TRIALS}``, :data:`TRIAL_BATCH` of them per
+further pass over the support (the next batch only if none was accepted), and takes
+the largest that keeps every ``det S`` above ``(1 - safety)`` of its current value
+and satisfies the Armijo condition; in a colour with few dofs such a dof is split
+over parallel chunks of its nodes (:func:`wide_update`). A dof that finds no step
+does not move. The penalised form of the untangling phase works the same way
+without the feasibility bound. Every update returns its exact decrease of ``I_h``,
+which the driver's level schedule uses.
 """
 
 from __future__ import annotations
@@ -69,9 +79,10 @@ from .kernels import (
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
 OMEGA = 2.0 / 3.0
 SMOOTHING_STEPS = 3
-#: graph radius of the aggregates
-AGGREGATE_RADIUS = 1
+#: graph radius of the aggregates (of the first coarse level, and of the others);
+#: radius 2 on the first level was measured to need more cycles
 FIRST_RADIUS = 1
+AGGREGATE_RADIUS = 1
 #: fine-node weights below this are dropped from a level
 DROP = 1e-3
 #: trial steps of a coarse move: 1, 1/2, ..., 2^(1 - N_TRIALS), evaluated in batches of
