@@ -156,3 +156,24 @@ def test_cli_untangle_exit_codes(tmp_path):
     code = main(["smooth", str(src2), str(tmp_path / "o3.vtu")], out=out, err=io.StringIO())
     assert code == EXIT_OK and "untangling" in out.getvalue()
     assert ls.quality(ls.read(tmp_path / "o3.vtu")).n_inverted_points == 0
+
+
+@pytest.mark.parametrize("theta", [0.2, 0.8])
+def test_folds_next_to_a_thin_boundary_layer_untangle_with_per_cell_targets(theta):
+    """Target sizes spanning three orders of magnitude (the airfoil mesh of the paper's
+    Figs. 10-11, boundary layer kept by per-cell targets): with one global penalty
+    parameter, far larger than the wall cells' size, the penalised size term rewarded
+    folding them (11 inverted points became over 2000 and the run ended 'tangled');
+    scaled by each cell's own target size, the folds unfold."""
+    mesh = g.airfoil_blocks(m=8, n_layers=10, first=2e-3)
+    sm = ls.Smoother(mesh.points, mesh.quads)
+    per_cell = sm.target_sizes(mesh.unfolded_points, "initial")
+    assert per_cell.max() / per_cell.min() > 1000
+    res = sm.smooth(mesh.points, theta=theta, target=per_cell, max_sweeps=300)
+    assert res.before.n_inverted_points > 0
+    assert res.valid and res.after.det_min > 0 and res.reason != "tangled"
+    inv = [r.n_inverted for r in res.history if r.phase == "untangle"]
+    assert max(inv) <= 2 * res.before.n_inverted_points  # the folds do not spread (measured: 11 -> 16 at most)
+    # as good as smoothing the unfolded mesh with the same targets
+    ref = sm.smooth(mesh.unfolded_points, theta=theta, target=per_cell, max_sweeps=300)
+    assert res.after.energy == pytest.approx(ref.after.energy, rel=1e-2)

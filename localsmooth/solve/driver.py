@@ -17,12 +17,16 @@ Stopping rules, checked after every sweep by the global monitor:
 Untangling (paper section 5, DESIGN.md section 4). A mesh with any non-positive
 ``det S`` first goes through an *untangle* phase on the penalised functional, in
 which ``det S`` is replaced by ``chi_eps(det S) = (d + sqrt(d^2 + eps^2)) / 2``
-wherever it divides. The schedule, recomputed before every sweep from the monitor:
+wherever it divides. The schedule, recomputed before every sweep from the cells' ``det S``:
 
-    eps = max(EPS_FLOOR * v_mean, EPS_NEGATIVE * max(0, -min det S))
+    eps = max(EPS_FLOOR * v_mean, EPS_NEGATIVE * max(0, -min_c (min det S)_c / s_c))
 
-so ``eps`` follows the most negative determinant down and ends at a small fraction
-of the mean target size. As soon as no point is inverted and every cell has
+and cell ``c`` uses ``s_c * eps`` with ``s_c = v_c / v_mean`` (its target size relative
+to the mean; 1 for a global target), so ``eps`` follows the most negative determinant
+(relative to the cell's own size) down and ends at a small fraction of every cell's
+target size. A single global ``eps`` would be far larger than the cells of a thin
+boundary layer under ``target='initial'``, and the penalised size term would then
+reward folding them. As soon as no point is inverted and every cell has
 ``det S > untangle_margin * v`` (its own target size), the driver switches to the
 barrier form (the *smooth* phase), which can never fold the mesh again. The
 untangle phase stops unsuccessfully after ``max_untangle_sweeps`` sweeps or when
@@ -638,11 +642,17 @@ class Smoother:
             raise self.inverted_error(before)
         phase = "untangle" if (untangle == "always" or before.n_inverted_points) else "smooth"
         v_mean = float(v.mean())
-        eps = self._eps(before.det_min, v_mean) if phase == "untangle" else 0.0
-        e0 = float(self._evaluate(x, th, v, eps).energy.sum()) if eps else before.energy
+        es = v / v_mean  # the penalty of each cell relative to its own target size
+        cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype], es)
+        eps = self._eps(float(np.min(vals.det_min / es, initial=np.inf)), v_mean) if phase == "untangle" else 0.0
+        if eps:
+            mon0 = np.empty((MONITOR_CHUNKS, 5))
+            kernels.monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0)
+            e0 = float(mon0[:, 4].sum())
+        else:
+            e0 = before.energy
         history = [SweepRecord(0, before.q_theta_min, before.q0_min, before.det_min,
                                before.n_inverted_points, e0, 0, 0.0, phase, eps)]
-        cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype])
         # each run starts from the nodes' initial places on the geometry
         con = self.constraints._replace(loc=self._initial_loc.copy())
         reason, converged = "max_sweeps", False
@@ -722,13 +732,13 @@ class Smoother:
                         if callback is not None and callback(rec) is False:
                             reason = "callback"
                             break
-                        if rec.n_inverted == 0 and np.all(
-                                self._evaluate(x, th, v).det_min > untangle_margin * v):
+                        cur = self._evaluate(x, th, v).det_min
+                        if rec.n_inverted == 0 and np.all(cur > untangle_margin * v):
                             met = True
                             break
                         if since_best >= UNTANGLE_PATIENCE:
                             break
-                        eps = self._eps(rec.det_min, v_mean)
+                        eps = self._eps(float(np.min(cur / es)), v_mean)
                     in_untangle = False
                     if not met:
                         x[:] = best_x

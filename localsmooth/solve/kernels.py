@@ -44,8 +44,8 @@ from ..metric.local import (
 )
 
 # columns of the per-point term buffer
-_CA, _CK, _CL, _A, _B0, _B1, _B2, _GAM, _D, _C0, _C1, _C2 = range(12)
-N_TERMS = 12
+_CA, _CK, _CL, _A, _B0, _B1, _B2, _GAM, _D, _C0, _C1, _C2, _EPS = range(13)
+N_TERMS = 13
 
 
 class Topology(NamedTuple):
@@ -67,13 +67,18 @@ class CellParams(NamedTuple):
     ca: np.ndarray  # sigma (1 - theta)
     ck: np.ndarray  # sigma theta v / 2
     cl: np.ndarray  # sigma theta / (2 v)
+    es: np.ndarray  # scale of the untangling penalty in the cell: its eps is ``es * eps``
 
 
-def cell_params(theta, v, sigma) -> CellParams:
-    """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each cell."""
+def cell_params(theta, v, sigma, es=None) -> CellParams:
+    """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each
+    cell; ``es`` (default 1) scales the penalty parameter per cell (the driver uses
+    ``v / mean(v)``, so that the penalty has the same meaning relative to every cell's
+    own target size)."""
     theta = np.ascontiguousarray(theta, dtype=np.float64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    return CellParams(theta, v, sigma * (1.0 - theta), 0.5 * sigma * theta * v, 0.5 * sigma * theta / v)
+    es = np.ones_like(v) if es is None else np.ascontiguousarray(np.broadcast_to(es, v.shape), dtype=np.float64)
+    return CellParams(theta, v, sigma * (1.0 - theta), 0.5 * sigma * theta * v, 0.5 * sigma * theta / v, es)
 
 
 class SweepParams(NamedTuple):
@@ -200,7 +205,8 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
         if d < dmin:
             dmin = d
         if eps > 0.0:
-            esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v, eps)
+            esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v,
+                                     eps * cp.es[c])
         if not d > 0.0:
             ninv += 1
             continue
@@ -297,6 +303,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         ca = cp.ca[c]
         ck = cp.ck[c]
         cl = cp.cl[c]
+        ep = eps * cp.es[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
             # <J^T J, M>
@@ -325,9 +332,10 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             buf[m, _D] = d
             buf[m, _C0] = c0
             buf[m, _C1] = c1
+            buf[m, _EPS] = ep
             m += 1
             if eps > 0.0:
-                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, eps)
+                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
             else:
                 pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
             e0 += pe
@@ -364,6 +372,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         ca = cp.ca[c]
         ck = cp.ck[c]
         cl = cp.cl[c]
+        ep = eps * cp.es[c]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
             # <J^T J, M>
@@ -413,10 +422,11 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
             buf[m, _C0] = c0
             buf[m, _C1] = c1
             buf[m, _C2] = c2
+            buf[m, _EPS] = ep
             m += 1
             if eps > 0.0:
                 pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
-                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps
+                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, ep
                 )
             else:
                 pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
@@ -438,7 +448,8 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
 @njit_inline
 def patch_value(buf, m, dim, p0, p1, p2, eps):
     """Exact weighted patch energy at displacement ``(p0, p1[, p2])``; in the barrier
-    form (``eps = 0``) ``inf`` if infeasible."""
+    form (``eps = 0``) ``inf`` if infeasible, in the penalised form (``eps > 0``) with
+    each point's own penalty parameter (column ``_EPS`` of ``buf``)."""
     total = 0.0
     for r in range(m):
         d = buf[r, _D] + buf[r, _C0] * p0 + buf[r, _C1] * p1
@@ -450,7 +461,7 @@ def patch_value(buf, m, dim, p0, p1, p2, eps):
             pp += p2 * p2
         tr = buf[r, _A] + 2.0 * bd + buf[r, _GAM] * pp
         if eps > 0.0:
-            total += penalised_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL], eps)
+            total += penalised_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL], buf[r, _EPS])
             continue
         if not d > 0.0:
             return np.inf

@@ -72,7 +72,7 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _A, _B0, _B1, _B2, _C0, _C1, _C2, _CA, _CK, _CL, _D, _GAM,
+    _A, _B0, _B1, _B2, _C0, _C1, _C2, _CA, _CK, _CL, _D, _EPS, _GAM,
     _j_2d, _j_3d, first_step, newton_direction_2d, newton_direction_3d, patch_value,
 )
 
@@ -335,12 +335,25 @@ def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop):
     return out_ptr, out_col[:pos].copy(), out_val[:pos].copy()
 
 
+@njit
 def _transpose(ptr, col, val, n_cols):
-    rows = np.repeat(np.arange(ptr.size - 1, dtype=np.int64), np.diff(ptr))
-    order = np.argsort(col, kind="stable")
+    """CSR of the transpose (a counting sort by column; rows stay ascending)."""
+    n = ptr.size - 1
     t_ptr = np.zeros(n_cols + 1, np.int64)
-    np.cumsum(np.bincount(col, minlength=n_cols), out=t_ptr[1:])
-    return t_ptr, np.ascontiguousarray(rows[order]), np.ascontiguousarray(val[order])
+    for e in range(col.size):
+        t_ptr[col[e] + 1] += 1
+    for a in range(n_cols):
+        t_ptr[a + 1] += t_ptr[a]
+    fill = t_ptr[:-1].copy()
+    rows = np.empty(col.size, np.int64)
+    vals = np.empty(col.size, val.dtype)
+    for i in range(n):
+        for e in range(ptr[i], ptr[i + 1]):
+            a = col[e]
+            rows[fill[a]] = i
+            vals[fill[a]] = val[e]
+            fill[a] += 1
+    return t_ptr, rows, vals
 
 
 @njit
@@ -556,6 +569,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     cpa = cp.ca
     cpk = cp.ck
     cpl = cp.cl
+    cpe = cp.es
     m = 0
     e0 = 0.0
     g0 = 0.0
@@ -580,6 +594,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
             ca = cpa[c]
             ck = cpk[c]
             cl = cpl[c]
+            ep = eps * cpe[c]
             for q in range(n_q[t]):
                 v0, v1, v2 = _point_h(htab, t, q, nv, wk)
                 if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
@@ -600,10 +615,11 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
                     buf[m, _C0] = c0
                     buf[m, _C1] = c1
                     buf[m, _C2] = c2
+                    buf[m, _EPS] = ep
                 m += 1
                 if dim == 2:
                     if eps > 0.0:
-                        pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, eps)
+                        pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
                     else:
                         pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
                     e0 += pe
@@ -615,7 +631,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
                 else:
                     if eps > 0.0:
                         pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
-                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps)
+                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, ep)
                     else:
                         pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
                             pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl)
@@ -653,6 +669,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
     cpa = cp.ca
     cpk = cp.ck
     cpl = cp.cl
+    cpe = cp.es
     eps = prm.eps
     safety = prm.safety
     n_tr = de.shape[0]
@@ -671,6 +688,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
             ca = cpa[c]
             ck = cpk[c]
             cl = cpl[c]
+            ep = eps * cpe[c]
             for q in range(n_q[t]):
                 v0, v1, v2 = _point_h(htab, t, q, nv, wk)
                 if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
@@ -680,7 +698,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
                 cq = c0 * d0 + c1 * d1 + c2 * d2
                 hp = gam * pp
                 if eps > 0.0:
-                    base = penalised_energy(pa, d, dim, ca, ck, cl, eps)
+                    base = penalised_energy(pa, d, dim, ca, ck, cl, ep)
                 else:
                     base = weighted_energy(pa, d, dim, ca, ck, cl)
                 tt = t_lo
@@ -692,7 +710,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
                         else:
                             tr = pa + 2.0 * tt * bp + tt * tt * hp
                             if eps > 0.0:
-                                de[s] += penalised_energy(tr, dt, dim, ca, ck, cl, eps) - base
+                                de[s] += penalised_energy(tr, dt, dim, ca, ck, cl, ep) - base
                             else:
                                 de[s] += weighted_energy(tr, dt, dim, ca, ck, cl) - base
                     tt *= 0.5
