@@ -59,7 +59,8 @@ class QualityReport:
     """Quality of one mesh state.
 
     Statistics are over cells (each cell's worst quadrature point). ``cell_*``
-    arrays are in the internal cell order (smoothed blocks concatenated).
+    arrays follow the model's cell order (the smoothed blocks of the input,
+    concatenated in their order), not the smoother's internal locality order.
     """
 
     theta: float | None  # None when theta varies per cell
