@@ -61,7 +61,7 @@ from ..errors import InvalidMeshError, InvertedCellsError
 from ..mesh import MeshModel, build_model, from_meshio
 from ..metric.cells import TABLES
 from ..quality import QualityReport, cell_weights, evaluate
-from ..topology.adjacency import max_patch_points, node_adjacency
+from ..topology.adjacency import max_patch_points, node_adjacency, patch_points
 from ..topology.boundary import boundary_nodes
 from ..geometry import SHAPES
 from ..topology.colouring import block_colouring
@@ -126,7 +126,8 @@ class LevelSchedule:
     unfolds in 2 to 4 cycles at every size against 21 to 314 single-level sweeps).
     """
 
-    def __init__(self, build, max_levels: int, fine_cost: float, cycle: str = "adaptive"):
+    def __init__(self, build, max_levels: int, fine_cost: float, cycle: str = "adaptive",
+                 n_inverted: int = 0):
         self._build = build
         self.max_levels = max_levels
         self.cycle = cycle
@@ -136,7 +137,7 @@ class LevelSchedule:
         self.fine_gains: list = []
         self._full_next = False
         self._untangle_slow = False
-        self._inverted = np.inf
+        self._inverted = n_inverted  # of the input, then of the last untangle sweep
 
     def _ensure(self):
         if self.hier is None:
@@ -427,8 +428,6 @@ class Smoother:
         self.fixed = ~self.free
         self.colour = colour[self._node_rank]
         self._hierarchy = None
-        # work of one fine sweep: quadrature points over the patches of the moving nodes
-        self._fine_cost = float(TABLES.vq_count[ctype[ncell], ncorner][np.repeat(moving, np.diff(ptr))].sum())
 
     def _regions(self, regions):
         m = self.model
@@ -672,9 +671,8 @@ class Smoother:
             dense = dense_scratch(m.n_points if ml else 1)
 
             gain = np.zeros((n_chunks, 2))
-            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle) if ml else None
-            if schedule is not None:
-                schedule._inverted = before.n_inverted_points
+            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost(), cycle,
+                                     before.n_inverted_points) if ml else None
 
             def one_sweep(k, eps, phase):
                 t0 = time.perf_counter()
@@ -769,6 +767,12 @@ class Smoother:
         inverted = self.describe_inverted(after, x) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
                             start_points, n_untangle, inverted)
+
+    def _fine_cost(self) -> float:
+        """Work of one fine sweep for the level schedule: the quadrature points over the
+        patches of the nodes it moves."""
+        t = self.topology
+        return float(patch_points(t.ctype, t.node_ptr, t.node_cell, t.node_corner)[self.colour_nodes].sum())
 
     def hierarchy(self):
         """The coarse levels of the multilevel cycle (:mod:`localsmooth.solve.multilevel`),

@@ -72,16 +72,14 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _A, _B0, _B1, _B2, _C0, _C1, _C2, _CA, _CK, _CL, _D, _EPS, _GAM,
-    _j_2d, _j_3d, first_step, newton_direction_2d, newton_direction_3d, patch_value,
+    _j_2d, _j_3d, first_step, newton_direction_2d, newton_direction_3d, patch_value, store_point,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
 OMEGA = 2.0 / 3.0
 SMOOTHING_STEPS = 3
-#: graph radius of the aggregates (of the first coarse level, and of the others);
-#: radius 2 on the first level was measured to need more cycles
-FIRST_RADIUS = 1
+#: graph radius of the aggregates (radius 2 on the first level was measured to need
+#: more cycles)
 AGGREGATE_RADIUS = 1
 #: fine-node weights below this are dropped from a level
 DROP = 1e-3
@@ -426,7 +424,7 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
     n_free = int((~held).sum())
     levels = []
     while len(levels) + 1 < max_levels and n_free > min_dofs:
-        agg, na = _aggregate(ptr, adj, held, FIRST_RADIUS if not levels else AGGREGATE_RADIUS)
+        agg, na = _aggregate(ptr, adj, held, AGGREGATE_RADIUS)
         held_agg = np.zeros(na, bool)
         held_agg[agg[held]] = True
         na_free = int((~held_agg).sum())
@@ -603,19 +601,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
                 if not d > 0.0 and eps == 0.0:
                     return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 if store:
-                    buf[m, _CA] = ca
-                    buf[m, _CK] = ck
-                    buf[m, _CL] = cl
-                    buf[m, _A] = pa
-                    buf[m, _B0] = b0
-                    buf[m, _B1] = b1
-                    buf[m, _B2] = b2
-                    buf[m, _GAM] = gam
-                    buf[m, _D] = d
-                    buf[m, _C0] = c0
-                    buf[m, _C1] = c1
-                    buf[m, _C2] = c2
-                    buf[m, _EPS] = ep
+                    store_point(buf, m, ca, ck, cl, pa, b0, b1, b2, gam, d, c0, c1, c2, ep)
                 m += 1
                 if dim == 2:
                     if eps > 0.0:

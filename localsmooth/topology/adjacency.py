@@ -30,10 +30,15 @@ def node_adjacency(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     )
 
 
+def patch_points(ctype, node_ptr, node_cell, node_corner) -> np.ndarray:
+    """Number of quadrature points involving each node (the points its update visits)."""
+    per = TABLES.vq_count[ctype[node_cell], node_corner]
+    node_of = np.repeat(np.arange(node_ptr.size - 1), np.diff(node_ptr))
+    return np.bincount(node_of, weights=per, minlength=node_ptr.size - 1).astype(np.int64)
+
+
 def max_patch_points(conn, ctype, node_ptr, node_cell, node_corner) -> int:
     """Largest number of quadrature points involving one node (size of the sweep buffer)."""
     if node_cell.size == 0:
         return 1
-    per = TABLES.vq_count[ctype[node_cell], node_corner]
-    node_of = np.repeat(np.arange(node_ptr.size - 1), np.diff(node_ptr))
-    return max(1, int(np.bincount(node_of, weights=per).max()))
+    return max(1, int(patch_points(ctype, node_ptr, node_cell, node_corner).max()))
