@@ -77,8 +77,14 @@ def cell_params(theta, v, sigma, es=None) -> CellParams:
     own target size)."""
     theta = np.ascontiguousarray(theta, dtype=np.float64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    es = np.ones_like(v) if es is None else np.ascontiguousarray(np.broadcast_to(es, v.shape), dtype=np.float64)
-    return CellParams(theta, v, sigma * (1.0 - theta), 0.5 * sigma * theta * v, 0.5 * sigma * theta / v, es)
+    # the four coefficients a kernel reads per cell share one row (one cache line)
+    shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(sigma))
+    coef = np.empty(shape + (4,))
+    coef[:, 0] = sigma * (1.0 - theta)
+    coef[:, 1] = 0.5 * sigma * theta * v
+    coef[:, 2] = 0.5 * sigma * theta / v
+    coef[:, 3] = 1.0 if es is None else np.broadcast_to(es, shape)
+    return CellParams(theta, v, coef[:, 0], coef[:, 1], coef[:, 2], coef[:, 3])
 
 
 class SweepParams(NamedTuple):
@@ -293,7 +299,8 @@ def store_point(buf, m, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
     buf[m, _C0] = c0
     buf[m, _C1] = c1
     buf[m, _C2] = c2
-    buf[m, _EPS] = ep
+    if ep > 0.0:  # read by the penalised form only
+        buf[m, _EPS] = ep
 
 
 @njit_inline
@@ -342,7 +349,19 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             c1 = j00 * w1 - j01 * w0
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            store_point(buf, m, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+            # store_point without the columns a 2D line search never reads
+            buf[m, _CA] = ca
+            buf[m, _CK] = ck
+            buf[m, _CL] = cl
+            buf[m, _A] = a
+            buf[m, _B0] = b0
+            buf[m, _B1] = b1
+            buf[m, _GAM] = gam
+            buf[m, _D] = d
+            buf[m, _C0] = c0
+            buf[m, _C1] = c1
+            if ep > 0.0:
+                buf[m, _EPS] = ep
             m += 1
             if eps > 0.0:
                 pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
