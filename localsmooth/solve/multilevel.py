@@ -161,14 +161,46 @@ def node_graph(conn: np.ndarray, ctype: np.ndarray, n: int):
 
 
 def _csr_from_pairs(i, j, n):
-    keep = i != j
-    key = np.sort(i[keep] * np.int64(n) + j[keep])
-    if key.size:
-        key = key[np.concatenate(([True], key[1:] != key[:-1]))]
-    rows = key // n
+    """CSR ``(ptr, adj)`` of the pairs ``(i[e], j[e])`` over ``n`` rows: each row's
+    columns sorted and unique, loops ``i == j`` dropped."""
+    i = np.ascontiguousarray(i, dtype=np.int64)
+    j = np.ascontiguousarray(j, dtype=np.int64)
+    return _pairs_to_csr(i, j, n)
+
+
+@njit
+def _pairs_to_csr(i, j, n):
+    # counting sort of the pairs by row, then each (short) row sorted and deduplicated
     ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(rows, minlength=n), out=ptr[1:])
-    return ptr, np.ascontiguousarray(key % n)
+    for e in range(i.size):
+        if i[e] != j[e]:
+            ptr[i[e] + 1] += 1
+    for r in range(n):
+        ptr[r + 1] += ptr[r]
+    fill = ptr[:-1].copy()
+    col = np.empty(ptr[n], np.int64)
+    for e in range(i.size):
+        if i[e] != j[e]:
+            col[fill[i[e]]] = j[e]
+            fill[i[e]] += 1
+    out_ptr = np.zeros(n + 1, np.int64)
+    pos = 0
+    for r in range(n):
+        lo = ptr[r]
+        hi = ptr[r + 1]
+        for a in range(lo + 1, hi):  # insertion sort of the row
+            v = col[a]
+            b = a - 1
+            while b >= lo and col[b] > v:
+                col[b + 1] = col[b]
+                b -= 1
+            col[b + 1] = v
+        for a in range(lo, hi):
+            if a == lo or col[a] != col[a - 1]:
+                col[pos] = col[a]  # pos <= a: compaction in place
+                pos += 1
+        out_ptr[r + 1] = pos
+    return out_ptr, col[:pos].copy()
 
 
 @njit
