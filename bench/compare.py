@@ -588,6 +588,27 @@ def plots(results, out_time, out_q):
     plt.close(fig)
 
 
+def merge(paths, stem: Path) -> None:
+    """Combine the results of several runs (see ``--merge``)."""
+    parts = [(Path(p), json.loads(Path(p).read_text())) for p in paths]
+    latest = {}
+    for _, data in parts:
+        for r in data["results"]:
+            latest[(r["kind"], r["nodes"], r["distortion"], r["tool"])] = r
+    sources = []
+    for path, data in parts:
+        note = data["args"].get("note")
+        sources.append(f"`{path.name}` (`python bench/compare.py {data.get('command', '')}`"
+                       + (f"; its note: {note}" if note else "") + ")")
+    saved = argparse.Namespace(**dict(parts[-1][1]["args"], note="Combined from the runs " + "; ".join(sources)))
+    command = "--merge " + " ".join(str(p) for p, _ in parts) + f" --out {stem}"
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    results = list(latest.values())
+    write_report(results, parts[-1][1]["machine"], saved, stem.with_suffix(".md"), stem.with_suffix(".json"),
+                 command=command)
+    plots(results, stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -602,7 +623,13 @@ def main(argv=None):
     ap.add_argument("--note", default="", help="a note printed at the top of the results")
     ap.add_argument("--out", default=str(RESULTS / "compare"), help="path stem of the results")
     ap.add_argument("--from-json", help="rewrite the tables and plots from a results JSON, running nothing")
+    ap.add_argument("--merge", nargs="+", metavar="JSON",
+                    help="one report and plots (time against nodes over every size) from the results JSON of "
+                         "several runs, running nothing; a case and tool present twice keeps the later run")
     args = ap.parse_args(argv)
+    if args.merge:
+        merge(args.merge, Path(args.out))
+        return 0
     if args.from_json:
         data = json.loads(Path(args.from_json).read_text())
         stem = Path(args.out)

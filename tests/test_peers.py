@@ -86,3 +86,27 @@ def test_compare_cases_are_deterministic_and_valid():
         assert np.array_equal(q1[fixed], p[fixed])
         inv = Smoother(q1, cells).quality(q1).n_inverted_cells
         assert (inv > 0) == (dist == "tangled")
+
+
+def test_compare_merge_combines_runs_and_keeps_the_later_duplicate(tmp_path):
+    import json
+
+    from bench import compare
+
+    r1 = compare.worker(dict(kind="quad", nodes=100, distortion="random", tool="localsmooth-1t"))
+    r2 = compare.worker(dict(kind="quad", nodes=400, distortion="random", tool="localsmooth-1t"))
+    assert r1["status"] == r2["status"] == "ok"
+    stale = dict(r1, seconds=123.0)  # the same case and tool, from an earlier run
+    info = compare.machine()
+    for name, rows, note in (("a", [stale], "first"), ("b", [r1, r2], "")):
+        (tmp_path / f"{name}.json").write_text(json.dumps(dict(machine=info, args=dict(note=note), command=name,
+                                                               results=rows)))
+    stem = tmp_path / "both"
+    assert compare.main(["--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--out", str(stem)]) == 0
+    merged = json.loads(stem.with_suffix(".json").read_text())["results"]
+    assert sorted(r["n_nodes"] for r in merged) == sorted([r1["n_nodes"], r2["n_nodes"]])
+    assert all(r["seconds"] != 123.0 for r in merged)
+    md = stem.with_suffix(".md").read_text()
+    assert f"quad, {r1['n_nodes']} nodes, random" in md and f"quad, {r2['n_nodes']} nodes, random" in md
+    assert "`a.json`" in md and "its note: first" in md
+    assert (tmp_path / "both_time.png").stat().st_size > 0
