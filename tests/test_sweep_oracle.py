@@ -87,9 +87,10 @@ def test_monitor_matches_the_per_cell_evaluation(kind, eps):
     th = np.linspace(0.1, 0.8, sm.model.n_cells)
     v = sm._target(x, "initial")
     vals = evaluate(x, tp.conn, tp.ctype, sm.model.dim, th, v, eps)
-    out = np.empty((7, 5))
+    out = np.empty((7, 6))
     kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, sm.model.dim,
                           kernels.cell_params(th, v, TABLES.sigma[tp.ctype]), eps, out)
+    assert out[:, 5].min() == np.min(vals.det_min / v) < 0  # the optional column: min det S / v
     assert out[:, 0].min() == vals.q_theta.min() or out[:, 0].min() == pytest.approx(vals.q_theta.min(), rel=1e-14)
     assert out[:, 1].min() == pytest.approx(vals.q_0.min(), rel=1e-14)
     assert out[:, 2].min() == vals.det_min.min()

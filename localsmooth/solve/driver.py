@@ -663,7 +663,7 @@ class Smoother:
             scratch = np.empty((n_chunks, self._max_pts, kernels.N_TERMS))
             moved = np.zeros(n_chunks, np.int64)
 
-            monitor = np.empty((MONITOR_CHUNKS, 5))
+            monitor = np.empty((MONITOR_CHUNKS, 6))  # with min det S / v, for the untangle phase
             wk = np.empty((n_chunks, 8))
             de = np.empty((n_chunks, TRIAL_BATCH))
             ml = n_levels > 1
@@ -730,13 +730,14 @@ class Smoother:
                         if callback is not None and callback(rec) is False:
                             reason = "callback"
                             break
-                        cur = self._evaluate(x, th, v).det_min
-                        if rec.n_inverted == 0 and np.all(cur > untangle_margin * v):
+                        # min over cells of det S / v, from the sweep's monitor
+                        dv_min = float(monitor[:, 5].min())
+                        if rec.n_inverted == 0 and dv_min > untangle_margin:
                             met = True
                             break
                         if since_best >= UNTANGLE_PATIENCE:
                             break
-                        eps = self._eps(float(np.min(cur / es)), v_mean)
+                        eps = self._eps(dv_min * v_mean, v_mean)  # min det S / es, es = v / v_mean
                     in_untangle = False
                     if not met:
                         x[:] = best_x

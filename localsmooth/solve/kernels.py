@@ -250,19 +250,25 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_i
 def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
-    sum sigma E)`` (as in :func:`evaluate_cells`). Chunk boundaries depend only on the
+    sum sigma E)`` (as in :func:`evaluate_cells`) and, if ``out`` has a sixth column,
+    the minimum over cells of ``min det S / v`` (the untangling phase's measure of
+    progress relative to each cell's target size). Chunk boundaries depend only on the
     mesh, so combining the chunks in order is deterministic."""
     n_chunks = out.shape[0]
     n = conn.shape[0]
+    rel = out.shape[1] > 5
     for ch in prange(n_chunks):
         qmin = 1.0
         q0min = 1.0
         dmin = np.inf
+        dvmin = np.inf
         ninv = 0
         esum = 0.0
         for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
             emax, bmax, dc, nc, ec, _ = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
             dmin = min(dmin, dc)
+            if rel:
+                dvmin = min(dvmin, dc / cp.v[c])
             ninv += nc
             esum += ec
             if nc > 0:
@@ -276,6 +282,8 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
         out[ch, 2] = dmin
         out[ch, 3] = ninv
         out[ch, 4] = esum
+        if rel:
+            out[ch, 5] = dvmin
 
 
 # ----------------------------------------------------------------------------
