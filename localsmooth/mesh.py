@@ -242,10 +242,9 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     if n_unused > 0:
         idx = np.flatnonzero(~used & ~lower)
         msgs.append(f"{n_unused} point(s) are used by no cell and stay where they are, first: {idx[:5].tolist()}")
-    _, inv, cnt = np.unique(xy[used], axis=0, return_inverse=True, return_counts=True)
-    if np.any(cnt > 1):
-        ids = np.flatnonzero(used)[np.flatnonzero(cnt[inv.ravel()] > 1)]
-        msgs.append(f"{int((cnt > 1).sum())} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
+    n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used))
+    if n_shared:
+        msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
     for m in msgs:
         warnings.warn(where + m, stacklevel=3)
 
@@ -256,6 +255,22 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         flipped=tuple(flipped), warnings=tuple(msgs),
     )
     return model
+
+
+def _shared_coordinates(xy, idx):
+    """Number of distinct coordinates that several of the points ``idx`` share, and
+    those points (ascending): a lexicographic sort and a comparison of neighbours."""
+    v = xy[idx]
+    order = np.lexsort(v.T[::-1])
+    s = v[order]
+    same = np.all(s[1:] == s[:-1], axis=1)  # row k+1 repeats row k
+    if not same.any():
+        return 0, np.zeros(0, np.int64)
+    member = np.zeros(len(s), bool)
+    member[1:] |= same
+    member[:-1] |= same
+    starts = same & ~np.concatenate(([False], same[:-1]))  # first repeat of each coordinate
+    return int(starts.sum()), np.sort(idx[order[member]])
 
 
 def _planar(pts) -> bool:

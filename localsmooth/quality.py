@@ -85,7 +85,9 @@ class QualityReport:
     @classmethod
     def from_values(cls, vals: CellValues, ctype, theta, node_classes=None) -> "QualityReport":
         qt, q0 = vals.q_theta, vals.q_0
-        pct = lambda a: {p: float(np.percentile(a, p)) for p in PERCENTILES}  # noqa: E731
+        def pct(a):  # one partition of the array for all percentiles
+            return {p: float(v) for p, v in zip(PERCENTILES, np.percentile(a, list(PERCENTILES)))}
+
         return cls(
             theta=theta,
             n_cells=int(qt.size),

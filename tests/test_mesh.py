@@ -88,6 +88,24 @@ def test_duplicate_and_unused_points_warn():
         build_model(p2, c2)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_shared_coordinates_against_a_pairwise_check(dim):
+    from localsmooth.mesh import _shared_coordinates
+
+    rng = np.random.default_rng(dim)
+    xy = rng.integers(0, 4, (60, dim)).astype(float)  # many repeats on a small lattice
+    xy[rng.random(60) < 0.3] *= -1.0  # -0.0 equals 0.0
+    idx = np.flatnonzero(rng.random(60) < 0.8)
+    v = xy[idx]
+    eq = np.all(v[:, None, :] == v[None, :, :], axis=2)
+    shared = eq.sum(axis=1) > 1
+    distinct = {tuple(r + 0.0) for r in v[shared]}
+    n, ids = _shared_coordinates(xy, idx)
+    assert n == len(distinct) > 0
+    assert np.array_equal(ids, idx[shared])
+    assert _shared_coordinates(xy[:1], np.array([0]))[0] == 0
+
+
 def test_degenerate_geometry_is_reported_with_ids():
     p, c = tri_mesh()
     p = p.copy()

@@ -62,7 +62,7 @@ from ..mesh import MeshModel, build_model, from_meshio
 from ..metric.cells import TABLES
 from ..quality import QualityReport, cell_weights, evaluate
 from ..topology.adjacency import max_patch_points, node_adjacency, patch_points
-from ..topology.boundary import boundary_nodes
+from ..topology.boundary import boundary_facets
 from ..geometry import SHAPES
 from ..topology.colouring import block_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
@@ -126,18 +126,25 @@ class LevelSchedule:
     unfolds in 2 to 4 cycles at every size against 21 to 314 single-level sweeps).
     """
 
-    def __init__(self, build, max_levels: int, fine_cost: float, cycle: str = "adaptive",
+    def __init__(self, build, max_levels: int, fine_cost, cycle: str = "adaptive",
                  n_inverted: int = 0):
         self._build = build
         self.max_levels = max_levels
         self.cycle = cycle
         self.hier = None
         self.n = 0
-        self.fine_cost = max(1.0, float(fine_cost))
+        self._fine_cost = fine_cost  # a number, or a function computing it when first needed
         self.fine_gains: list = []
         self._full_next = False
         self._untangle_slow = False
         self._inverted = n_inverted  # of the input, then of the last untangle sweep
+
+    @property
+    def fine_cost(self) -> float:
+        """Work of one fine sweep (quadrature points over the moving nodes' patches)."""
+        if callable(self._fine_cost):
+            self._fine_cost = self._fine_cost()
+        return max(1.0, float(self._fine_cost))
 
     def _ensure(self):
         if self.hier is None:
@@ -178,6 +185,8 @@ class LevelSchedule:
             self._inverted = n_inverted
             return
         self.fine_gains.append(max(0.0, fine_gain))
+        if not visited:
+            return
         fine_rate = max(0.0, fine_gain) / self.fine_cost
         for i, g in zip(visited, gains):
             if g > 0.0 and g / self.costs[i] >= PAYOFF * fine_rate:
@@ -387,7 +396,11 @@ class Smoother:
             held |= model.lower_dim_nodes[self.node_order]
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
-        shapes, shape_nodes, projectors = self._shapes(geometry, conn, ctype)
+        bf, _, bad = boundary_facets(conn, ctype)
+        on_boundary = np.zeros(n, bool)  # internal numbering
+        for arr in (bf, bad):
+            on_boundary[arr[arr >= 0]] = True
+        shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:
             r = self._node_rank
             self.constraints, cls = constraints_from_entities(
@@ -402,7 +415,7 @@ class Smoother:
                 slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
                 shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes],
                 callable_nodes=[m_[self.node_order] for _, m_ in projectors],
-                detect_boundary=detect_boundary)
+                detect_boundary=detect_boundary, facets_of_boundary=(bf, bad))
         # nodes bound to Python projectors, internal ids (a node's last binding wins)
         kind = self.constraints.kind
         self._projectors = []
@@ -423,11 +436,15 @@ class Smoother:
         self._initial_loc = self.constraints.loc.copy()
         # per node, in the caller's numbering
         self.node_class = np.asarray(CLASS_NAMES, dtype=object)[cls[self._node_rank]]
-        self.boundary = boundary_nodes(conn, ctype, n)[self._node_rank]
+        counts = np.bincount(cls, minlength=len(CLASS_NAMES))
+        self._class_counts = {name: int(counts[k]) for k, name in sorted(enumerate(CLASS_NAMES), key=lambda e: e[1])
+                              if counts[k]}
+        self.boundary = on_boundary[self._node_rank]
         self.free = moving[self._node_rank]
         self.fixed = ~self.free
         self.colour = colour[self._node_rank]
         self._hierarchy = None
+        self._fine_cost_value = None
 
     def _regions(self, regions):
         m = self.model
@@ -450,14 +467,14 @@ class Smoother:
         r = r[self.cell_order]
         return r if np.unique(r).size > 1 else None
 
-    def _shapes(self, geometry, conn, ctype):
+    def _shapes(self, geometry, on_boundary):
         """Analytic shapes with their node masks, and Python projectors with theirs
-        (masks in the caller's numbering)."""
+        (masks in the caller's numbering; ``on_boundary`` in the internal one)."""
         m = self.model
         shapes, masks, projectors = [], [], []
         if not geometry:
             return shapes, masks, projectors
-        bnd = boundary_nodes(conn, ctype, m.n_points)[self._node_rank]
+        bnd = on_boundary[self._node_rank]
         scale = float(np.ptp(m.points, axis=0).max()) or 1.0
         for entry in geometry:
             nodes, shape = (None, entry) if not isinstance(entry, tuple) else entry
@@ -486,8 +503,7 @@ class Smoother:
 
     def class_counts(self) -> dict:
         """Number of nodes of each constraint class (``CLASS_NAMES``)."""
-        names, counts = np.unique(self.node_class, return_counts=True)
-        return {str(k): int(v) for k, v in zip(names, counts)}
+        return dict(self._class_counts)
 
     # ------------------------------------------------------------------
     @property
@@ -671,7 +687,7 @@ class Smoother:
             dense = dense_scratch(m.n_points if ml else 1)
 
             gain = np.zeros((n_chunks, 2))
-            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost(), cycle,
+            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle,
                                      before.n_inverted_points) if ml else None
 
             def one_sweep(k, eps, phase):
@@ -772,8 +788,11 @@ class Smoother:
     def _fine_cost(self) -> float:
         """Work of one fine sweep for the level schedule: the quadrature points over the
         patches of the nodes it moves."""
-        t = self.topology
-        return float(patch_points(t.ctype, t.node_ptr, t.node_cell, t.node_corner)[self.colour_nodes].sum())
+        if self._fine_cost_value is None:
+            t = self.topology
+            pts = patch_points(t.ctype, t.node_ptr, t.node_cell, t.node_corner)
+            self._fine_cost_value = float(pts[self.colour_nodes].sum())
+        return self._fine_cost_value
 
     def hierarchy(self):
         """The coarse levels of the multilevel cycle (:mod:`localsmooth.solve.multilevel`),

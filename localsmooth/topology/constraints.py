@@ -83,18 +83,25 @@ def _edge_corners(points, seg, n, angle_deg, on_curve):
 
 
 def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle=DEFAULT_FEATURE_ANGLE,
-                      regions=None, shapes=(), shape_nodes=(), callable_nodes=(), detect_boundary=True):
+                      regions=None, shapes=(), shape_nodes=(), callable_nodes=(), detect_boundary=True,
+                      facets_of_boundary=None):
     """Constraint arrays (internal numbering) and the class name of every node.
 
     ``movable``: nodes that are not held (not user-fixed, not of pass-through
     cells, used by a cell). ``slide``: boundary nodes slide (else they are fixed).
     ``shapes``/``shape_nodes``: analytic shapes and the boolean masks of the nodes
-    attached to each; ``callable_nodes``: masks of nodes bound to Python projectors. Returns ``(Constraints, class_index (n,) into CLASS_NAMES)``.
+    attached to each; ``callable_nodes``: masks of nodes bound to Python projectors;
+    ``facets_of_boundary``: ``(boundary, nonmanifold)`` facets of
+    :func:`~localsmooth.topology.boundary.boundary_facets` if already computed.
+    Returns ``(Constraints, class_index (n,) into CLASS_NAMES)``.
     """
     n = points.shape[0]
     gx = np.zeros((n, 3))
     gx[:, :dim] = points
-    bf, _, bad = boundary_facets(conn, ctype)
+    if facets_of_boundary is None:
+        bf, _, bad = boundary_facets(conn, ctype)
+    else:
+        bf, bad = facets_of_boundary
     parts = [bf, bad]
     if regions is not None:
         parts.append(interface_facets(conn, ctype, regions))
