@@ -2,6 +2,7 @@
 the NumPy oracle, the barrier and monotone I_h at every level, thread independence,
 mesh-independent cycle counts and agreement with the global Newton reference."""
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -261,6 +262,7 @@ def test_smooth_history_monotone_and_fixed_nodes_with_levels():
     assert np.array_equal(res.points[b], pts[b])
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 threads")
 @pytest.mark.parametrize("kind", ["tri", "hex"])
 def test_thread_count_independence(kind):
     pts, cells = square(kind, 16) if kind == "tri" else box(kind, 5)
