@@ -291,22 +291,24 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
 
 
 @njit_inline
-def store_point(buf, m, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
+def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
     """Row ``m`` of a patch buffer: the point's coefficients, the terms ``(a, b, gamma,
     d, c)`` of ``S = S_cur + delta h^T`` and its penalty parameter (read back by
-    :func:`patch_value` and :func:`first_step`)."""
+    :func:`patch_value` and :func:`first_step`). Columns those never read are left
+    alone: ``b2``, ``c2`` in 2D, the penalty in the barrier form."""
     buf[m, _CA] = ca
     buf[m, _CK] = ck
     buf[m, _CL] = cl
     buf[m, _A] = a
     buf[m, _B0] = b0
     buf[m, _B1] = b1
-    buf[m, _B2] = b2
     buf[m, _GAM] = gam
     buf[m, _D] = d
     buf[m, _C0] = c0
     buf[m, _C1] = c1
-    buf[m, _C2] = c2
+    if dim == 3:
+        buf[m, _B2] = b2
+        buf[m, _C2] = c2
     if ep > 0.0:  # read by the penalised form only
         buf[m, _EPS] = ep
 
@@ -357,19 +359,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             c1 = j00 * w1 - j01 * w0
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            # store_point without the columns a 2D line search never reads
-            buf[m, _CA] = ca
-            buf[m, _CK] = ck
-            buf[m, _CL] = cl
-            buf[m, _A] = a
-            buf[m, _B0] = b0
-            buf[m, _B1] = b1
-            buf[m, _GAM] = gam
-            buf[m, _D] = d
-            buf[m, _C0] = c0
-            buf[m, _C1] = c1
-            if ep > 0.0:
-                buf[m, _EPS] = ep
+            store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
             m += 1
             if eps > 0.0:
                 pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
@@ -447,7 +437,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
             gam = inc[r, 0]
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            store_point(buf, m, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
+            store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
             m += 1
             if eps > 0.0:
                 pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(

@@ -635,7 +635,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
                 if not d > 0.0 and eps == 0.0:
                     return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 if store:
-                    store_point(buf, m, ca, ck, cl, pa, b0, b1, b2, gam, d, c0, c1, c2, ep)
+                    store_point(buf, m, dim, ca, ck, cl, pa, b0, b1, b2, gam, d, c0, c1, c2, ep)
                 m += 1
                 if dim == 2:
                     if eps > 0.0:
