@@ -62,7 +62,7 @@ from ..mesh import MeshModel, build_model, from_meshio
 from ..metric.cells import TABLES
 from ..quality import QualityReport, cell_weights, evaluate
 from ..topology.adjacency import max_patch_points, node_adjacency, patch_points
-from ..topology.boundary import boundary_facets
+from ..topology.boundary import boundary_facets, facet_nodes
 from ..geometry import SHAPES
 from ..topology.colouring import block_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
@@ -397,9 +397,7 @@ class Smoother:
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
         bf, _, bad = boundary_facets(conn, ctype)
-        on_boundary = np.zeros(n, bool)  # internal numbering
-        for arr in (bf, bad):
-            on_boundary[arr[arr >= 0]] = True
+        on_boundary = facet_nodes(n, bf, bad)  # internal numbering
         shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:
             r = self._node_rank

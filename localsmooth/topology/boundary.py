@@ -72,11 +72,15 @@ def boundary_facets(conn: np.ndarray, ctype: np.ndarray):
     return f[once], owner[once], f[many_first]
 
 
+def facet_nodes(n_nodes: int, *facet_arrays) -> np.ndarray:
+    """Boolean mask of the nodes of the given facet arrays (``-1`` padding ignored)."""
+    mask = np.zeros(n_nodes, bool)
+    for arr in facet_arrays:
+        mask[arr[arr >= 0]] = True
+    return mask
+
+
 def boundary_nodes(conn: np.ndarray, ctype: np.ndarray, n_nodes: int) -> np.ndarray:
     """Boolean mask of nodes on a boundary facet (or on a non-manifold facet)."""
     b, _, bad = boundary_facets(conn, ctype)
-    mask = np.zeros(n_nodes, bool)
-    for arr in (b, bad):
-        v = arr[arr >= 0]
-        mask[v] = True
-    return mask
+    return facet_nodes(n_nodes, b, bad)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..solve.sliding import ANALYTIC, CALLABLE, POLYLINE, SURFACE, Constraints
-from .boundary import boundary_facets, facets
+from .boundary import boundary_facets, facet_nodes, facets
 
 CLASS_NAMES = ("interior", "curve", "surface", "ridge", "corner", "analytic", "fixed")
 DEFAULT_FEATURE_ANGLE = 30.0
@@ -106,8 +106,7 @@ def build_constraints(points, conn, ctype, dim, movable, *, slide, feature_angle
     if regions is not None:
         parts.append(interface_facets(conn, ctype, regions))
     allf = np.concatenate(parts)
-    on_boundary = np.zeros(n, bool)
-    on_boundary[allf[allf >= 0]] = True
+    on_boundary = facet_nodes(n, allf)
     if not detect_boundary:
         on_boundary[:] = False
         allf = allf[:0]
