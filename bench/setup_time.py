@@ -32,21 +32,17 @@ def main(argv=None):
     ap.add_argument("--root", default=os.path.dirname(HERE))
     args = ap.parse_args(argv)
     sys.path.insert(0, os.path.abspath(args.root))
-    import localsmooth as ls
+    import localsmooth as ls  # from --root; sweep_rate below reuses this import
     from localsmooth import generate as g
+
+    sys.path.insert(1, HERE)
+    from sweep_rate import build  # the perturbed structured meshes of the sweep-rate bench
 
     w = ls.Smoother(*g.rectangle_quads(5, 5))
     w.smooth(max_sweeps=1)
     w.hierarchy()
-    n = int(round(args.nodes ** 0.5)) - 1
     for kind in args.kinds:
-        if kind == "tri":
-            p, c = g.rectangle_triangles(n, n, pattern="right")
-            cells = {"triangle": c}
-        else:
-            p, c = g.rectangle_quads(n, n)
-            cells = {"quad": c}
-        q = g.perturb(p, 0.2 / n, g.boundary_mask_rectangle(p), seed=1)
+        q, cells, _ = build(kind, args.nodes)
         t0 = time.perf_counter()
         sm = ls.Smoother(q, cells)
         t1 = time.perf_counter()
