@@ -133,7 +133,7 @@ class LevelSchedule:
         self.cycle = cycle
         self.hier = None
         self.n = 0
-        self._fine_cost = fine_cost  # a number, or a function computing it when first needed
+        self._fine_cost = fine_cost  # called when a coarse level is first rated (the Smoother caches it)
         self.fine_gains: list = []
         self._full_next = False
         self._untangle_slow = False
@@ -142,9 +142,7 @@ class LevelSchedule:
     @property
     def fine_cost(self) -> float:
         """Work of one fine sweep (quadrature points over the moving nodes' patches)."""
-        if callable(self._fine_cost):
-            self._fine_cost = self._fine_cost()
-        return max(1.0, float(self._fine_cost))
+        return max(1.0, float(self._fine_cost()))
 
     def _ensure(self):
         if self.hier is None:
