@@ -77,72 +77,66 @@ def weighted_energy(tr, d, n, ca, ck, cl):
 
 @njit
 def weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl):
-    """Value, gradient and Hessian (``h00, h01, h11``) of ``sigma E_theta`` at ``delta = 0``, 2D."""
-    idd = 1.0 / d
-    idd2 = idd * idd
-    beta = 0.5 * a * idd
-    # grad f = b, hess f = gam I (n = 2)
-    gb0 = (b0 - beta * c0) * idd
-    gb1 = (b1 - beta * c1) * idd
-    u = 2.0 * beta * idd2
-    hb00 = gam * idd + u * c0 * c0 - 2.0 * b0 * c0 * idd2
-    hb01 = u * c0 * c1 - (b0 * c1 + b1 * c0) * idd2
-    hb11 = gam * idd + u * c1 * c1 - 2.0 * b1 * c1 * idd2
-    # dilation terms ck / d + cl d
-    gm = cl - ck * idd2
-    hm = 2.0 * ck * idd2 * idd
-    e = ca * beta + ck * idd + cl * d
-    g0 = ca * gb0 + gm * c0
-    g1 = ca * gb1 + gm * c1
-    h00 = ca * hb00 + hm * c0 * c0
-    h01 = ca * hb01 + hm * c0 * c1
-    h11 = ca * hb11 + hm * c1 * c1
-    return e, g0, g1, h00, h01, h11
+    """Value, gradient and Hessian (``h00, h01, h11``) of ``sigma E_theta`` at ``delta = 0``, 2D.
+
+    Written as ``sigma E = N / det S + cl det S`` with the numerator
+    ``N = ca tr / 2 + ck = N0 + ca b.delta + (ca gam / 2) |delta|^2``: with
+    ``q = 1 / d``, ``e = N0 q`` and ``w = e c - ca b``, the gradient is
+    ``cl c - q w`` and the Hessian ``ca gam q I + q^2 (c w^T + w c^T)``."""
+    q = 1.0 / d
+    e = (0.5 * ca * a + ck) * q
+    w0 = e * c0 - ca * b0
+    w1 = e * c1 - ca * b1
+    hd = ca * gam * q
+    qq = q * q
+    return (
+        e + cl * d,
+        cl * c0 - q * w0,
+        cl * c1 - q * w1,
+        hd + 2.0 * qq * c0 * w0,
+        qq * (c0 * w1 + w0 * c1),
+        hd + 2.0 * qq * c1 * w1,
+    )
+
+
+#: ``(1/3)^(3/2)``: ``beta = (tr / 3)^(3/2) / det S`` in 3D
+THIRD_15 = 1.0 / (3.0 * math.sqrt(3.0))
 
 
 @njit
 def weighted_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl):
     """Value, gradient and Hessian (upper triangle, row-major) of ``sigma E_theta`` at
-    ``delta = 0``, 3D."""
-    idd = 1.0 / d
-    idd2 = idd * idd
-    f = a * (1.0 / 3.0)
-    sf = math.sqrt(f)
-    beta = f * sf * idd
-    k = 2.0 / 3.0
-    # grad f = k b, hess f = k gam I
-    f0 = k * b0
-    f1 = k * b1
-    f2 = k * b2
-    p1 = 1.5 * sf  # p f^(p-1)
-    p2 = 0.75 / sf  # p (p-1) f^(p-2)
-    gb0 = (p1 * f0 - beta * c0) * idd
-    gb1 = (p1 * f1 - beta * c1) * idd
-    gb2 = (p1 * f2 - beta * c2) * idd
-    diag = p1 * k * gam * idd
-    q = p2 * idd
-    r = p1 * idd2
-    u = 2.0 * beta * idd2
-    hb00 = diag + q * f0 * f0 - r * 2.0 * f0 * c0 + u * c0 * c0
-    hb01 = q * f0 * f1 - r * (f0 * c1 + c0 * f1) + u * c0 * c1
-    hb02 = q * f0 * f2 - r * (f0 * c2 + c0 * f2) + u * c0 * c2
-    hb11 = diag + q * f1 * f1 - r * 2.0 * f1 * c1 + u * c1 * c1
-    hb12 = q * f1 * f2 - r * (f1 * c2 + c1 * f2) + u * c1 * c2
-    hb22 = diag + q * f2 * f2 - r * 2.0 * f2 * c2 + u * c2 * c2
-    gm = cl - ck * idd2
-    hm = 2.0 * ck * idd2 * idd
-    e = ca * beta + ck * idd + cl * d
+    ``delta = 0``, 3D.
+
+    As in 2D, ``sigma E = N / det S + cl det S``, now with ``N = k tr^(3/2) + ck``,
+    ``k = ca (1/3)^(3/2)``: ``grad N = 3 k sqrt(a) b`` and
+    ``hess N = 3 k (sqrt(a) gam I + b b^T / sqrt(a))``; with ``q = 1 / d``,
+    ``e = N(0) q`` and ``w = e c - grad N`` the gradient is ``cl c - q w`` and the
+    Hessian ``q hess N + q^2 (c w^T + w c^T)``. ``a > 0`` wherever ``d > 0``."""
+    s = math.sqrt(a)
+    r = 1.0 / (d * s)
+    q = s * r  # 1 / d
+    k = ca * THIRD_15
+    e = (k * a * s + ck) * q
+    k3 = 3.0 * k
+    ks = k3 * s
+    w0 = e * c0 - ks * b0
+    w1 = e * c1 - ks * b1
+    w2 = e * c2 - ks * b2
+    hd = ks * gam * q
+    hb = k3 * r  # 3 k / (d sqrt(a))
+    qq = q * q
     return (
-        e,
-        ca * gb0 + gm * c0,
-        ca * gb1 + gm * c1,
-        ca * gb2 + gm * c2,
-        ca * hb00 + hm * c0 * c0,
-        ca * hb01 + hm * c0 * c1,
-        ca * hb02 + hm * c0 * c2,
-        ca * hb11 + hm * c1 * c1,
-        ca * hb12 + hm * c1 * c2,
-        ca * hb22 + hm * c2 * c2,
+        e + cl * d,
+        cl * c0 - q * w0,
+        cl * c1 - q * w1,
+        cl * c2 - q * w2,
+        hd + hb * b0 * b0 + 2.0 * qq * c0 * w0,
+        hb * b0 * b1 + qq * (c0 * w1 + w0 * c1),
+        hb * b0 * b2 + qq * (c0 * w2 + w0 * c2),
+        hd + hb * b1 * b1 + 2.0 * qq * c1 * w1,
+        hb * b1 * b2 + qq * (c1 * w2 + w1 * c2),
+        hd + hb * b2 * b2 + 2.0 * qq * c2 * w2,
     )
 
 
