@@ -32,7 +32,10 @@ import numpy as np
 from numba import prange
 
 from .._jit import njit_inline, njit_parallel
+from ..metric.cells import TETRA, TRIANGLE
 from ..metric.local import (
+    THIRD_15,
+    chi,
     energy_from_distortion,
     penalised_derivs_2d,
     penalised_derivs_3d,
@@ -40,11 +43,17 @@ from ..metric.local import (
     point_distortion,
     weighted_derivs_2d,
     weighted_derivs_3d,
-    weighted_energy,
 )
 
-# columns of the per-point term buffer
-_CA, _CK, _CL, _A, _B0, _B1, _B2, _GAM, _D, _C0, _C1, _C2, _EPS = range(13)
+# columns of the per-point term buffer (store_point, patch_value): det S = D + C.delta,
+# the dilation coefficient, the penalty parameter, then the numerator of the point's
+# energy, ``sigma E = N(delta) / det S + CL det S`` (``det S`` replaced by ``chi`` in
+# the penalised form): in 2D ``N = N0 + NB.delta + NG |delta|^2`` (the shape term
+# ``ca tr / 2`` is linear in ``tr``), in 3D ``N = CA3 tr^(3/2) + CK`` with
+# ``tr = A + 2 B.delta + GAM |delta|^2``.
+_D, _C0, _C1, _C2, _CL, _EPS = range(6)
+_N0, _NB0, _NB1, _NG = range(6, 10)
+_A, _B0, _B1, _B2, _GAM, _CA3, _CK = range(6, 13)
 N_TERMS = 13
 
 
@@ -292,23 +301,28 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
 
 @njit_inline
 def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
-    """Row ``m`` of a patch buffer: the point's coefficients, the terms ``(a, b, gamma,
-    d, c)`` of ``S = S_cur + delta h^T`` and its penalty parameter (read back by
-    :func:`patch_value` and :func:`first_step`). Columns those never read are left
-    alone: ``b2``, ``c2`` in 2D, the penalty in the barrier form."""
-    buf[m, _CA] = ca
-    buf[m, _CK] = ck
-    buf[m, _CL] = cl
-    buf[m, _A] = a
-    buf[m, _B0] = b0
-    buf[m, _B1] = b1
-    buf[m, _GAM] = gam
+    """Row ``m`` of a patch buffer from the point's coefficients ``(ca, ck, cl)``, the
+    terms ``(a, b, gamma, d, c)`` of ``S = S_cur + delta h^T`` and its penalty parameter
+    (read back by :func:`patch_value` and :func:`first_step`). In 2D the coefficients are
+    folded into the numerator's terms; the penalty is stored only in the penalised form."""
     buf[m, _D] = d
     buf[m, _C0] = c0
     buf[m, _C1] = c1
-    if dim == 3:
-        buf[m, _B2] = b2
+    buf[m, _CL] = cl
+    if dim == 2:
+        buf[m, _N0] = 0.5 * ca * a + ck
+        buf[m, _NB0] = ca * b0
+        buf[m, _NB1] = ca * b1
+        buf[m, _NG] = 0.5 * ca * gam
+    else:
         buf[m, _C2] = c2
+        buf[m, _A] = a
+        buf[m, _B0] = b0
+        buf[m, _B1] = b1
+        buf[m, _B2] = b2
+        buf[m, _GAM] = gam
+        buf[m, _CA3] = ca * THIRD_15
+        buf[m, _CK] = ck
     if ep > 0.0:  # read by the penalised form only
         buf[m, _EPS] = ep
 
@@ -340,9 +354,20 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         ca = cp.ca[c]
         ck = cp.ck[c]
         cl = cp.cl[c]
-        ep = eps * cp.es[c]
+        ep = eps * cp.es[c] if eps > 0.0 else 0.0
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
+            if t == TRIANGLE:  # one point, columns (x1 - x0, x2 - x0): no column table
+                v0 = conn[c, 0]
+                v1 = conn[c, 1]
+                v2 = conn[c, 2]
+                x0 = x[v0, 0]
+                y0 = x[v0, 1]
+                j00 = x[v1, 0] - x0
+                j10 = x[v1, 1] - y0
+                j01 = x[v2, 0] - x0
+                j11 = x[v2, 1] - y0
+            else:
+                j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
             # <J^T J, M>
             a = ((j00 * j00 + j10 * j10) * inc[r, 8] + 2.0 * (j00 * j01 + j10 * j11) * inc[r, 9]
                  + (j01 * j01 + j11 * j11) * inc[r, 11])
@@ -399,9 +424,27 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         ca = cp.ca[c]
         ck = cp.ck[c]
         cl = cp.cl[c]
-        ep = eps * cp.es[c]
+        ep = eps * cp.es[c] if eps > 0.0 else 0.0
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
+            if t == TETRA:  # one point, columns (x1 - x0, x2 - x0, x3 - x0)
+                v0 = conn[c, 0]
+                v1 = conn[c, 1]
+                v2 = conn[c, 2]
+                v3 = conn[c, 3]
+                x0 = x[v0, 0]
+                y0 = x[v0, 1]
+                z0 = x[v0, 2]
+                j00 = x[v1, 0] - x0
+                j10 = x[v1, 1] - y0
+                j20 = x[v1, 2] - z0
+                j01 = x[v2, 0] - x0
+                j11 = x[v2, 1] - y0
+                j21 = x[v2, 2] - z0
+                j02 = x[v3, 0] - x0
+                j12 = x[v3, 1] - y0
+                j22 = x[v3, 2] - z0
+            else:
+                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
             # <J^T J, M>
             g_00 = j00 * j00 + j10 * j10 + j20 * j20
             g_01 = j00 * j01 + j10 * j11 + j20 * j21
@@ -466,21 +509,23 @@ def patch_value(buf, m, dim, p0, p1, p2, eps):
     form (``eps = 0``) ``inf`` if infeasible, in the penalised form (``eps > 0``) with
     each point's own penalty parameter (column ``_EPS`` of ``buf``)."""
     total = 0.0
+    pp = p0 * p0 + p1 * p1
+    if dim == 3:
+        pp += p2 * p2
     for r in range(m):
         d = buf[r, _D] + buf[r, _C0] * p0 + buf[r, _C1] * p1
-        bd = buf[r, _B0] * p0 + buf[r, _B1] * p1
-        pp = p0 * p0 + p1 * p1
-        if dim == 3:
+        if dim == 2:
+            num = buf[r, _N0] + buf[r, _NB0] * p0 + buf[r, _NB1] * p1 + buf[r, _NG] * pp
+        else:
             d += buf[r, _C2] * p2
-            bd += buf[r, _B2] * p2
-            pp += p2 * p2
-        tr = buf[r, _A] + 2.0 * bd + buf[r, _GAM] * pp
+            tr = buf[r, _A] + 2.0 * (buf[r, _B0] * p0 + buf[r, _B1] * p1 + buf[r, _B2] * p2) + buf[r, _GAM] * pp
+            num = buf[r, _CA3] * tr * math.sqrt(tr) + buf[r, _CK]
         if eps > 0.0:
-            total += penalised_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL], buf[r, _EPS])
+            total += num / chi(d, buf[r, _EPS]) + buf[r, _CL] * d
             continue
         if not d > 0.0:
             return np.inf
-        total += weighted_energy(tr, d, dim, buf[r, _CA], buf[r, _CK], buf[r, _CL])
+        total += num / d + buf[r, _CL] * d
     return total
 
 
