@@ -504,22 +504,33 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
 
 
 @njit_inline
+def _point_value(buf, r, dim, p0, p1, p2, pp):
+    """Numerator ``N`` of point ``r``'s energy at displacement ``p`` (``pp = |p|^2``)."""
+    if dim == 2:
+        return buf[r, _N0] + (buf[r, _NB0] * p0 + buf[r, _NB1] * p1) + buf[r, _NG] * pp
+    tr = buf[r, _A] + 2.0 * (buf[r, _B0] * p0 + buf[r, _B1] * p1 + buf[r, _B2] * p2) + buf[r, _GAM] * pp
+    return buf[r, _CA3] * tr * math.sqrt(tr) + buf[r, _CK]
+
+
+@njit_inline
+def _point_cp(buf, r, dim, p0, p1, p2):
+    """``c_q . p`` of point ``r``: ``det S_q(p) = d_q + c_q . p``."""
+    cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
+    if dim == 3:
+        cq += buf[r, _C2] * p2
+    return cq
+
+
+@njit_inline
 def patch_value(buf, m, dim, p0, p1, p2, eps):
     """Exact weighted patch energy at displacement ``(p0, p1[, p2])``; in the barrier
     form (``eps = 0``) ``inf`` if infeasible, in the penalised form (``eps > 0``) with
     each point's own penalty parameter (column ``_EPS`` of ``buf``)."""
     total = 0.0
-    pp = p0 * p0 + p1 * p1
-    if dim == 3:
-        pp += p2 * p2
+    pp = p0 * p0 + p1 * p1 + p2 * p2
     for r in range(m):
-        d = buf[r, _D] + buf[r, _C0] * p0 + buf[r, _C1] * p1
-        if dim == 2:
-            num = buf[r, _N0] + buf[r, _NB0] * p0 + buf[r, _NB1] * p1 + buf[r, _NG] * pp
-        else:
-            d += buf[r, _C2] * p2
-            tr = buf[r, _A] + 2.0 * (buf[r, _B0] * p0 + buf[r, _B1] * p1 + buf[r, _B2] * p2) + buf[r, _GAM] * pp
-            num = buf[r, _CA3] * tr * math.sqrt(tr) + buf[r, _CK]
+        d = buf[r, _D] + _point_cp(buf, r, dim, p0, p1, p2)
+        num = _point_value(buf, r, dim, p0, p1, p2, pp)
         if eps > 0.0:
             total += num / chi(d, buf[r, _EPS]) + buf[r, _CL] * d
             continue
@@ -536,12 +547,38 @@ def first_step(buf, m, dim, p0, p1, p2, prm):
     (``det S_q(t p) = d_q + t c_q.p``); 1 in the penalised form, which has no cap."""
     t = 1.0
     for r in range(m if prm.eps == 0.0 else 0):
-        cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
-        if dim == 3:
-            cq += buf[r, _C2] * p2
+        cq = _point_cp(buf, r, dim, p0, p1, p2)
         if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
             t = prm.safety * buf[r, _D] / (-cq)
     return t
+
+
+@njit_inline
+def first_trial(buf, m, dim, p0, p1, p2, prm):
+    """``(t, E(t p))`` with ``t`` of :func:`first_step` and the patch energy there
+    (:func:`patch_value`), in one pass over the points when the cap does not bind
+    (``t = 1``, the common case): the energy at the full step is summed while ``t`` is 1
+    and evaluated again only if the cap binds."""
+    if prm.eps > 0.0:
+        return 1.0, patch_value(buf, m, dim, p0, p1, p2, prm.eps)
+    t = 1.0
+    total = 0.0
+    pp = p0 * p0 + p1 * p1 + p2 * p2
+    keep = 1.0 - prm.safety
+    for r in range(m):
+        cq = _point_cp(buf, r, dim, p0, p1, p2)
+        d0 = buf[r, _D]
+        if t == 1.0:
+            d = d0 + cq
+            if d <= keep * d0:
+                t = prm.safety * d0 / (-cq)
+            else:  # d > 0: the point's energy at the full step
+                total += _point_value(buf, r, dim, p0, p1, p2, pp) / d + buf[r, _CL] * d
+        elif d0 + t * cq <= keep * d0:
+            t = prm.safety * d0 / (-cq)
+    if t == 1.0:
+        return t, total
+    return t, patch_value(buf, m, dim, t * p0, t * p1, t * p2, 0.0)
 
 
 @njit_inline
@@ -549,9 +586,10 @@ def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     gp = g0 * p0 + g1 * p1 + g2 * p2
     if not gp < 0.0:
         return 0
-    t = first_step(buf, m, dim, p0, p1, p2, prm)
-    for _ in range(prm.max_backtracks):
-        et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
+    t, et = first_trial(buf, m, dim, p0, p1, p2, prm)
+    for it in range(prm.max_backtracks):
+        if it > 0:
+            et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
         if et < e0 and et <= e0 + prm.armijo * t * gp:
             x[i, 0] += t * p0
             x[i, 1] += t * p1
