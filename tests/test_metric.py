@@ -682,6 +682,7 @@ def test_node_terms_match_the_oracle(name, mirror):
     x, conn, ctype, theta, v, L, dim = case.x, case.conn, case.ctype, case.theta, case.v, case.L, case.dim
     cp, buf = _kernel_inputs(case)
     rng = np.random.default_rng(7)
+    cut = 0
     for i in _test_nodes(case):
         m, E, g, H = _node_terms(case, x, i, cp, buf)
         assert m == naive.node_point_count(conn, ctype, i)
@@ -708,6 +709,21 @@ def test_node_terms_match_the_oracle(name, mirror):
         p[:dim] = delta
         pv = kernels.patch_value(buf, m, dim, p[0], p[1], p[2], 0.0)
         assert pv == pytest.approx(naive.node_energy(y, conn, ctype, i, theta, v, involving_only=True), rel=1e-11)
+        # the line search's first trial: the cap of first_step and the energy there in one
+        # pass, for a step the cap leaves whole and one it cuts (a move of 2 patch sizes)
+        prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+        for q in (p, p * (2.0 * L / np.linalg.norm(p))):
+            t, et = kernels.first_trial(buf, m, dim, q[0], q[1], q[2], prm)
+            assert t == kernels.first_step(buf, m, dim, q[0], q[1], q[2], prm)
+            assert et == pytest.approx(kernels.patch_value(buf, m, dim, *(t * q), 0.0), rel=1e-13)
+            yt = x.copy()
+            yt[i] += q[:dim]
+            if np.any(all_dets(yt, conn, ctype) <= 0):
+                assert t < 1.0
+                cut += 1
+            yt[i] = x[i] + t * q[:dim]
+            assert np.all(all_dets(yt, conn, ctype) > 0)
+    assert cut > 0  # the long step inverted a cell at some node, and was cut
 
 
 @pytest.mark.parametrize("name", ("quad", "hex"))
