@@ -825,6 +825,21 @@ def test_corner_rules_use_the_expected_vertices_and_cell_edges(code):
     assert sorted(map(sorted, got)) == sorted(map(sorted, _expected_vertex_sets(code)))
 
 
+def test_column_layout_the_node_kernels_gather_directly():
+    """The node kernels form the columns of triangles and tetrahedra as ``x_j - x_0`` and
+    those of a quadrilateral's corners from its four edges, without the column table:
+    that table must say the same, for every row of every local vertex."""
+    for code, n, nv in ((ct.TRIANGLE, 2, 3), (ct.TETRA, 3, 4)):
+        rows = TABLES.inc_cols[TABLES.inc_ptr[code * ct.MAX_V]:TABLES.inc_ptr[code * ct.MAX_V + nv]]
+        assert len(rows) == nv  # one point, involving every vertex
+        assert np.all(rows[:, :2 * n] == [v for j in range(n) for v in (j + 1, 0)])
+    rows = TABLES.inc_cols[TABLES.inc_ptr[ct.QUAD * ct.MAX_V]:TABLES.inc_ptr[ct.QUAD * ct.MAX_V + 4]]
+    assert len(rows) == 12  # three corners involve each vertex
+    first = {tuple(r) for r in rows[:, 0:2]}
+    second = {tuple(r) for r in rows[:, 2:4]}
+    assert first == {(1, 0), (2, 3)} and second == {(3, 0), (2, 1)}
+
+
 def test_bound_points_are_the_64_combinational_matrices():
     """Column a of each matrix is one of the 4 cell edges parallel to reference axis a
     (paper, section 3.2), each combination once."""

@@ -32,7 +32,7 @@ import numpy as np
 from numba import prange
 
 from .._jit import njit_inline, njit_parallel
-from ..metric.cells import TETRA, TRIANGLE
+from ..metric.cells import QUAD, TETRA, TRIANGLE
 from ..metric.local import (
     THIRD_15,
     chi,
@@ -355,6 +355,21 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         ck = cp.ck[c]
         cl = cp.cl[c]
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
+        # quadrilateral: every corner's columns are two of its four edges, loaded once
+        ex0 = ey0 = ex1 = ey1 = ex2 = ey2 = ex3 = ey3 = 0.0
+        if t == QUAD:
+            v0 = conn[c, 0]
+            v1 = conn[c, 1]
+            v2 = conn[c, 2]
+            v3 = conn[c, 3]
+            ex0 = x[v1, 0] - x[v0, 0]  # x1 - x0
+            ey0 = x[v1, 1] - x[v0, 1]
+            ex1 = x[v2, 0] - x[v1, 0]  # x2 - x1
+            ey1 = x[v2, 1] - x[v1, 1]
+            ex2 = x[v2, 0] - x[v3, 0]  # x2 - x3
+            ey2 = x[v2, 1] - x[v3, 1]
+            ex3 = x[v3, 0] - x[v0, 0]  # x3 - x0
+            ey3 = x[v3, 1] - x[v0, 1]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TRIANGLE:  # one point, columns (x1 - x0, x2 - x0): no column table
                 v0 = conn[c, 0]
@@ -366,6 +381,13 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
                 j10 = x[v1, 1] - y0
                 j01 = x[v2, 0] - x0
                 j11 = x[v2, 1] - y0
+            elif t == QUAD:  # first column x1 - x0 or x2 - x3, second x3 - x0 or x2 - x1
+                first = cols[r, 0] == 1
+                j00 = ex0 if first else ex2
+                j10 = ey0 if first else ey2
+                second = cols[r, 2] == 3
+                j01 = ex3 if second else ex1
+                j11 = ey3 if second else ey1
             else:
                 j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
             # <J^T J, M>
