@@ -679,7 +679,7 @@ class Smoother:
             wk = np.empty((n_chunks, 8))
             de = np.empty((n_chunks, TRIAL_BATCH))
             ml = n_levels > 1
-            coarse_buf = []  # allocated when a cycle first visits a coarse level
+            coarse_buf = None  # allocated when a cycle first visits a coarse level
             dense = dense_scratch(m.n_points if ml else 1)
 
             gain = np.zeros((n_chunks, 2))
@@ -687,17 +687,18 @@ class Smoother:
                                      before.n_inverted_points) if ml else None
 
             def one_sweep(k, eps, phase):
+                nonlocal coarse_buf
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
                 n_moved = 0
                 visited = schedule.levels_for(k, phase) if schedule is not None else ()
                 gains = []
-                if visited and not coarse_buf:
+                if visited and coarse_buf is None:
                     rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
-                    coarse_buf.append(np.empty((n_chunks, min(COARSE_BUFFER, rows), kernels.N_TERMS)))
+                    coarse_buf = np.empty((n_chunks, min(COARSE_BUFFER, rows), kernels.N_TERMS))
                 for li in visited:
                     g, n_l = coarse_sweep(x, self.topology, TABLES, m.dim, schedule.hier.levels[li], cp, prm, wk,
-                                          de, coarse_buf[0], dense, gain)
+                                          de, coarse_buf, dense, gain)
                     gains.append(g)
                     n_moved += n_l
                 sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
