@@ -135,6 +135,35 @@ def _j_3d(x, conn, c, cols, r):
 
 
 @njit_inline
+def _j_triangle(x, conn, c):
+    """:func:`_j_2d` of a triangle, whose one point has the columns ``(x1 - x0, x2 - x0)``
+    (no column table; ``test_column_layout_the_node_kernels_gather_directly``)."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    return x[v1, 0] - x0, x[v1, 1] - y0, x[v2, 0] - x0, x[v2, 1] - y0
+
+
+@njit_inline
+def _j_tetra(x, conn, c):
+    """:func:`_j_3d` of a tetrahedron: columns ``(x1 - x0, x2 - x0, x3 - x0)``."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    v3 = conn[c, 3]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    z0 = x[v0, 2]
+    return (
+        x[v1, 0] - x0, x[v1, 1] - y0, x[v1, 2] - z0,
+        x[v2, 0] - x0, x[v2, 1] - y0, x[v2, 2] - z0,
+        x[v3, 0] - x0, x[v3, 1] - y0, x[v3, 2] - z0,
+    )
+
+
+@njit_inline
 def _s_2d(x, conn, c, tab, r):
     """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
     j00, j10, j01, j11 = _j_2d(x, conn, c, tab.q_cols, r)
@@ -371,16 +400,8 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             ex3 = x[v3, 0] - x[v0, 0]  # x3 - x0
             ey3 = x[v3, 1] - x[v0, 1]
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            if t == TRIANGLE:  # one point, columns (x1 - x0, x2 - x0): no column table
-                v0 = conn[c, 0]
-                v1 = conn[c, 1]
-                v2 = conn[c, 2]
-                x0 = x[v0, 0]
-                y0 = x[v0, 1]
-                j00 = x[v1, 0] - x0
-                j10 = x[v1, 1] - y0
-                j01 = x[v2, 0] - x0
-                j11 = x[v2, 1] - y0
+            if t == TRIANGLE:
+                j00, j10, j01, j11 = _j_triangle(x, conn, c)
             elif t == QUAD:  # first column x1 - x0 or x2 - x3, second x3 - x0 or x2 - x1
                 first = cols[r, 0] == 1
                 j00 = ex0 if first else ex2
@@ -448,23 +469,8 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         cl = cp.cl[c]
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            if t == TETRA:  # one point, columns (x1 - x0, x2 - x0, x3 - x0)
-                v0 = conn[c, 0]
-                v1 = conn[c, 1]
-                v2 = conn[c, 2]
-                v3 = conn[c, 3]
-                x0 = x[v0, 0]
-                y0 = x[v0, 1]
-                z0 = x[v0, 2]
-                j00 = x[v1, 0] - x0
-                j10 = x[v1, 1] - y0
-                j20 = x[v1, 2] - z0
-                j01 = x[v2, 0] - x0
-                j11 = x[v2, 1] - y0
-                j21 = x[v2, 2] - z0
-                j02 = x[v3, 0] - x0
-                j12 = x[v3, 1] - y0
-                j22 = x[v3, 2] - z0
+            if t == TETRA:
+                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_tetra(x, conn, c)
             else:
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
             # <J^T J, M>
@@ -604,22 +610,34 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
 
 
 @njit_inline
-def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
-    gp = g0 * p0 + g1 * p1 + g2 * p2
-    if not gp < 0.0:
-        return 0
+def backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm):
+    """Armijo backtracking along ``p`` (``gp = g.p < 0``) on the patch in ``buf``, from
+    the first trial of :func:`first_trial`, halving the step ``prm.max_backtracks`` times
+    at most. Returns ``(accepted, t, E(t p))``; a step is accepted only if it strictly
+    decreases the patch energy ``e0``."""
     t, et = first_trial(buf, m, dim, p0, p1, p2, prm)
     for it in range(prm.max_backtracks):
         if it > 0:
             et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
         if et < e0 and et <= e0 + prm.armijo * t * gp:
-            x[i, 0] += t * p0
-            x[i, 1] += t * p1
-            if dim == 3:
-                x[i, 2] += t * p2
-            return 1
+            return True, t, et
         t *= 0.5
-    return 0
+    return False, t, et
+
+
+@njit_inline
+def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
+    gp = g0 * p0 + g1 * p1 + g2 * p2
+    if not gp < 0.0:
+        return 0
+    ok, t, _ = backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm)
+    if not ok:
+        return 0
+    x[i, 0] += t * p0
+    x[i, 1] += t * p1
+    if dim == 3:
+        x[i, 2] += t * p2
+    return 1
 
 
 @njit_inline

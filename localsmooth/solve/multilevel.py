@@ -72,7 +72,7 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _j_2d, _j_3d, first_trial, newton_direction_2d, newton_direction_3d, patch_value, store_point,
+    _j_2d, _j_3d, backtrack, newton_direction_2d, newton_direction_3d, store_point,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
@@ -791,15 +791,11 @@ def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi
     if not gp < 0.0:
         return 0.0
     if store:
-        t, et = first_trial(buf, m, dim, d0, d1, d2, prm)
-        for it in range(prm.max_backtracks):
-            if it > 0:
-                et = patch_value(buf, m, dim, t * d0, t * d1, t * d2, prm.eps)
-            if et < e0 and et <= e0 + prm.armijo * t * gp:
-                _apply(a_dof, x, lev, dim, t, d0, d1, d2)
-                return e0 - et
-            t *= 0.5
-        return 0.0
+        ok, t, et = backtrack(buf, m, dim, e0, gp, d0, d1, d2, prm)
+        if not ok:
+            return 0.0
+        _apply(a_dof, x, lev, dim, t, d0, d1, d2)
+        return e0 - et
     n_tr = de.shape[0]
     s_min = 0
     for lo in range(0, N_TRIALS, n_tr):
