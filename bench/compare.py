@@ -10,7 +10,7 @@ min and mean ``Q_0`` and ``Q_theta``, min ``det S``, inverted cells, ``I_h``.
 What each time includes (mesh construction and Python start-up never):
 
 * ``localsmooth-1t`` / ``-2t``: ``Smoother(...)`` (topology, ordering, colouring)
-  plus ``smooth()`` with 1 or 2 threads (numba kernels compiled and cached on a
+  plus ``smooth()`` to convergence (:data:`LOCALSMOOTH_OPTIONS`) with 1 or 2 threads (numba kernels compiled and cached on a
   small mesh first); ``solve_s`` is ``smooth()`` alone;
 * ``localsmooth-ml-*``: the same with the multilevel option, enabled as soon as
   ``Smoother.smooth`` accepts ``levels`` (value :data:`MULTILEVEL_LEVELS`);
@@ -59,7 +59,11 @@ REAL = ("plate_holes", "airfoil", "ball")
 THETA = 0.5
 #: value passed as ``levels=`` to the multilevel localsmooth tools
 MULTILEVEL_LEVELS = "auto"
-LOCALSMOOTH_OPTIONS = dict(max_sweeps=1000)
+#: localsmooth runs to convergence, as TMOP runs to its relative tolerance: the change of
+#: Q_min below 1e-6 and the relative change of I_h below 1e-9 per record (the library's
+#: default rule, 1e-4 and 1e-6, stops earlier: on the random structured cases Q_min is
+#: then a little below the minimum's, 0.9257 against 0.9282 on 10^5 triangles)
+LOCALSMOOTH_OPTIONS = dict(max_sweeps=1000, tol=1e-6, energy_tol=1e-9)
 GMSH_NITER = 10
 TMOP_OPTIONS = dict(max_iter=200, rel_tol=1e-10)
 
@@ -222,7 +226,7 @@ def _run_localsmooth(threads, levels=None):
         hist = res.history
         tcum = np.cumsum([r.seconds for r in hist]) + (t1 - t0)
         return dict(points=res.points, seconds=t2 - t0, solve_s=t2 - t1, iterations=res.sweeps,
-                    converged=res.converged, note=res.reason,
+                    converged=res.converged, note=res.reason, options=dict(LOCALSMOOTH_OPTIONS, **extra),
                     trace=[[float(t), float(r.q_min), float(r.q0_min)] for t, r in zip(tcum, hist)])
     return run
 
@@ -437,7 +441,10 @@ def write_report(results, info, args, path_md, path_json, command=None):
           "mesh construction and start-up are excluded); `peak MB` the process's VmHWM (the Python",
           "process with the mesh, the evaluator and the tool); `kB/node` is (VmHWM - VmRSS before the",
           "tool) per node, the tool's own growth. `moved` counts nodes the tool moved; `iter` is",
-          "sweeps (localsmooth), Newton iterations (newton, TMOP), optimiser passes (Gmsh).", ""]
+          "sweeps (localsmooth), Newton iterations (newton, TMOP), optimiser passes (Gmsh).",
+          "localsmooth runs to convergence: until `Q_min` changes by less than 1e-6 and `I_h` by",
+          "less than 1e-9 of itself from one record to the next (each row's `options` in the JSON).",
+          ""]
     head = ("| tool | status | time s | iter | peak MB | kB/node | Q_0 min | Q_0 mean | Q_t min | Q_t mean "
             "| min det S | inv. cells | I_h | moved |")
     for key in cases:
