@@ -838,6 +838,9 @@ def test_column_layout_the_node_kernels_gather_directly():
     first = {tuple(r) for r in rows[:, 0:2]}
     second = {tuple(r) for r in rows[:, 2:4]}
     assert first == {(1, 0), (2, 3)} and second == {(3, 0), (2, 1)}
+    # the coarse moves pick corner q's columns by q (multilevel._point_terms)
+    corners = TABLES.q_cols[ct.QUAD * ct.MAX_Q:ct.QUAD * ct.MAX_Q + 4, :4]
+    assert corners.tolist() == [[1, 0, 3, 0], [1, 0, 2, 1], [2, 3, 2, 1], [2, 3, 3, 0]]
 
 
 def test_bound_points_are_the_64_combinational_matrices():

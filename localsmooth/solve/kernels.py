@@ -164,6 +164,27 @@ def _j_tetra(x, conn, c):
 
 
 @njit_inline
+def quad_edges(x, conn, c):
+    """The four edges of quadrilateral ``c``: ``x1 - x0, x2 - x1, x2 - x3, x3 - x0`` (x and
+    y of each). Corner ``q``'s columns are ``(x1 - x0, x3 - x0)``, ``(x1 - x0, x2 - x1)``,
+    ``(x2 - x3, x2 - x1)``, ``(x2 - x3, x3 - x0)`` for ``q = 0 .. 3``
+    (``test_column_layout_the_node_kernels_gather_directly``)."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    v3 = conn[c, 3]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    x1 = x[v1, 0]
+    y1 = x[v1, 1]
+    x2 = x[v2, 0]
+    y2 = x[v2, 1]
+    x3 = x[v3, 0]
+    y3 = x[v3, 1]
+    return x1 - x0, y1 - y0, x2 - x1, y2 - y1, x2 - x3, y2 - y3, x3 - x0, y3 - y0
+
+
+@njit_inline
 def _s_2d(x, conn, c, tab, r):
     """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
     j00, j10, j01, j11 = _j_2d(x, conn, c, tab.q_cols, r)
@@ -387,18 +408,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         # quadrilateral: every corner's columns are two of its four edges, loaded once
         ex0 = ey0 = ex1 = ey1 = ex2 = ey2 = ex3 = ey3 = 0.0
         if t == QUAD:
-            v0 = conn[c, 0]
-            v1 = conn[c, 1]
-            v2 = conn[c, 2]
-            v3 = conn[c, 3]
-            ex0 = x[v1, 0] - x[v0, 0]  # x1 - x0
-            ey0 = x[v1, 1] - x[v0, 1]
-            ex1 = x[v2, 0] - x[v1, 0]  # x2 - x1
-            ey1 = x[v2, 1] - x[v1, 1]
-            ex2 = x[v2, 0] - x[v3, 0]  # x2 - x3
-            ey2 = x[v2, 1] - x[v3, 1]
-            ex3 = x[v3, 0] - x[v0, 0]  # x3 - x0
-            ey3 = x[v3, 1] - x[v0, 1]
+            ex0, ey0, ex1, ey1, ex2, ey2, ex3, ey3 = quad_edges(x, conn, c)
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TRIANGLE:
                 j00, j10, j01, j11 = _j_triangle(x, conn, c)
