@@ -323,6 +323,9 @@ def _warm_up(cells):
     sm.smooth(q, max_sweeps=3, threads=1)
     sm.smooth(q, max_sweeps=3, threads=2)
     sm.smooth(q + 0.0, max_sweeps=3, untangle="always")
+    # the coarse-level kernels too (levels='auto' keeps a mesh this small single-level)
+    for threads in (1, 2):
+        sm.smooth(q, max_sweeps=2, threads=threads, levels=3, cycle="full")
 
 
 def worker(spec: dict) -> dict:
