@@ -10,8 +10,9 @@ min and mean ``Q_0`` and ``Q_theta``, min ``det S``, inverted cells, ``I_h``.
 What each time includes (mesh construction and Python start-up never):
 
 * ``localsmooth-1t`` / ``-2t``: ``Smoother(...)`` (topology, ordering, colouring)
-  plus ``smooth()`` to convergence (:data:`LOCALSMOOTH_OPTIONS`) with 1 or 2 threads (numba kernels compiled and cached on a
-  small mesh first); ``solve_s`` is ``smooth()`` alone;
+  plus ``smooth()`` to convergence (:data:`LOCALSMOOTH_OPTIONS`) with 1 or 2 threads
+  (numba kernels compiled and cached on a small mesh first); ``solve_s`` is
+  ``smooth()`` alone;
 * ``localsmooth-ml-*``: the same with the multilevel option, enabled as soon as
   ``Smoother.smooth`` accepts ``levels`` (value :data:`MULTILEVEL_LEVELS`);
 * ``newton``: ``localsmooth.reference.newton`` (the paper's global damped Newton,
@@ -408,6 +409,11 @@ def machine() -> dict:
                 cores=os.cpu_count(), memory=mem, versions=vers)
 
 
+def _sci(x) -> str:
+    """``1e-06`` written ``1e-6``."""
+    return f"{x:g}".replace("e-0", "e-")
+
+
 def _fmt(x, f="{:.4f}"):
     if x is None:
         return "-"
@@ -445,8 +451,9 @@ def write_report(results, info, args, path_md, path_json, command=None):
           "process with the mesh, the evaluator and the tool); `kB/node` is (VmHWM - VmRSS before the",
           "tool) per node, the tool's own growth. `moved` counts nodes the tool moved; `iter` is",
           "sweeps (localsmooth), Newton iterations (newton, TMOP), optimiser passes (Gmsh).",
-          "localsmooth runs to convergence: until `Q_min` changes by less than 1e-6 and `I_h` by",
-          "less than 1e-9 of itself from one record to the next (each row's `options` in the JSON).",
+          f"localsmooth runs to convergence: until `Q_min` changes by less than {_sci(LOCALSMOOTH_OPTIONS['tol'])}",
+          f"and `I_h` by less than {_sci(LOCALSMOOTH_OPTIONS['energy_tol'])} of itself from one record to the next "
+          "(each row's `options` in the JSON).",
           ""]
     head = ("| tool | status | time s | iter | peak MB | kB/node | Q_0 min | Q_0 mean | Q_t min | Q_t mean "
             "| min det S | inv. cells | I_h | moved |")

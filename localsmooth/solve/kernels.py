@@ -164,11 +164,12 @@ def _j_tetra(x, conn, c):
 
 
 @njit_inline
-def quad_edges(x, conn, c):
-    """The four edges of quadrilateral ``c``: ``x1 - x0, x2 - x1, x2 - x3, x3 - x0`` (x and
-    y of each). Corner ``q``'s columns are ``(x1 - x0, x3 - x0)``, ``(x1 - x0, x2 - x1)``,
-    ``(x2 - x3, x2 - x1)``, ``(x2 - x3, x3 - x0)`` for ``q = 0 .. 3``
-    (``test_column_layout_the_node_kernels_gather_directly``)."""
+def quad_edges(x, conn, c, t):
+    """The four edges of cell ``c`` if it is a quadrilateral (type ``t``), zeros for any
+    other type: ``x1 - x0, x2 - x1, x2 - x3, x3 - x0`` (x and y of each). Formed once per
+    cell, they give every corner's columns (:func:`quad_corner`)."""
+    if t != QUAD:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     v0 = conn[c, 0]
     v1 = conn[c, 1]
     v2 = conn[c, 2]
@@ -182,6 +183,28 @@ def quad_edges(x, conn, c):
     x3 = x[v3, 0]
     y3 = x[v3, 1]
     return x1 - x0, y1 - y0, x2 - x1, y2 - y1, x2 - x3, y2 - y3, x3 - x0, y3 - y0
+
+
+@njit_inline
+def quad_corner(qe, first, second):
+    """Columns ``(j00, j10, j01, j11)`` of a quadrilateral corner from the edges ``qe`` of
+    :func:`quad_edges`: the first column is ``x1 - x0`` (``first``) or ``x2 - x3``, the
+    second ``x3 - x0`` (``second``) or ``x2 - x1``. Corners 0 .. 3 are (first, second),
+    (first, not second), (not first, not second), (not first, second)
+    (``test_column_layout_the_node_kernels_gather_directly``)."""
+    if first:
+        j00 = qe[0]
+        j10 = qe[1]
+    else:
+        j00 = qe[4]
+        j10 = qe[5]
+    if second:
+        j01 = qe[6]
+        j11 = qe[7]
+    else:
+        j01 = qe[2]
+        j11 = qe[3]
+    return j00, j10, j01, j11
 
 
 @njit_inline
@@ -406,19 +429,12 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         cl = cp.cl[c]
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
         # quadrilateral: every corner's columns are two of its four edges, loaded once
-        ex0 = ey0 = ex1 = ey1 = ex2 = ey2 = ex3 = ey3 = 0.0
-        if t == QUAD:
-            ex0, ey0, ex1, ey1, ex2, ey2, ex3, ey3 = quad_edges(x, conn, c)
+        qe = quad_edges(x, conn, c, t)
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TRIANGLE:
                 j00, j10, j01, j11 = _j_triangle(x, conn, c)
-            elif t == QUAD:  # first column x1 - x0 or x2 - x3, second x3 - x0 or x2 - x1
-                first = cols[r, 0] == 1
-                j00 = ex0 if first else ex2
-                j10 = ey0 if first else ey2
-                second = cols[r, 2] == 3
-                j01 = ex3 if second else ex1
-                j11 = ey3 if second else ey1
+            elif t == QUAD:  # first column x1 - x0 (head 1), second x3 - x0 (head 3), or not
+                j00, j10, j01, j11 = quad_corner(qe, cols[r, 0] == 1, cols[r, 2] == 3)
             else:
                 j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
             # <J^T J, M>

@@ -72,7 +72,7 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _j_2d, _j_3d, backtrack, newton_direction_2d, newton_direction_3d, quad_edges, store_point,
+    _j_2d, _j_3d, backtrack, newton_direction_2d, newton_direction_3d, quad_corner, quad_edges, store_point,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
@@ -530,27 +530,14 @@ def _point_h(htab, t, q, nv, wk):
 
 
 @njit_inline
-def _cell_edges(x, conn, c, t):
-    """The four edges of a quadrilateral (:func:`kernels.quad_edges`), zeros for other
-    types: formed once per cell, they give every corner's columns."""
-    if t == QUAD:
-        return quad_edges(x, conn, c)
-    return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-
-
-@njit_inline
 def _point_terms(x, conn, c, t, q, qe, cols, wd, r, dim, h0, h1, h2):
     """``(a, b, gamma, d, c)`` of point ``q`` (row ``r = t * MAX_Q + q``) of cell ``c`` of
     type ``t`` for the direction ``h`` (module docstring); ``cols`` and ``wd`` are
-    ``TABLES.q_cols`` and ``TABLES.q_winv``, ``qe`` the cell's :func:`_cell_edges`."""
+    ``TABLES.q_cols`` and ``TABLES.q_winv``, ``qe`` the cell's
+    :func:`kernels.quad_edges`."""
     if dim == 2:
-        if t == QUAD:  # corner q: columns (x1 - x0 or x2 - x3, x3 - x0 or x2 - x1)
-            first = q <= 1
-            second = q == 0 or q == 3
-            j00 = qe[0] if first else qe[4]
-            j10 = qe[1] if first else qe[5]
-            j01 = qe[6] if second else qe[2]
-            j11 = qe[7] if second else qe[3]
+        if t == QUAD:
+            j00, j10, j01, j11 = quad_corner(qe, q <= 1, q == 0 or q == 3)
         else:
             j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
         s00 = j00 * wd[r, 0] + j01 * wd[r, 3]
@@ -645,7 +632,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
             ck = cpk[c]
             cl = cpl[c]
             ep = eps * cpe[c]
-            qe = _cell_edges(x, conn, c, t)
+            qe = quad_edges(x, conn, c, t)
             for q in range(n_q[t]):
                 v0, v1, v2 = _point_h(htab, t, q, nv, wk)
                 if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
@@ -729,7 +716,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
             ck = cpk[c]
             cl = cpl[c]
             ep = eps * cpe[c]
-            qe = _cell_edges(x, conn, c, t)
+            qe = quad_edges(x, conn, c, t)
             for q in range(n_q[t]):
                 v0, v1, v2 = _point_h(htab, t, q, nv, wk)
                 if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
