@@ -443,6 +443,7 @@ def write_report(results, info, args, path_md, path_json, command=None):
     L += ["## Machine", "",
           f"- {info['cpu']}, {info['cores']} cores, {info['memory']}; {info['platform']}; Python {info['python']}",
           "- " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()), ""]
+    tol, energy_tol = LOCALSMOOTH_OPTIONS["tol"], LOCALSMOOTH_OPTIONS["energy_tol"]
     L += ["## What is measured", "",
           "Each tool runs once per case in its own process, from the same distorted mesh, boundary",
           "fixed; every output is measured by localsmooth's evaluator (theta = 0.5, size target of the",
@@ -451,9 +452,8 @@ def write_report(results, info, args, path_md, path_json, command=None):
           "process with the mesh, the evaluator and the tool); `kB/node` is (VmHWM - VmRSS before the",
           "tool) per node, the tool's own growth. `moved` counts nodes the tool moved; `iter` is",
           "sweeps (localsmooth), Newton iterations (newton, TMOP), optimiser passes (Gmsh).",
-          f"localsmooth runs to convergence: until `Q_min` changes by less than {_sci(LOCALSMOOTH_OPTIONS['tol'])}",
-          f"and `I_h` by less than {_sci(LOCALSMOOTH_OPTIONS['energy_tol'])} of itself from one record to the next "
-          "(each row's `options` in the JSON).",
+          f"localsmooth runs to convergence: until `Q_min` changes by less than {_sci(tol)} and `I_h` by",
+          f"less than {_sci(energy_tol)} of itself from one record to the next (each row's `options` in the JSON).",
           ""]
     head = ("| tool | status | time s | iter | peak MB | kB/node | Q_0 min | Q_0 mean | Q_t min | Q_t mean "
             "| min det S | inv. cells | I_h | moved |")
