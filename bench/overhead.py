@@ -52,7 +52,7 @@ def main():
     call5 = median_time(lambda: sm.smooth(pts, max_sweeps=5, tol=0))
     x = sm._points(pts)
     m = sm.model
-    cp = kernels.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype])
+    cp = kernels.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype], ctype=sm.topology.ctype)
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     n_chunks = max(8, 4 * numba.get_num_threads())
     scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))

@@ -97,7 +97,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
     x0 = sm._points(None)
     th = np.full(m.n_cells, 0.5)
     v = sm._target(x0, "mean")
-    cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
+    cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
            "colours": sm.n_colours, "setup_s": setup, "threads": {}}
@@ -127,7 +127,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
         # the same mesh with sliding boundary nodes (curves in 2D, surfaces and ridges in 3D)
         sms = ls.Smoother(pts, cells, hex_rule=rule, boundary="slide")
         xs = sms._points(None)
-        cps = kernels.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype])
+        cps = kernels.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype], ctype=sms.topology.ctype)
         tsl = []
         for _ in range(repeats):
             t0 = time.perf_counter()

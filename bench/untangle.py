@@ -42,7 +42,7 @@ def phase_rates(sm, x, repeats=3):
     tp = sm.topology
     xi = np.ascontiguousarray(x[sm.node_order, : m.dim])
     v = sm._target(xi, "mean")
-    cp = kernels.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype])
+    cp = kernels.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     n_chunks = max(8, 4 * numba.get_num_threads())
     scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
     moved = np.zeros(n_chunks, np.int64)

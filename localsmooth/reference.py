@@ -253,7 +253,8 @@ def cell_kernel(x, conn, ctype, tab, dim, cp, goff, hoff, gloc, hloc, energy):
                 gloc[k] = 0.0
             for k in range(hoff[c], hoff[c + 1]):
                 hloc[k] = 0.0
-            energy[c] = _cell_derivs(x, conn, c, t, tab, dim, cp.ca[c], cp.ck[c], cp.cl[c],
+            ca, ck, cl = kernels.coef(cp, c, t)
+            energy[c] = _cell_derivs(x, conn, c, t, tab, dim, ca, ck, cl,
                                      gloc, goff[c], hloc, hoff[c], L, S, C, verts, sv, cv)
 
 
@@ -521,7 +522,7 @@ def energy_derivatives(smoother: Smoother, points=None, *, theta=0.5, target="me
     x = smoother._points(points)
     th, _ = smoother._theta(theta)
     v = smoother._target(x, target)
-    cp = kernels.cell_params(th, v, TABLES.sigma[smoother.topology.ctype])
+    cp = kernels.cell_params(th, v, TABLES.sigma[smoother.topology.ctype], ctype=smoother.topology.ctype)
     system = _System(smoother)
     e, g, H = system.assemble(x, cp)
     return Assembly(e, g, H, smoother.node_order[system.free_nodes])
@@ -763,7 +764,7 @@ def newton(
     before = smoother._report(smoother._evaluate(x, th, v), th_scalar)
     if before.n_inverted_points:
         raise smoother.inverted_error(before)
-    cp = kernels.cell_params(th, v, TABLES.sigma[topo.ctype])
+    cp = kernels.cell_params(th, v, TABLES.sigma[topo.ctype], ctype=topo.ctype)
     system = _System(smoother)
     monitor = np.empty((MONITOR_CHUNKS, 5))
 

@@ -55,6 +55,50 @@ def test_sweep_matches_oracle_3d(kind):
     np.testing.assert_allclose(xk, xo, rtol=0, atol=1e-6 / 3)
 
 
+def _sweeps(sm, cp, n_sweeps):
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    scratch = np.empty((4, sm._max_pts, kernels.N_TERMS))
+    moved = np.zeros(4, np.int64)
+    x = sm._points(None)
+    for _ in range(n_sweeps):
+        sweep(x, sm.topology, TABLES, sm.model.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm,
+              sm.constraints, scratch, moved)
+    return x
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed", "tet", "hybrid"])
+def test_coefficients_per_type_give_the_same_sweep(kind):
+    """With one theta and one v the coefficients are stored per cell type (what the
+    driver passes; single-type meshes also load them once per node): the same sweep,
+    bit for bit, as with the coefficients stored per cell."""
+    if kind in ("tet", "hybrid"):
+        pts, cells = g.box_mesh(3, kind)
+        sm0 = Smoother(pts, cells)
+        pts = g.perturb_valid(pts, cells, 0.25, fixed=sm0.boundary, seed=2, h=1 / 3)
+    else:
+        pts, cells, _ = perturbed(kind, 5, 0.24, 3)
+    sm = Smoother(pts, cells)
+    tp = sm.topology
+    th = np.full(sm.model.n_cells, 0.3)
+    v = sm._target(sm._points(None), "mean")
+    per_cell = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
+    per_type = kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
+    assert per_cell.by_cell and per_cell.one_type == -1
+    assert not per_type.by_cell and per_type.ca.shape[0] == tp.ctype.max() + 1
+    single = np.all(tp.ctype == tp.ctype[0])
+    assert per_type.one_type == (tp.ctype[0] if single else -1)
+    for c in range(0, sm.model.n_cells, 7):
+        t = tp.ctype[c]
+        assert kernels.coef(per_type, c, t) == kernels.coef(per_cell, c, t)
+    xa = _sweeps(sm, per_cell, 2)
+    xb = _sweeps(sm, per_type, 2)
+    assert np.abs(xa - sm._points(None)).max() > 1e-3 / 5  # it did move
+    assert np.array_equal(xa, xb)
+    # a per-cell theta or v keeps the coefficients per cell
+    th[0] = 0.4
+    assert kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype).by_cell
+
+
 def test_laplacian_sweep_matches_definition():
     pts, cells, _ = perturbed("mixed", 5, 0.24, 1)
     sm = Smoother(pts, cells)

@@ -654,7 +654,7 @@ class Smoother:
         phase = "untangle" if (untangle == "always" or before.n_inverted_points) else "smooth"
         v_mean = float(v.mean())
         es = v / v_mean  # the penalty of each cell relative to its own target size
-        cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype], es)
+        cp = kernels.cell_params(th, v, TABLES.sigma[self.topology.ctype], es, ctype=self.topology.ctype)
         eps = self._eps(float(np.min(vals.det_min / es, initial=np.inf)), v_mean) if phase == "untangle" else 0.0
         if eps:
             mon0 = np.empty((MONITOR_CHUNKS, 5))

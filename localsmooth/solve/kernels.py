@@ -69,31 +69,74 @@ class Topology(NamedTuple):
 
 class CellParams(NamedTuple):
     """Per-cell metric parameters: ``theta``, ``v`` and the coefficients of the
-    weighted point energy ``sigma E = ca beta + ck / det S + cl det S``."""
+    weighted point energy ``sigma E = ca beta + ck / det S + cl det S``.
+
+    ``ca, ck, cl`` are indexed by cell if ``by_cell``, else by cell type code (every
+    cell of a type has the same coefficients: one ``theta`` and one ``v`` for the
+    whole mesh, the default); read them with :func:`coef`."""
 
     theta: np.ndarray  # (n_cells,) weight of the dilation term
     v: np.ndarray  # (n_cells,) target size
     ca: np.ndarray  # sigma (1 - theta)
     ck: np.ndarray  # sigma theta v / 2
     cl: np.ndarray  # sigma theta / (2 v)
-    es: np.ndarray  # scale of the untangling penalty in the cell: its eps is ``es * eps``
+    es: np.ndarray  # (n_cells,) scale of the untangling penalty in the cell: its eps is ``es * eps``
+    by_cell: bool  # ca, ck, cl per cell (True) or per cell type code (False)
+    one_type: int  # the type code of every cell if the coefficients are per type, else -1
 
 
-def cell_params(theta, v, sigma, es=None) -> CellParams:
+def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
     """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each
     cell; ``es`` (default 1) scales the penalty parameter per cell (the driver uses
     ``v / mean(v)``, so that the penalty has the same meaning relative to every cell's
-    own target size)."""
+    own target size).
+
+    Given the cell types ``ctype``, and if ``theta`` and ``v`` are the same in every
+    cell, the coefficients are stored once per type (``by_cell`` false), which the
+    sweep then reads without a per-cell load; the values are the same."""
     theta = np.ascontiguousarray(theta, dtype=np.float64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    # the four coefficients a kernel reads per cell share one row (one cache line)
     shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(sigma))
-    coef = np.empty(shape + (4,))
-    coef[:, 0] = sigma * (1.0 - theta)
-    coef[:, 1] = 0.5 * sigma * theta * v
-    coef[:, 2] = 0.5 * sigma * theta / v
-    coef[:, 3] = 1.0 if es is None else np.broadcast_to(es, shape)
-    return CellParams(theta, v, coef[:, 0], coef[:, 1], coef[:, 2], coef[:, 3])
+    es = np.ascontiguousarray(np.broadcast_to(1.0 if es is None else es, shape), dtype=np.float64)
+    by_cell = not (
+        ctype is not None and shape[0] > 0
+        and np.all(theta == theta.flat[0]) and np.all(v == v.flat[0])
+    )
+    if not by_cell:
+        ctype = np.asarray(ctype)
+        rows = np.zeros(int(ctype.max()) + 1)
+        rows[ctype] = np.broadcast_to(sigma, shape)
+        theta_r = theta.flat[0]
+        v_r = v.flat[0]
+    else:
+        rows = np.broadcast_to(sigma, shape)
+        theta_r = theta
+        v_r = v
+    # the three coefficients a kernel reads per cell share one row (one cache line)
+    k = np.empty(rows.shape + (3,))
+    k[:, 0] = rows * (1.0 - theta_r)
+    k[:, 1] = 0.5 * rows * theta_r * v_r
+    k[:, 2] = 0.5 * rows * theta_r / v_r
+    one = -1 if by_cell or np.any(ctype != ctype.flat[0]) else int(ctype.flat[0])
+    return CellParams(theta, v, k[:, 0], k[:, 1], k[:, 2], es, by_cell, one)
+
+
+@njit_inline
+def coef(cp, c, t):
+    """``(ca, ck, cl)`` of cell ``c`` of type ``t`` (see :class:`CellParams`)."""
+    r = c if cp.by_cell else t
+    return cp.ca[r], cp.ck[r], cp.cl[r]
+
+
+@njit_inline
+def mesh_coef(cp):
+    """``(ca, ck, cl)`` of every cell if they are the same everywhere
+    (``cp.one_type >= 0``), zeros otherwise: loaded once per node update, where a
+    kernel would otherwise load them per cell (numba cannot hoist those loads past the
+    buffer's stores)."""
+    if cp.one_type < 0:
+        return 0.0, 0.0, 0.0
+    return coef(cp, 0, cp.one_type)
 
 
 class SweepParams(NamedTuple):
@@ -401,6 +444,26 @@ def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
 
 
 @njit_inline
+def _incidence_terms_2d(inc, r, j00, j10, j01, j11):
+    """``(a, b0, b1, gamma, d, c0, c1)`` of a point with physical columns ``J`` from row
+    ``r`` of the incidence data (:data:`localsmooth.metric.cells.INC_GAM` and following)."""
+    # <J^T J, M>
+    a = ((j00 * j00 + j10 * j10) * inc[r, 8] + 2.0 * (j00 * j01 + j10 * j11) * inc[r, 9]
+         + (j01 * j01 + j11 * j11) * inc[r, 11])
+    u0 = inc[r, 2]
+    u1 = inc[r, 3]
+    w0 = inc[r, 5]
+    w1 = inc[r, 6]
+    b0 = j00 * u0 + j01 * u1
+    b1 = j10 * u0 + j11 * u1
+    d = (j00 * j11 - j01 * j10) * inc[r, 1]
+    # cof(J) = [[j11, -j10], [-j01, j00]]
+    c0 = j11 * w0 - j10 * w1
+    c1 = j00 * w1 - j01 * w0
+    return a, b0, b1, inc[r, 0], d, c0, c1
+
+
+@njit_inline
 def node_terms_2d(i, x, topo, tab, cp, buf, eps):
     """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
     ``(m, E, g0, g1, h00, h01, h11)``. With ``eps = 0`` (barrier form) ``m = -1``
@@ -413,6 +476,8 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
     inc = tab.inc_data
     cols = tab.inc_cols
     max_v = tab.h.shape[2]
+    one = cp.one_type >= 0
+    ca1, ck1, cl1 = mesh_coef(cp)
     m = 0
     e0 = 0.0
     g0 = 0.0
@@ -424,33 +489,38 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
         t = topo.ctype[c]
-        ca = cp.ca[c]
-        ck = cp.ck[c]
-        cl = cp.cl[c]
+        if one:
+            ca, ck, cl = ca1, ck1, cl1
+        else:
+            ca, ck, cl = coef(cp, c, t)
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
+        if t == TRIANGLE:  # one point, no column table
+            r = tab.inc_ptr[t * max_v + k]
+            j00, j10, j01, j11 = _j_triangle(x, conn, c)
+            a, b0, b1, gam, d, c0, c1 = _incidence_terms_2d(inc, r, j00, j10, j01, j11)
+            if not d > 0.0 and eps == 0.0:
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+            m += 1
+            if eps > 0.0:
+                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+            else:
+                pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
+            e0 += pe
+            g0 += p0
+            g1 += p1
+            h00 += q00
+            h01 += q01
+            h11 += q11
+            continue
         # quadrilateral: every corner's columns are two of its four edges, loaded once
         qe = quad_edges(x, conn, c, t)
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            if t == TRIANGLE:
-                j00, j10, j01, j11 = _j_triangle(x, conn, c)
-            elif t == QUAD:  # first column x1 - x0 (head 1), second x3 - x0 (head 3), or not
+            if t == QUAD:  # first column x1 - x0 (head 1), second x3 - x0 (head 3), or not
                 j00, j10, j01, j11 = quad_corner(qe, cols[r, 0] == 1, cols[r, 2] == 3)
             else:
                 j00, j10, j01, j11 = _j_2d(x, conn, c, cols, r)
-            # <J^T J, M>
-            a = ((j00 * j00 + j10 * j10) * inc[r, 8] + 2.0 * (j00 * j01 + j10 * j11) * inc[r, 9]
-                 + (j01 * j01 + j11 * j11) * inc[r, 11])
-            u0 = inc[r, 2]
-            u1 = inc[r, 3]
-            w0 = inc[r, 5]
-            w1 = inc[r, 6]
-            b0 = j00 * u0 + j01 * u1
-            b1 = j10 * u0 + j11 * u1
-            gam = inc[r, 0]
-            d = (j00 * j11 - j01 * j10) * inc[r, 1]
-            # cof(J) = [[j11, -j10], [-j01, j00]]
-            c0 = j11 * w0 - j10 * w1
-            c1 = j00 * w1 - j01 * w0
+            a, b0, b1, gam, d, c0, c1 = _incidence_terms_2d(inc, r, j00, j10, j01, j11)
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
@@ -475,6 +545,8 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     inc = tab.inc_data
     cols = tab.inc_cols
     max_v = tab.h.shape[2]
+    one = cp.one_type >= 0
+    ca1, ck1, cl1 = mesh_coef(cp)
     m = 0
     e0 = 0.0
     g0 = 0.0
@@ -490,9 +562,10 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
         t = topo.ctype[c]
-        ca = cp.ca[c]
-        ck = cp.ck[c]
-        cl = cp.cl[c]
+        if one:
+            ca, ck, cl = ca1, ck1, cl1
+        else:
+            ca, ck, cl = coef(cp, c, t)
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TETRA:
@@ -615,23 +688,18 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
     and evaluated again only if the cap binds."""
     if prm.eps > 0.0:
         return 1.0, patch_value(buf, m, dim, p0, p1, p2, prm.eps)
-    t = 1.0
     total = 0.0
     pp = p0 * p0 + p1 * p1 + p2 * p2
     keep = 1.0 - prm.safety
+    capped = False
     for r in range(m):
-        cq = _point_cp(buf, r, dim, p0, p1, p2)
         d0 = buf[r, _D]
-        if t == 1.0:
-            d = d0 + cq
-            if d <= keep * d0:
-                t = prm.safety * d0 / (-cq)
-            else:  # d > 0: the point's energy at the full step
-                total += _point_value(buf, r, dim, p0, p1, p2, pp) / d + buf[r, _CL] * d
-        elif d0 + t * cq <= keep * d0:
-            t = prm.safety * d0 / (-cq)
-    if t == 1.0:
-        return t, total
+        d = d0 + _point_cp(buf, r, dim, p0, p1, p2)
+        capped |= d <= keep * d0
+        total += _point_value(buf, r, dim, p0, p1, p2, pp) / d + buf[r, _CL] * d
+    if not capped:
+        return 1.0, total
+    t = first_step(buf, m, dim, p0, p1, p2, prm)
     return t, patch_value(buf, m, dim, t * p0, t * p1, t * p2, 0.0)
 
 

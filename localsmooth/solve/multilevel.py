@@ -72,7 +72,7 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _j_2d, _j_3d, backtrack, newton_direction_2d, newton_direction_3d, quad_corner, quad_edges, store_point,
+    _j_2d, _j_3d, backtrack, coef, newton_direction_2d, newton_direction_3d, quad_corner, quad_edges, store_point,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
@@ -603,9 +603,6 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     cols = tab.q_cols
     wd = tab.q_winv
     dof_node = lev.dof_node
-    cpa = cp.ca
-    cpk = cp.ck
-    cpl = cp.cl
     cpe = cp.es
     m = 0
     e0 = 0.0
@@ -628,9 +625,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
             nv = n_verts[t]
             if not _cell_weights(dense, conn, c, nv, wk):
                 continue
-            ca = cpa[c]
-            ck = cpk[c]
-            cl = cpl[c]
+            ca, ck, cl = coef(cp, c, t)
             ep = eps * cpe[c]
             qe = quad_edges(x, conn, c, t)
             for q in range(n_q[t]):
@@ -693,9 +688,6 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
     cols = tab.q_cols
     wd = tab.q_winv
     dof_node = lev.dof_node
-    cpa = cp.ca
-    cpk = cp.ck
-    cpl = cp.cl
     cpe = cp.es
     eps = prm.eps
     safety = prm.safety
@@ -712,9 +704,7 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
             nv = n_verts[t]
             if not _cell_weights(dense, conn, c, nv, wk):
                 continue
-            ca = cpa[c]
-            ck = cpk[c]
-            cl = cpl[c]
+            ca, ck, cl = coef(cp, c, t)
             ep = eps * cpe[c]
             qe = quad_edges(x, conn, c, t)
             for q in range(n_q[t]):
