@@ -843,6 +843,26 @@ def test_column_layout_the_node_kernels_gather_directly():
     assert corners.tolist() == [[1, 0, 3, 0], [1, 0, 2, 1], [2, 3, 2, 1], [2, 3, 3, 0]]
 
 
+def test_hexahedron_rows_are_unit():
+    """The hexahedron kernels (``kernels._hex_terms``, both rules) rely on the reference
+    columns being the unit axes: every incidence row has ``M = I``, ``det W^-1 = 1``,
+    ``u = w = h`` with entries -1, 0 or 1 and ``gamma`` the number of columns holding
+    the node; 3 of a vertex's 4 corner points and 27 of its 37 bound matrices hold it in
+    one column only."""
+    for code, n_rows, n_single in ((ct.HEX, 4, 3), (ct.HEX_BOUND, 37, 27)):
+        for k in range(8):
+            lo, hi = TABLES.inc_ptr[code * ct.MAX_V + k], TABLES.inc_ptr[code * ct.MAX_V + k + 1]
+            inc = TABLES.inc_data[lo:hi]
+            assert len(inc) == n_rows
+            np.testing.assert_array_equal(inc[:, ct.INC_M:ct.INC_M + 6], np.tile([1, 0, 0, 1, 0, 1], (n_rows, 1)))
+            np.testing.assert_array_equal(inc[:, ct.INC_DETWI], 1.0)
+            u = inc[:, ct.INC_U:ct.INC_U + 3]
+            np.testing.assert_array_equal(u, inc[:, ct.INC_W:ct.INC_W + 3])
+            assert set(np.unique(u)) <= {-1.0, 0.0, 1.0}
+            np.testing.assert_array_equal(inc[:, ct.INC_GAM], np.count_nonzero(u, axis=1))
+            assert np.count_nonzero(inc[:, ct.INC_GAM] == 1) == n_single
+
+
 def test_bound_points_are_the_64_combinational_matrices():
     """Column a of each matrix is one of the 4 cell edges parallel to reference axis a
     (paper, section 3.2), each combination once."""

@@ -32,7 +32,7 @@ import numpy as np
 from numba import prange
 
 from .._jit import njit_inline, njit_parallel
-from ..metric.cells import QUAD, TETRA, TRIANGLE
+from ..metric.cells import HEX, HEX_BOUND, QUAD, TETRA, TRIANGLE
 from ..metric.local import (
     THIRD_15,
     chi,
@@ -539,6 +539,101 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
 
 
 @njit_inline
+def _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
+    """3D form of :func:`_incidence_terms_2d`: ``(a, b0, b1, b2, gamma, d, c0, c1, c2)``."""
+    # <J^T J, M>
+    g_00 = j00 * j00 + j10 * j10 + j20 * j20
+    g_01 = j00 * j01 + j10 * j11 + j20 * j21
+    g_02 = j00 * j02 + j10 * j12 + j20 * j22
+    g_11 = j01 * j01 + j11 * j11 + j21 * j21
+    g_12 = j01 * j02 + j11 * j12 + j21 * j22
+    g_22 = j02 * j02 + j12 * j12 + j22 * j22
+    a = (g_00 * inc[r, 8] + g_11 * inc[r, 11] + g_22 * inc[r, 13]
+         + 2.0 * (g_01 * inc[r, 9] + g_02 * inc[r, 10] + g_12 * inc[r, 12]))
+    u0 = inc[r, 2]
+    u1 = inc[r, 3]
+    u2 = inc[r, 4]
+    b0 = j00 * u0 + j01 * u1 + j02 * u2
+    b1 = j10 * u0 + j11 * u1 + j12 * u2
+    b2 = j20 * u0 + j21 * u1 + j22 * u2
+    # cofactor matrix of J
+    k00 = j11 * j22 - j12 * j21
+    k01 = j12 * j20 - j10 * j22
+    k02 = j10 * j21 - j11 * j20
+    k10 = j02 * j21 - j01 * j22
+    k11 = j00 * j22 - j02 * j20
+    k12 = j01 * j20 - j00 * j21
+    k20 = j01 * j12 - j02 * j11
+    k21 = j02 * j10 - j00 * j12
+    k22 = j00 * j11 - j01 * j10
+    d = (j00 * k00 + j01 * k01 + j02 * k02) * inc[r, 1]
+    w0 = inc[r, 5]
+    w1 = inc[r, 6]
+    w2 = inc[r, 7]
+    c0 = k00 * w0 + k01 * w1 + k02 * w2
+    c1 = k10 * w0 + k11 * w1 + k12 * w2
+    c2 = k20 * w0 + k21 * w1 + k22 * w2
+    return a, b0, b1, b2, inc[r, 0], d, c0, c1, c2
+
+
+@njit_inline
+def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
+    """:func:`_incidence_terms_3d` of a hexahedron point (either rule). Its reference
+    columns are the unit axes (``W = I``), so ``M = I``, ``u = w = h`` with entries -1, 0
+    or 1 (``test_hexahedron_rows_are_unit``). Where the node is in one column only
+    (``gamma = 1``, ``h = s e_i``: three of its four corner points, 27 of its 37 bound-rule
+    matrices) ``b = s J_i`` and ``c = s cof(J)_i``, one cross product of the other two
+    columns, with ``det S = J_i . cof(J)_i``."""
+    a = (j00 * j00 + j10 * j10 + j20 * j20) + (j01 * j01 + j11 * j11 + j21 * j21) + (j02 * j02 + j12 * j12 + j22 * j22)
+    u0 = inc[r, 2]
+    u1 = inc[r, 3]
+    u2 = inc[r, 4]
+    gam = inc[r, 0]
+    if gam > 1.5:
+        b0 = j00 * u0 + j01 * u1 + j02 * u2
+        b1 = j10 * u0 + j11 * u1 + j12 * u2
+        b2 = j20 * u0 + j21 * u1 + j22 * u2
+        k00 = j11 * j22 - j12 * j21
+        k01 = j12 * j20 - j10 * j22
+        k02 = j10 * j21 - j11 * j20
+        k10 = j02 * j21 - j01 * j22
+        k11 = j00 * j22 - j02 * j20
+        k12 = j01 * j20 - j00 * j21
+        k20 = j01 * j12 - j02 * j11
+        k21 = j02 * j10 - j00 * j12
+        k22 = j00 * j11 - j01 * j10
+        d = j00 * k00 + j01 * k01 + j02 * k02
+        return (a, b0, b1, b2, gam, d, k00 * u0 + k01 * u1 + k02 * u2, k10 * u0 + k11 * u1 + k12 * u2,
+                k20 * u0 + k21 * u1 + k22 * u2)
+    if u0 != 0.0:  # column 0: cof(J)_0 = J_1 x J_2
+        s = u0
+        p0 = j00
+        p1 = j10
+        p2 = j20
+        k0 = j11 * j22 - j21 * j12
+        k1 = j21 * j02 - j01 * j22
+        k2 = j01 * j12 - j11 * j02
+    elif u1 != 0.0:  # column 1: J_2 x J_0
+        s = u1
+        p0 = j01
+        p1 = j11
+        p2 = j21
+        k0 = j12 * j20 - j22 * j10
+        k1 = j22 * j00 - j02 * j20
+        k2 = j02 * j10 - j12 * j00
+    else:  # column 2: J_0 x J_1
+        s = u2
+        p0 = j02
+        p1 = j12
+        p2 = j22
+        k0 = j10 * j21 - j20 * j11
+        k1 = j20 * j01 - j00 * j21
+        k2 = j00 * j11 - j10 * j01
+    d = p0 * k0 + p1 * k1 + p2 * k2
+    return a, s * p0, s * p1, s * p2, gam, d, s * k0, s * k1, s * k2
+
+
+@njit_inline
 def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``."""
     conn = topo.conn
@@ -570,41 +665,15 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TETRA:
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_tetra(x, conn, c)
+                a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
+                                                                        j12, j22)
+            elif t == HEX or t == HEX_BOUND:
+                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
+                a, b0, b1, b2, gam, d, c0, c1, c2 = _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22)
             else:
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
-            # <J^T J, M>
-            g_00 = j00 * j00 + j10 * j10 + j20 * j20
-            g_01 = j00 * j01 + j10 * j11 + j20 * j21
-            g_02 = j00 * j02 + j10 * j12 + j20 * j22
-            g_11 = j01 * j01 + j11 * j11 + j21 * j21
-            g_12 = j01 * j02 + j11 * j12 + j21 * j22
-            g_22 = j02 * j02 + j12 * j12 + j22 * j22
-            a = (g_00 * inc[r, 8] + g_11 * inc[r, 11] + g_22 * inc[r, 13]
-                 + 2.0 * (g_01 * inc[r, 9] + g_02 * inc[r, 10] + g_12 * inc[r, 12]))
-            u0 = inc[r, 2]
-            u1 = inc[r, 3]
-            u2 = inc[r, 4]
-            b0 = j00 * u0 + j01 * u1 + j02 * u2
-            b1 = j10 * u0 + j11 * u1 + j12 * u2
-            b2 = j20 * u0 + j21 * u1 + j22 * u2
-            # cofactor matrix of J
-            k00 = j11 * j22 - j12 * j21
-            k01 = j12 * j20 - j10 * j22
-            k02 = j10 * j21 - j11 * j20
-            k10 = j02 * j21 - j01 * j22
-            k11 = j00 * j22 - j02 * j20
-            k12 = j01 * j20 - j00 * j21
-            k20 = j01 * j12 - j02 * j11
-            k21 = j02 * j10 - j00 * j12
-            k22 = j00 * j11 - j01 * j10
-            d = (j00 * k00 + j01 * k01 + j02 * k02) * inc[r, 1]
-            w0 = inc[r, 5]
-            w1 = inc[r, 6]
-            w2 = inc[r, 7]
-            c0 = k00 * w0 + k01 * w1 + k02 * w2
-            c1 = k10 * w0 + k11 * w1 + k12 * w2
-            c2 = k20 * w0 + k21 * w1 + k22 * w2
-            gam = inc[r, 0]
+                a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
+                                                                        j12, j22)
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
