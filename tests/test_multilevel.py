@@ -13,6 +13,7 @@ from localsmooth import generate as g
 from localsmooth.metric.cells import TABLES
 from localsmooth.reference import newton
 from localsmooth.solve import kernels, multilevel as ml
+from localsmooth.solve.driver import LevelSchedule
 
 from meshes import perturbed
 import naive
@@ -371,3 +372,42 @@ def test_auto_uses_coarse_levels_for_smooth_distortion_only():
     rnd, c2, _ = perturbed("tri", 48, 0.2)
     r2 = ls.smooth(rnd, c2)
     assert all(r.levels == 1 for r in r2.history)
+
+
+def test_schedule_does_not_rate_the_sweep_across_the_phase_switch():
+    """The first smooth-phase record's energy change spans the switch from the
+    penalised to the barrier functional: it must not count as a fine-sweep gain (it
+    made the stall test probe the coarse levels right after every untangling)."""
+    sm = ls.Smoother(*square("tri", 8))
+    built = []
+
+    def build():
+        built.append(1)
+        return sm.hierarchy()
+
+    sch = LevelSchedule(build, 30, lambda: 1.0, "adaptive", n_inverted=100)
+    assert sch.levels_for(1, "untangle") == ()
+    sch.update(1, "untangle", (), [], 5.0, n_inverted=10)  # folds more than halved: local
+    # the switch record: its "gain" (penalised energy minus barrier energy) is negative
+    assert sch.levels_for(2, "smooth") == ()
+    sch.update(2, "smooth", (), [], -3.0)
+    assert sch.fine_gains == []
+    sch.update(3, "smooth", (), [], 1.0)
+    assert sch.levels_for(4, "smooth") == ()  # one rated gain: no stall test yet
+    sch.update(4, "smooth", (), [], 0.5)  # the gains halve: local distortion
+    assert sch.levels_for(5, "smooth") == () and not built
+    sch.update(5, "smooth", (), [], 0.49)  # stalled: the next cycle probes every level
+    assert sch.levels_for(6, "smooth") == tuple(range(sm.hierarchy().n_levels - 2, -1, -1))
+    assert built == [1]
+
+
+def test_auto_keeps_single_level_sweeps_after_untangling_a_local_fold():
+    """A randomly perturbed mesh with a few folded nodes: after the untangling sweeps the
+    default (``levels='auto'``) keeps to the fine sweeps, as on the unfolded mesh."""
+    pts, cells, _ = perturbed("quad", 40, 0.2, 1)
+    sm = ls.Smoother(pts, cells)
+    q, _ = g.tangle(pts, sm.free, fraction=0.004, distance=(1.0, 2.0), h=1 / 40, seed=1)
+    r = sm.smooth(q)
+    assert r.untangle_sweeps > 0 and r.valid and r.converged
+    assert all(rec.levels == 1 for rec in r.history)
+    assert sm._hierarchy is None

@@ -124,6 +124,9 @@ class LevelSchedule:
     from sweep to sweep, so rates are not comparable there, and coarse moves are what
     spreads a folded mesh out (the collapsed annulus of the paper's section 6.3
     unfolds in 2 to 4 cycles at every size against 21 to 314 single-level sweeps).
+    The first sweep of the smooth phase after untangling is not rated: its change of
+    the monitored energy spans the switch from the penalised to the barrier functional,
+    and counting it made the stall test probe the coarse levels at once.
     """
 
     def __init__(self, build, max_levels: int, fine_cost, cycle: str = "adaptive",
@@ -138,6 +141,7 @@ class LevelSchedule:
         self._full_next = False
         self._untangle_slow = False
         self._inverted = n_inverted  # of the input, then of the last untangle sweep
+        self._phase = "smooth"  # of the previous record
 
     @property
     def fine_cost(self) -> float:
@@ -176,12 +180,15 @@ class LevelSchedule:
                      if self.active[i] or (slow and k >= self.next_probe[i]))
 
     def update(self, k: int, phase: str, visited, gains, fine_gain: float, n_inverted: int = 0) -> None:
+        switched, self._phase = self._phase != phase, phase
         if phase != "smooth":
             self.fine_gains = []
             # coarse levels join the untangle phase once a sweep fails to halve the folds
             self._untangle_slow = self._untangle_slow or n_inverted > UNTANGLE_HALVING * self._inverted
             self._inverted = n_inverted
             return
+        if switched:
+            return  # its energy change is not a gain of the barrier functional alone
         self.fine_gains.append(max(0.0, fine_gain))
         if not visited:
             return
