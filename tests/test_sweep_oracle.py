@@ -1,5 +1,6 @@
 """The sweep kernel against the slow oracle of ``naive_sweep``."""
 
+import numba
 import numpy as np
 import pytest
 
@@ -84,7 +85,11 @@ def test_coefficients_per_type_give_the_same_sweep(kind):
     per_cell = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
     per_type = kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     assert per_cell.by_cell and per_cell.one_type == -1
-    assert not per_type.by_cell and per_type.ca.shape[0] == tp.ctype.max() + 1
+    assert not per_type.by_cell and per_type.ca.shape[0] == max(2, tp.ctype.max() + 1)
+    # one numba type for every layout and mesh: the kernels are compiled once
+    assert numba.typeof(per_type) == numba.typeof(per_cell)
+    one_cell = kernels.cell_params(th[:1], v[:1], TABLES.sigma[tp.ctype[:1]], ctype=tp.ctype[:1])
+    assert numba.typeof(one_cell) == numba.typeof(per_cell)
     single = np.all(tp.ctype == tp.ctype[0])
     assert per_type.one_type == (tp.ctype[0] if single else -1)
     for c in range(0, sm.model.n_cells, 7):

@@ -112,11 +112,14 @@ def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
         rows = np.broadcast_to(sigma, shape)
         theta_r = theta
         v_r = v
-    # the three coefficients a kernel reads per cell share one row (one cache line)
-    k = np.empty(rows.shape + (3,))
-    k[:, 0] = rows * (1.0 - theta_r)
-    k[:, 1] = 0.5 * rows * theta_r * v_r
-    k[:, 2] = 0.5 * rows * theta_r / v_r
+    # the three coefficients a kernel reads per cell share one row (one cache line). At
+    # least two rows, so that the column views are never flagged contiguous: numba would
+    # then type them differently and compile every kernel twice.
+    k = np.zeros((max(2, rows.shape[0]), 3))
+    n = rows.shape[0]
+    k[:n, 0] = rows * (1.0 - theta_r)
+    k[:n, 1] = 0.5 * rows * theta_r * v_r
+    k[:n, 2] = 0.5 * rows * theta_r / v_r
     one = -1 if by_cell or np.any(ctype != ctype.flat[0]) else int(ctype.flat[0])
     return CellParams(theta, v, k[:, 0], k[:, 1], k[:, 2], es, by_cell, one)
 
