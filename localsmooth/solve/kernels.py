@@ -97,7 +97,7 @@ def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
     theta = np.ascontiguousarray(theta, dtype=np.float64)
     v = np.ascontiguousarray(v, dtype=np.float64)
     shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(sigma))
-    es = np.ascontiguousarray(np.broadcast_to(1.0 if es is None else es, shape), dtype=np.float64)
+    es = np.array(np.broadcast_to(1.0 if es is None else es, shape), dtype=np.float64)  # writable copy
     by_cell = not (
         ctype is not None and shape[0] > 0
         and np.all(theta == theta.flat[0]) and np.all(v == v.flat[0])
