@@ -467,6 +467,16 @@ def _incidence_terms_2d(inc, r, j00, j10, j01, j11):
 
 
 @njit_inline
+def _point_2d(buf, m, ca, ck, cl, a, b0, b1, gam, d, c0, c1, ep, eps):
+    """Store point ``m`` of a 2D patch (:func:`store_point`) and return its value,
+    gradient and Hessian (barrier form for ``eps = 0``, penalised otherwise)."""
+    store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+    if eps > 0.0:
+        return penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+    return weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
+
+
+@njit_inline
 def node_terms_2d(i, x, topo, tab, cp, buf, eps):
     """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
     ``(m, E, g0, g1, h00, h01, h11)``. With ``eps = 0`` (barrier form) ``m = -1``
@@ -503,12 +513,8 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             a, b0, b1, gam, d, c0, c1 = _incidence_terms_2d(inc, r, j00, j10, j01, j11)
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+            pe, p0, p1, q00, q01, q11 = _point_2d(buf, m, ca, ck, cl, a, b0, b1, gam, d, c0, c1, ep, eps)
             m += 1
-            if eps > 0.0:
-                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
-            else:
-                pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
             e0 += pe
             g0 += p0
             g1 += p1
@@ -526,12 +532,8 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
             a, b0, b1, gam, d, c0, c1 = _incidence_terms_2d(inc, r, j00, j10, j01, j11)
             if not d > 0.0 and eps == 0.0:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            store_point(buf, m, 2, ca, ck, cl, a, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+            pe, p0, p1, q00, q01, q11 = _point_2d(buf, m, ca, ck, cl, a, b0, b1, gam, d, c0, c1, ep, eps)
             m += 1
-            if eps > 0.0:
-                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
-            else:
-                pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl)
             e0 += pe
             g0 += p0
             g1 += p1
@@ -592,22 +594,9 @@ def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
     u1 = inc[r, 3]
     u2 = inc[r, 4]
     gam = inc[r, 0]
-    if gam > 1.5:
-        b0 = j00 * u0 + j01 * u1 + j02 * u2
-        b1 = j10 * u0 + j11 * u1 + j12 * u2
-        b2 = j20 * u0 + j21 * u1 + j22 * u2
-        k00 = j11 * j22 - j12 * j21
-        k01 = j12 * j20 - j10 * j22
-        k02 = j10 * j21 - j11 * j20
-        k10 = j02 * j21 - j01 * j22
-        k11 = j00 * j22 - j02 * j20
-        k12 = j01 * j20 - j00 * j21
-        k20 = j01 * j12 - j02 * j11
-        k21 = j02 * j10 - j00 * j12
-        k22 = j00 * j11 - j01 * j10
-        d = j00 * k00 + j01 * k01 + j02 * k02
-        return (a, b0, b1, b2, gam, d, k00 * u0 + k01 * u1 + k02 * u2, k10 * u0 + k11 * u1 + k12 * u2,
-                k20 * u0 + k21 * u1 + k22 * u2)
+    if gam > 1.5:  # the node in two or three columns: the general terms, with tr as above
+        _, b0, b1, b2, _, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22)
+        return a, b0, b1, b2, gam, d, c0, c1, c2
     if u0 != 0.0:  # column 0: cof(J)_0 = J_1 x J_2
         s = u0
         p0 = j00
