@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import localsmooth as ls
 from localsmooth import generate as g
-from localsmooth.metric.cells import TABLES
+from localsmooth.metric.cells import TABLES, TRIANGLE
 from localsmooth.reference import newton
 from localsmooth.solve import kernels, multilevel as ml
 from localsmooth.solve.driver import LevelSchedule
@@ -46,13 +46,15 @@ def box(kind, n):
     return bulge(np.asarray(p, float), 0.08), c
 
 
-def internal(sm, points=None):
-    """Internal coordinates, cell parameters (theta 0.5, mean target) of a Smoother."""
+def internal(sm, points=None, per_type=False):
+    """Internal coordinates, cell parameters (theta 0.5, mean target) of a Smoother:
+    coefficients per cell, or per cell type (``per_type``, as the driver stores them)."""
     pts = sm.model.points if points is None else points
     x = np.ascontiguousarray(np.asarray(pts, float)[sm.node_order][:, : sm.model.dim])
     th, _ = sm._theta(0.5)
     v = sm._target(x, "mean")
-    return x, kernels.cell_params(th, v, TABLES.sigma[sm.topology.ctype])
+    ctype = sm.topology.ctype if per_type else None
+    return x, kernels.cell_params(th, v, TABLES.sigma[sm.topology.ctype], ctype=ctype)
 
 
 def energy(sm, x, cp):
@@ -194,12 +196,60 @@ def test_coarse_move_derivatives_and_gain(kind):
     assert not dn.any()  # the per-thread scratch is left zeroed
 
 
-def test_trial_step_path_matches_buffered_path():
+@pytest.mark.parametrize("eps", [0.0, 0.05])
+def test_triangle_passes_match_the_general_passes(eps):
+    """On an all-triangle mesh with per-type coefficients the coarse passes take their
+    triangle form (``_gather_triangles``, ``_trials_triangles``); with per-cell
+    coefficients the general one. Both give the same sums, the same infeasible steps
+    (a long step that inverts cells) and the same penalised form."""
+    pts, cells = square("tri", 16)
+    sm = ls.Smoother(pts, cells)
+    x, cp_cell = internal(sm)
+    _, cp_type = internal(sm, per_type=True)
+    assert cp_cell.one_type < 0 and cp_type.one_type == TRIANGLE
+    prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+    for lev in sm.hierarchy().levels[:2]:
+        a = int(np.argmax(np.diff(lev.dof_ptr)))
+        lo, hi = lev.dof_ptr[a], lev.dof_ptr[a + 1]
+        dense = np.zeros(x.shape[0])
+        dense[lev.dof_node[lo:hi]] = lev.dof_w[lo:hi]
+        out = [ml._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8),
+                          np.empty((1, kernels.N_TERMS)), False, lo, hi) for cp in (cp_cell, cp_type)]
+        assert out[0][0] == out[1][0] > 0
+        np.testing.assert_allclose(out[1][1:], out[0][1:], rtol=1e-12, atol=1e-12 * abs(out[0][1]))
+        g = np.array(out[0][2:4])
+        for scale in (1e-3, 10.0):
+            step = -scale * g / np.linalg.norm(g) * np.ptp(x, axis=0).max()
+            res = []
+            for cp in (cp_cell, cp_type):
+                de = np.zeros(ml.TRIAL_BATCH)
+                s_min = ml._trials(dense, x, sm.topology, TABLES, 2, lev, cp, prm, np.empty(8), de, 0, 0,
+                                   step[0], step[1], 0.0, lo, hi)
+                res.append((s_min, de))
+            assert res[0][0] == res[1][0]
+            if scale > 1 and eps == 0.0:
+                assert res[0][0] > 0  # the long step inverts cells: infeasible in the barrier form
+            k = res[0][0]
+            np.testing.assert_allclose(res[1][1][k:], res[0][1][k:], rtol=1e-10,
+                                       atol=1e-12 * abs(out[0][1]))
+        # and the exact energy change at a feasible step, from the NumPy evaluation
+        if eps == 0.0:
+            de = np.zeros(ml.TRIAL_BATCH)
+            step = -1e-3 * g / np.linalg.norm(g) * np.ptp(x, axis=0).max()
+            ml._trials(dense, x, sm.topology, TABLES, 2, lev, cp_type, prm, np.empty(8), de, 0, 0,
+                       step[0], step[1], 0.0, lo, hi)
+            y = x.copy()
+            y[lev.dof_node[lo:hi]] += lev.dof_w[lo:hi, None].astype(float) * step
+            assert de[0] == pytest.approx(energy(sm, y, cp_type) - energy(sm, x, cp_type), rel=1e-7)
+
+
+@pytest.mark.parametrize("per_type", [False, True])
+def test_trial_step_path_matches_buffered_path(per_type):
     """A support too large for the buffer takes the trial-step line search (and, in a
     colour with few dofs, the parallel split over its nodes): still exact and monotone."""
     pts, cells = square("tri", 24)
     sm = ls.Smoother(pts, cells)
-    x, cp = internal(sm)
+    x, cp = internal(sm, per_type=per_type)
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     for lev in sm.hierarchy().levels:
         for buffer in (ml.COARSE_BUFFER, 1):

@@ -62,7 +62,16 @@ import numpy as np
 from numba import prange
 
 from .._jit import njit, njit_inline, njit_parallel
-from ..metric.cells import DIM, MAX_Q, N_TYPES, N_VERTS, QUAD, TABLES, quadrature_columns
+from ..metric.cells import (
+    DIM,
+    MAX_Q,
+    N_TYPES,
+    N_VERTS,
+    QUAD,
+    TABLES,
+    TRIANGLE,
+    quadrature_columns,
+)
 from ..metric.local import (
     penalised_derivs_2d,
     penalised_derivs_3d,
@@ -72,7 +81,15 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    _j_2d, _j_3d, backtrack, coef, newton_direction_2d, newton_direction_3d, quad_corner, quad_edges, store_point,
+    _j_2d,
+    _j_3d,
+    backtrack,
+    coef,
+    newton_direction_2d,
+    newton_direction_3d,
+    quad_corner,
+    quad_edges,
+    store_point,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
@@ -583,6 +600,197 @@ def _point_terms(x, conn, c, t, q, qe, cols, wd, r, dim, h0, h1, h2):
     return a, b0, b1, b2, h0 * h0 + h1 * h1 + h2 * h2, d, c0, c1, c2
 
 
+@njit_inline
+def _trial_point(acc, lo, s_min, t_lo, pen, safety, dim, ca, ck, cl, ep, a, d, bp, hp, cq):
+    """One point's energy change at the :data:`TRIAL_BATCH` (= 4) trial steps
+    ``t = t_lo 2^-s`` (``tr(S^T S) = a + 2 t bp + t^2 hp``, ``det S = d + t cq``) added to
+    the sums ``acc``; returns ``(acc, s_min)`` with ``s_min`` raised past the steps at which
+    ``det S`` falls below ``(1 - safety)`` of ``d`` (barrier form; infeasibility is
+    monotone in the step, so those are the largest steps). Every step is evaluated
+    without a branch on the point's data, into local sums (no store per point: with
+    either, a pass took about twice as long); the sums of the steps below the returned
+    ``s_min`` hold no meaning and are never read. ``pen`` (the penalised form) is a
+    constant at every call."""
+    if pen:
+        base = penalised_energy(a, d, dim, ca, ck, cl, ep)
+    else:
+        base = weighted_energy(a, d, dim, ca, ck, cl)
+    lim = (1.0 - safety) * d
+    e0, f0 = _step_energy(pen, dim, t_lo, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim)
+    e1, f1 = _step_energy(pen, dim, 0.5 * t_lo, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim)
+    e2, f2 = _step_energy(pen, dim, 0.25 * t_lo, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim)
+    e3, f3 = _step_energy(pen, dim, 0.125 * t_lo, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim)
+    k = 4 if f3 else (3 if f2 else (2 if f1 else (1 if f0 else 0)))
+    return (acc[0] + e0, acc[1] + e1, acc[2] + e2, acc[3] + e3), max(s_min, lo + k)
+
+
+@njit_inline
+def _add_trials(de, acc):
+    de[0] += acc[0]
+    de[1] += acc[1]
+    de[2] += acc[2]
+    de[3] += acc[3]
+
+
+@njit_inline
+def _step_energy(pen, dim, tt, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim):
+    """Energy change of a point at the step ``tt`` (:func:`_trial_point`), and whether
+    the step is infeasible (barrier form)."""
+    dt = d + tt * cq
+    tr = a + tt * (2.0 * bp + tt * hp)
+    if pen:
+        return penalised_energy(tr, dt, dim, ca, ck, cl, ep) - base, False
+    return weighted_energy(tr, dt, dim, ca, ck, cl) - base, dt < lim
+
+
+@njit_inline
+def _triangle_point(dense, x, conn, c, k, wd):
+    """The one point of triangle ``c``, reached from its vertex ``k``: ``(counted, a, b0,
+    b1, gamma, d, c0, c1)``. Not counted (False) if a vertex before ``k`` has a weight
+    (the cell is counted from its first vertex in the support) or if all three weights
+    are equal (the cell translates rigidly); each weight is read once. ``h = W^-T dw``
+    with ``dw`` the weight differences along the columns ``x1 - x0, x2 - x0``, and
+    ``wd`` the triangle's row of ``TABLES.q_winv``. A compact form of
+    :func:`_point_terms` for all-triangle meshes: with the general paths in the same
+    loop the compiled coarse passes took about twice as long per point."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    w0 = dense[v0]
+    if k >= 1 and w0 != 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    w1 = dense[v1]
+    if k == 2 and w1 != 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    dw0 = w1 - w0
+    dw1 = dense[v2] - w0
+    if dw0 == 0.0 and dw1 == 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    w00 = wd[0]
+    w01 = wd[1]
+    w10 = wd[3]
+    w11 = wd[4]
+    h0 = w00 * dw0 + w10 * dw1
+    h1 = w01 * dw0 + w11 * dw1
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    j00 = x[v1, 0] - x0
+    j10 = x[v1, 1] - y0
+    j01 = x[v2, 0] - x0
+    j11 = x[v2, 1] - y0
+    s00 = j00 * w00 + j01 * w10
+    s01 = j00 * w01 + j01 * w11
+    s10 = j10 * w00 + j11 * w10
+    s11 = j10 * w01 + j11 * w11
+    a = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
+    d = s00 * s11 - s01 * s10
+    return (True, a, s00 * h0 + s01 * h1, s10 * h0 + s11 * h1, h0 * h0 + h1 * h1, d,
+            s11 * h0 - s10 * h1, s00 * h1 - s01 * h0)
+
+
+@njit
+def _gather_triangles(dense, x, topo, lev, cp, eps, wd, buf, store, e_lo, e_hi):
+    """:func:`_gather` of an all-triangle mesh (``cp.one_type``), in the 2D layout
+    ``(m, E, g0, g1, h00, h01, h11)``."""
+    conn = topo.conn
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    dof_node = lev.dof_node
+    cpe = cp.es
+    ca, ck, cl = coef(cp, 0, TRIANGLE)
+    m = 0
+    e0 = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    h00 = 0.0
+    h01 = 0.0
+    h11 = 0.0
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            ok, pa, b0, b1, gam, d, c0, c1 = _triangle_point(dense, x, conn, c, node_corner[r], wd)
+            if not ok:
+                continue
+            if not d > 0.0 and eps == 0.0:
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            ep = eps * cpe[c]
+            if store:
+                store_point(buf, m, 2, ca, ck, cl, pa, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+            m += 1
+            if eps > 0.0:
+                pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+            else:
+                pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
+            e0 += pe
+            g0 += p0
+            g1 += p1
+            h00 += q00
+            h01 += q01
+            h11 += q11
+    return m, e0, g0, g1, h00, h01, h11
+
+
+@njit
+def _trials_triangles(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
+    """:func:`_trials` of an all-triangle mesh (``cp.one_type``). The barrier and the
+    penalised form are separate loops (with both forms in one loop a pass took about
+    twice as long)."""
+    if prm.eps > 0.0:
+        return _triangle_trials_penalised(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi)
+    return _triangle_trials_barrier(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi)
+
+
+@njit
+def _triangle_trials_barrier(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
+    conn = topo.conn
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    dof_node = lev.dof_node
+    ca, ck, cl = coef(cp, 0, TRIANGLE)
+    pp = d0 * d0 + d1 * d1
+    t_lo = 0.5 ** lo
+    acc = (0.0, 0.0, 0.0, 0.0)
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            ok, pa, b0, b1, gam, d, c0, c1 = _triangle_point(dense, x, conn, c, node_corner[r], wd)
+            if not ok:
+                continue
+            acc, s_min = _trial_point(acc, lo, s_min, t_lo, False, prm.safety, 2, ca, ck, cl, 0.0, pa, d,
+                                 b0 * d0 + b1 * d1, gam * pp, c0 * d0 + c1 * d1)
+    _add_trials(de, acc)
+    return s_min
+
+
+@njit
+def _triangle_trials_penalised(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
+    conn = topo.conn
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    dof_node = lev.dof_node
+    cpe = cp.es
+    ca, ck, cl = coef(cp, 0, TRIANGLE)
+    pp = d0 * d0 + d1 * d1
+    t_lo = 0.5 ** lo
+    acc = (0.0, 0.0, 0.0, 0.0)
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            ok, pa, b0, b1, gam, d, c0, c1 = _triangle_point(dense, x, conn, c, node_corner[r], wd)
+            if not ok:
+                continue
+            acc, s_min = _trial_point(acc, lo, s_min, t_lo, True, prm.safety, 2, ca, ck, cl, prm.eps * cpe[c], pa, d,
+                                 b0 * d0 + b1 * d1, gam * pp, c0 * d0 + c1 * d1)
+    _add_trials(de, acc)
+    return s_min
+
+
 @njit
 def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     """Value, gradient and Hessian in ``delta`` of the weighted energy of the cells
@@ -592,6 +800,10 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     ``store`` the points' terms go to the rows ``0 .. m-1`` of ``buf`` (the layout of
     :func:`localsmooth.solve.kernels.node_terms_2d`). ``m = -1`` if a point is not
     valid in the barrier form."""
+    if cp.one_type == TRIANGLE:
+        m, e0, g0, g1, h00, h01, h11 = _gather_triangles(dense, x, topo, lev, cp, eps, tab.q_winv[TRIANGLE * MAX_Q],
+                                                         buf, store, e_lo, e_hi)
+        return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
     conn = topo.conn
     ctype = topo.ctype
     node_ptr = topo.node_ptr
@@ -673,10 +885,12 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
 @njit
 def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
     """Add to ``de[s]`` the exact energy change of the cells of ``e_lo:e_hi`` (as in
-    :func:`_gather`) at the trial
-    step ``2^-(lo + s)``, for the steps not below ``s_min`` (the first feasible one,
-    barrier form); returns the updated ``s_min``. Feasibility is monotone in the step,
-    so infeasible steps are always the largest ones."""
+    :func:`_gather`) at the trial step ``2^-(lo + s)``, ``s < TRIAL_BATCH``, and return
+    ``s_min`` raised past the infeasible steps (barrier form; :func:`_trial_point`).
+    Only the entries of the steps from ``s_min`` on have a meaning."""
+    if cp.one_type == TRIANGLE:
+        return _trials_triangles(dense, x, topo, lev, cp, prm, tab.q_winv[TRIANGLE * MAX_Q], de, lo, s_min, d0, d1,
+                                 e_lo, e_hi)
     conn = topo.conn
     ctype = topo.ctype
     node_ptr = topo.node_ptr
@@ -691,9 +905,9 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
     cpe = cp.es
     eps = prm.eps
     safety = prm.safety
-    n_tr = de.shape[0]
     pp = d0 * d0 + d1 * d1 + d2 * d2
     t_lo = 0.5 ** lo
+    acc = (0.0, 0.0, 0.0, 0.0)
     for e in range(e_lo, e_hi):
         j = dof_node[e]
         for r in range(node_ptr[j], node_ptr[j + 1]):
@@ -713,26 +927,13 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
                     continue
                 pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, t, q, qe, cols, wd, t * MAX_Q + q, dim,
                                                                   v0, v1, v2)
-                bp = b0 * d0 + b1 * d1 + b2 * d2
-                cq = c0 * d0 + c1 * d1 + c2 * d2
-                hp = gam * pp
                 if eps > 0.0:
-                    base = penalised_energy(pa, d, dim, ca, ck, cl, ep)
+                    acc, s_min = _trial_point(acc, lo, s_min, t_lo, True, safety, dim, ca, ck, cl, ep, pa, d,
+                                              b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
                 else:
-                    base = weighted_energy(pa, d, dim, ca, ck, cl)
-                tt = t_lo
-                for s in range(n_tr):
-                    if lo + s >= s_min:
-                        dt = d + tt * cq
-                        if eps == 0.0 and dt < (1.0 - safety) * d:
-                            s_min = lo + s + 1
-                        else:
-                            tr = pa + 2.0 * tt * bp + tt * tt * hp
-                            if eps > 0.0:
-                                de[s] += penalised_energy(tr, dt, dim, ca, ck, cl, ep) - base
-                            else:
-                                de[s] += weighted_energy(tr, dt, dim, ca, ck, cl) - base
-                    tt *= 0.5
+                    acc, s_min = _trial_point(acc, lo, s_min, t_lo, False, safety, dim, ca, ck, cl, ep, pa, d,
+                                              b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
+    _add_trials(de, acc)
     return s_min
 
 
