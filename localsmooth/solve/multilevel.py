@@ -734,40 +734,15 @@ def _gather_triangles(dense, x, topo, lev, cp, eps, wd, buf, store, e_lo, e_hi):
 
 @njit
 def _trials_triangles(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
-    """:func:`_trials` of an all-triangle mesh (``cp.one_type``). The barrier and the
-    penalised form are separate loops (with both forms in one loop a pass took about
-    twice as long)."""
+    """:func:`_trials` of an all-triangle mesh (``cp.one_type``); the barrier and the
+    penalised form each compile their own copy of the loop (``pen`` a constant)."""
     if prm.eps > 0.0:
-        return _triangle_trials_penalised(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi)
-    return _triangle_trials_barrier(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi)
+        return _triangle_trials(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi, True)
+    return _triangle_trials(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi, False)
 
 
-@njit
-def _triangle_trials_barrier(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
-    conn = topo.conn
-    node_ptr = topo.node_ptr
-    node_cell = topo.node_cell
-    node_corner = topo.node_corner
-    dof_node = lev.dof_node
-    ca, ck, cl = coef(cp, 0, TRIANGLE)
-    pp = d0 * d0 + d1 * d1
-    t_lo = 0.5 ** lo
-    acc = (0.0, 0.0, 0.0, 0.0)
-    for e in range(e_lo, e_hi):
-        j = dof_node[e]
-        for r in range(node_ptr[j], node_ptr[j + 1]):
-            c = node_cell[r]
-            ok, pa, b0, b1, gam, d, c0, c1 = _triangle_point(dense, x, conn, c, node_corner[r], wd)
-            if not ok:
-                continue
-            acc, s_min = _trial_point(acc, lo, s_min, t_lo, False, prm.safety, 2, ca, ck, cl, 0.0, pa, d,
-                                 b0 * d0 + b1 * d1, gam * pp, c0 * d0 + c1 * d1)
-    _add_trials(de, acc)
-    return s_min
-
-
-@njit
-def _triangle_trials_penalised(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
+@njit_inline
+def _triangle_trials(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi, pen):
     conn = topo.conn
     node_ptr = topo.node_ptr
     node_cell = topo.node_cell
@@ -785,8 +760,9 @@ def _triangle_trials_penalised(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, 
             ok, pa, b0, b1, gam, d, c0, c1 = _triangle_point(dense, x, conn, c, node_corner[r], wd)
             if not ok:
                 continue
-            acc, s_min = _trial_point(acc, lo, s_min, t_lo, True, prm.safety, 2, ca, ck, cl, prm.eps * cpe[c], pa, d,
-                                 b0 * d0 + b1 * d1, gam * pp, c0 * d0 + c1 * d1)
+            acc, s_min = _trial_point(acc, lo, s_min, t_lo, pen, prm.safety, 2, ca, ck, cl,
+                                      prm.eps * cpe[c] if pen else 0.0, pa, d,
+                                      b0 * d0 + b1 * d1, gam * pp, c0 * d0 + c1 * d1)
     _add_trials(de, acc)
     return s_min
 
