@@ -607,8 +607,8 @@ def _trial_point(acc, lo, s_min, t_lo, pen, safety, dim, ca, ck, cl, ep, a, d, b
     the sums ``acc``; returns ``(acc, s_min)`` with ``s_min`` raised past the steps at which
     ``det S`` falls below ``(1 - safety)`` of ``d`` (barrier form; infeasibility is
     monotone in the step, so those are the largest steps). Every step is evaluated
-    without a branch on the point's data, into local sums (no store per point: with
-    either, a pass took about twice as long); the sums of the steps below the returned
+    without a branch on the point's data, into local sums (with a store into ``de`` per
+    point a pass took about twice as long); the sums of the steps below the returned
     ``s_min`` hold no meaning and are never read. ``pen`` (the penalised form) is a
     constant at every call."""
     if pen:
