@@ -100,16 +100,72 @@ def test_hierarchy_weights_colouring(kind):
         assert np.all((w >= 0) & (w <= 1))
         assert not w[~free].any()  # held nodes take no part
         assert np.all(w.sum(axis=1) <= 1 + 1e-6)  # a partition of unity, tapered at held nodes
-        # dofs of one colour never share a cell
-        colour = np.empty(lev.dofs.size, np.int64)
-        for c in range(lev.colour_ptr.size - 1):
-            colour[lev.dofs[lev.colour_ptr[c]:lev.colour_ptr[c + 1]]] = c
-        for cell, k in zip(conn, nv):
-            touching = np.flatnonzero(w[cell[:k]].any(axis=0))
-            assert np.unique(colour[touching]).size == touching.size
+        check_blocks(sm, lev)
         # support point counts
         touched = np.array([(w[cell[:k]] > 0).any(axis=0) for cell, k in zip(conn, nv)])  # (cells, dofs)
         assert np.array_equal(lev.dof_points, TABLES.n_q[sm.topology.ctype] @ touched)
+
+
+def check_blocks(sm, lev):
+    """The level's blocks are runs of consecutive dofs holding every dof once, and no
+    cell touches the supports of two blocks of one colour."""
+    n_dofs = lev.dof_ptr.size - 1
+    assert np.array_equal(np.sort(lev.dofs), np.arange(n_dofs))
+    t = sm.topology
+    for c in range(lev.colour_ptr.size - 1):
+        touched = []
+        for b in range(lev.colour_ptr[c], lev.colour_ptr[c + 1]):
+            ds = lev.dofs[lev.block_ptr[b]:lev.block_ptr[b + 1]]
+            assert ds.size and np.array_equal(ds, np.arange(ds[0], ds[0] + ds.size))
+            nodes = np.unique(np.concatenate([lev.dof_node[lev.dof_ptr[a]:lev.dof_ptr[a + 1]] for a in ds]))
+            cells = np.concatenate([t.node_cell[t.node_ptr[j]:t.node_ptr[j + 1]] for j in nodes])
+            touched.append(np.unique(cells))
+        touched = np.concatenate(touched)
+        assert np.unique(touched).size == touched.size
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet"])
+def test_blocks_of_neighbouring_dofs(kind):
+    """On a mesh large enough for blocks of several dofs, the blocks of one colour
+    still share no cell, and a coarse sweep's reported decrease is the true one."""
+    pts, cells = square(kind, 99) if kind != "tet" else box(kind, 16)
+    sm = ls.Smoother(pts, cells)
+    x, cp = internal(sm)
+    h = sm.hierarchy()
+    sizes = [int(np.diff(lev.block_ptr).max()) for lev in h.levels]
+    assert sizes[0] == ml.block_size(h.dof_counts()[0], sm.colour_nodes.size) > 1
+    for lev in h.levels:
+        check_blocks(sm, lev)
+    wk, de, cbuf, dn, gain = scratch(x.shape[0])
+    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    base = energy(sm, x, cp)
+    dec, n_moved = ml.coarse_sweep(x, sm.topology, TABLES, sm.model.dim, h.levels[0], cp, prm, wk, de, cbuf, dn, gain)
+    assert n_moved > 0 and base - energy(sm, x, cp) == pytest.approx(dec, rel=1e-6)
+
+
+@pytest.mark.parametrize("drop", [0.0, 0.05])
+def test_compose_is_the_sparse_product(drop):
+    """The parallel weight product against a dense product, over several waves of
+    chunks (rows of 7 per chunk), with and without dropped entries."""
+    rng = np.random.default_rng(5)
+
+    def csr(rows, cols, density):
+        a = rng.uniform(0, 1, (rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
+        ptr = np.concatenate([[0], np.cumsum((a > 0).sum(axis=1))]).astype(np.int64)
+        r, c = np.nonzero(a)
+        return a, (ptr, c.astype(np.int64), a[r, c])
+
+    fa, f = csr(300, 80, 0.05)
+    pa, p = csr(80, 40, 0.1)
+    ptr, col, val = ml.compose(*f, *p, 40, drop, rows_per_chunk=7)
+    out = np.zeros((300, 40))
+    for i in range(300):
+        out[i, col[ptr[i]:ptr[i + 1]]] = val[ptr[i]:ptr[i + 1]]
+        assert np.unique(col[ptr[i]:ptr[i + 1]]).size == ptr[i + 1] - ptr[i]
+    ref = fa @ pa
+    ref[ref < drop] = 0.0
+    assert np.count_nonzero(ref) == col.size
+    np.testing.assert_allclose(out, ref, rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("drop", [0.0, ml.DROP])

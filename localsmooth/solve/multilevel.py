@@ -108,6 +108,11 @@ TRIAL_BATCH = 4
 #: buffers are allocated untouched, so a mesh whose supports are smaller pays only for the
 #: rows its supports fill
 COARSE_BUFFER = 32768
+#: fine nodes' worth of aggregates per block of dofs (:func:`block_size`)
+COARSE_BLOCK_NODES = 4096
+#: rows per parallel chunk of the weight products, and chunks per wave (:func:`_compose`)
+COMPOSE_ROWS = 4096
+COMPOSE_WAVE = 16
 #: stop coarsening when a level keeps more than this fraction of the dofs
 MIN_COARSENING = 0.85
 
@@ -116,8 +121,11 @@ class Level(NamedTuple):
     """One coarse level, as plain arrays (internal node numbering).
 
     ``dof_node[dof_ptr[a]:dof_ptr[a + 1]]`` are the nodes of dof ``a`` (ascending) and
-    ``dof_w`` their weights; ``dofs[colour_ptr[c]:colour_ptr[c + 1]]`` the dofs of
-    colour ``c`` (ascending); ``dof_points[a]`` the number of quadrature points of the
+    ``dof_w`` their weights. The dofs are cut into blocks of consecutive dofs
+    (:func:`block_size`; neighbouring aggregates): ``colour_ptr[c]:colour_ptr[c + 1]``
+    are the blocks of colour ``c`` and ``dofs[block_ptr[b]:block_ptr[b + 1]]`` the dofs
+    of block ``b`` (ascending); no cell touches the supports of two blocks of one
+    colour. ``dof_points[a]`` is the number of quadrature points of the
     cells that dof ``a``'s support touches. The cells themselves are found from the
     nodes' adjacency when needed, each from the first of its vertices in the support.
     """
@@ -126,6 +134,7 @@ class Level(NamedTuple):
     dof_node: np.ndarray  # int32
     dof_w: np.ndarray  # float32
     colour_ptr: np.ndarray  # int64
+    block_ptr: np.ndarray  # int64
     dofs: np.ndarray  # int64
     dof_points: np.ndarray  # int64
 
@@ -342,18 +351,23 @@ def _jacobi(ptr, adj, held, omega):
 
 
 @njit
-def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop):
-    """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed."""
-    n = f_ptr.size - 1
-    acc = np.zeros(n_cols)
-    mark = np.full(n_cols, -1, np.int64)
-    cols = np.empty(n_cols, np.int64)
-    out_ptr = np.zeros(n + 1, np.int64)
-    cap = max(16, 2 * f_col.size)
-    out_col = np.empty(cap, np.int64)
-    out_val = np.empty(cap)
-    pos = 0
-    for i in range(n):
+def _chunk_bound(f_ptr, f_col, p_ptr, lo, hi):
+    """Products of rows ``lo:hi`` of ``F P``: a bound on their entries."""
+    tot = 0
+    for i in range(lo, hi):
+        for e in range(f_ptr[i], f_ptr[i + 1]):
+            a = f_col[e]
+            tot += p_ptr[a + 1] - p_ptr[a]
+    return tot
+
+
+@njit
+def _chunk_product(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, hi, acc, mark, cols, t_col, t_val, row_len):
+    """Rows ``lo:hi`` of ``F P`` into ``t_col``/``t_val`` (their entries one after
+    another) and each row's length into ``row_len[i + 1]``; returns the entries
+    written. ``mark`` holds row numbers, so it needs no reset between rows."""
+    q = 0
+    for i in range(lo, hi):
         m = 0
         for e in range(f_ptr[i], f_ptr[i + 1]):
             a = f_col[e]
@@ -366,22 +380,73 @@ def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop):
                     cols[m] = b
                     m += 1
                 acc[b] += w * p_val[r]
-        if pos + m > cap:
-            cap = 2 * (pos + m)
-            nc = np.empty(cap, np.int64)
-            nv = np.empty(cap)
-            nc[:pos] = out_col[:pos]
-            nv[:pos] = out_val[:pos]
-            out_col = nc
-            out_val = nv
+        kept = 0
         for s in range(m):
             b = cols[s]
             if acc[b] >= drop:
-                out_col[pos] = b
-                out_val[pos] = acc[b]
+                t_col[q] = b
+                t_val[q] = acc[b]
+                q += 1
+                kept += 1
+        row_len[i + 1] = kept
+    return q
+
+
+@njit_parallel
+def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols):
+    """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed.
+
+    The rows are cut into chunks of ``rows_per_chunk``; waves of :data:`COMPOSE_WAVE`
+    chunks are computed in parallel into scratch bounded by each chunk's count of
+    products, then appended in chunk order, so the result (each row's columns in the
+    order they are first reached) does not depend on the number of threads. ``acc``,
+    ``mark`` (-1) and ``cols`` are ``(threads, columns of P)`` scratch."""
+    n = f_ptr.size - 1
+    n_chunks = -(-n // rows_per_chunk)
+    bound = np.zeros(n_chunks, np.int64)
+    for ch in prange(n_chunks):
+        bound[ch] = _chunk_bound(f_ptr, f_col, p_ptr, ch * rows_per_chunk, min(n, (ch + 1) * rows_per_chunk))
+    out_ptr = np.zeros(n + 1, np.int64)
+    cap = max(16, 2 * f_col.size)
+    out_col = np.empty(cap, np.int64)
+    out_val = np.empty(cap)
+    pos = 0
+    for w0 in range(0, n_chunks, COMPOSE_WAVE):
+        nw = min(n_chunks, w0 + COMPOSE_WAVE) - w0
+        width = max(1, bound[w0:w0 + nw].max())
+        t_col = np.empty((nw, width), np.int64)
+        t_val = np.empty((nw, width))
+        t_len = np.zeros(nw, np.int64)
+        for k in prange(nw):
+            tid = numba.get_thread_id()
+            lo = (w0 + k) * rows_per_chunk
+            t_len[k] = _chunk_product(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, min(n, lo + rows_per_chunk),
+                                      acc[tid], mark[tid], cols[tid], t_col[k], t_val[k], out_ptr)
+        need = pos + t_len.sum()
+        if need > cap:
+            cap = 2 * need
+            grown_col = np.empty(cap, np.int64)
+            grown_val = np.empty(cap)
+            for qq in range(pos):
+                grown_col[qq] = out_col[qq]
+                grown_val[qq] = out_val[qq]
+            out_col = grown_col
+            out_val = grown_val
+        for kk in range(nw):
+            for qq in range(t_len[kk]):
+                out_col[pos] = t_col[kk, qq]
+                out_val[pos] = t_val[kk, qq]
                 pos += 1
-        out_ptr[i + 1] = pos
+    for i in range(n):
+        out_ptr[i + 1] += out_ptr[i]
     return out_ptr, out_col[:pos].copy(), out_val[:pos].copy()
+
+
+def compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop, rows_per_chunk=COMPOSE_ROWS):
+    """:func:`_compose` with its scratch."""
+    k = numba.config.NUMBA_NUM_THREADS
+    return _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk,
+                    np.zeros((k, n_cols)), np.full((k, n_cols), -1, np.int64), np.empty((k, n_cols), np.int64))
 
 
 @njit
@@ -405,53 +470,125 @@ def _transpose(ptr, col, val, n_cols):
     return t_ptr, rows, vals
 
 
-@njit
-def _support_stats(dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, n_q, node_ptr, node_cell, n_cells):
-    """Quadrature points of each dof's support cells, and a greedy colouring of the
-    dofs in which two dofs whose supports share a cell differ (a dof ``b`` shares
-    cell ``c`` with ``a`` exactly when a vertex of ``c`` has a weight of ``b``; the
-    rows ``phi_ptr``/``phi_dof`` give each node's dofs)."""
+@njit_parallel
+def _support_points(dof_ptr, dof_node, ctype, n_q, node_ptr, node_cell, stamps):
+    """Quadrature points of the cells each dof's support touches (parallel over fixed
+    chunks of dofs; each thread stamps the cells it has counted with the dof's number
+    in its row of ``stamps``, ``(threads, cells)`` of -1)."""
     n_dofs = dof_ptr.size - 1
-    stamp = np.full(n_cells, -1, np.int64)
-    vstamp = np.full(phi_ptr.size - 1, -1, np.int64)
     points = np.zeros(n_dofs, np.int64)
-    colour = np.full(n_dofs, -1, np.int64)
-    forbidden = np.full(n_dofs + 1, -1, np.int64)
-    for a in range(n_dofs):
+    n_ch = 64
+    for ch in prange(n_ch):
+        st = stamps[numba.get_thread_id()]
+        for a in range((n_dofs * ch) // n_ch, (n_dofs * (ch + 1)) // n_ch):
+            p = 0
+            for e in range(dof_ptr[a], dof_ptr[a + 1]):
+                j = dof_node[e]
+                for r in range(node_ptr[j], node_ptr[j + 1]):
+                    c = node_cell[r]
+                    if st[c] != a:
+                        st[c] = a
+                        p += n_q[ctype[c]]
+            points[a] = p
+    return points
+
+
+@njit
+def _block_conflicts(bk, size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell, stamp,
+                     vstamp, row):
+    """Set ``row[o]`` for every block ``o`` whose dofs' supports share a cell with those of
+    block ``bk`` (blocks of ``size`` consecutive dofs: block ``a // size`` holds dof
+    ``a``). A dof ``b`` shares cell ``c`` with a support exactly when a vertex of ``c``
+    has a weight of ``b`` (the rows ``phi_ptr``/``phi_dof`` give each node's dofs). The
+    block's cells and their vertices are visited once each (``stamp``, ``vstamp``
+    hold block numbers), however much its dofs' supports overlap."""
+    n_dofs = dof_ptr.size - 1
+    for a in range(bk * size, min(n_dofs, (bk + 1) * size)):
         for e in range(dof_ptr[a], dof_ptr[a + 1]):
             j = dof_node[e]
             for r in range(node_ptr[j], node_ptr[j + 1]):
                 c = node_cell[r]
-                if stamp[c] == a:
+                if stamp[c] == bk:
                     continue
-                stamp[c] = a
-                t = ctype[c]
-                points[a] += n_q[t]
-                for k in range(n_verts[t]):
+                stamp[c] = bk
+                for k in range(n_verts[ctype[c]]):
                     v = conn[c, k]
-                    if vstamp[v] == a:
+                    if vstamp[v] == bk:
                         continue
-                    vstamp[v] = a
+                    vstamp[v] = bk
                     for f in range(phi_ptr[v], phi_ptr[v + 1]):
-                        b = phi_dof[f]
-                        if colour[b] >= 0:
-                            forbidden[colour[b]] = a
+                        row[phi_dof[f] // size] = 1
+
+
+@njit_parallel
+def _block_conflict_matrix(size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell,
+                           stamp, vstamp, conflict):
+    """:func:`_block_conflicts` of every block into the rows of ``conflict`` (zeros,
+    blocks x blocks), in parallel; ``stamp`` and ``vstamp`` are ``(threads, cells)`` and
+    ``(threads, nodes)`` of -1."""
+    for bk in prange(conflict.shape[0]):
+        tid = numba.get_thread_id()
+        _block_conflicts(bk, size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell,
+                         stamp[tid], vstamp[tid], conflict[bk])
+
+
+@njit
+def _greedy_colours(conflict):
+    """Greedy colouring in block order of the conflict matrix (a block may conflict
+    with itself)."""
+    n = conflict.shape[0]
+    colour = np.full(n, -1, np.int64)
+    forbidden = np.full(n + 1, -1, np.int64)
+    for bk in range(n):
+        for o in range(n):
+            if conflict[bk, o] and colour[o] >= 0:
+                forbidden[colour[o]] = bk
         col = 0
-        while forbidden[col] == a:
+        while forbidden[col] == bk:
             col += 1
-        colour[a] = col
-    return points, colour
+        colour[bk] = col
+    return colour
 
 
-def _level(phi_ptr, phi_dof, phi_val, n_dofs, topo) -> Level:
+def block_colours(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo) -> np.ndarray:
+    """Colour of each block of ``size`` consecutive dofs, such that no cell touches the
+    supports of two blocks of one colour. The conflicts are found in parallel, the
+    colours greedily in block order (the same for any number of threads). The blocks
+    are few (:func:`block_size`), so their conflicts are kept as a dense matrix."""
+    n_blocks = -(-(dof_ptr.size - 1) // size)
+    k = numba.config.NUMBA_NUM_THREADS
+    conflict = np.zeros((n_blocks, n_blocks), np.uint8)
+    _block_conflict_matrix(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo.conn, topo.ctype, TABLES.n_verts,
+                           topo.node_ptr, topo.node_cell, np.full((k, topo.conn.shape[0]), -1, np.int64),
+                           np.full((k, phi_ptr.size - 1), -1, np.int64), conflict)
+    return _greedy_colours(conflict)
+
+
+def block_size(n_dofs: int, n_free: int) -> int:
+    """Dofs per block of a level with ``n_dofs`` dofs over ``n_free`` movable fine
+    nodes: about :data:`COARSE_BLOCK_NODES` fine nodes' worth of aggregates, and at
+    least 64 blocks (so that every colour has blocks to share among threads)."""
+    return max(1, min(COARSE_BLOCK_NODES * n_dofs // max(1, n_free), n_dofs // 64))
+
+
+def _level(phi_ptr, phi_dof, phi_val, n_dofs, n_free, topo) -> Level:
     dof_ptr, dof_node, dof_w = _transpose(phi_ptr, phi_dof, phi_val, n_dofs)
-    points, colour = _support_stats(dof_ptr, dof_node, phi_ptr, phi_dof, topo.conn, topo.ctype, TABLES.n_verts,
-                                    TABLES.n_q, topo.node_ptr, topo.node_cell, topo.conn.shape[0])
+    n_cells = topo.conn.shape[0]
+    stamps = np.full((numba.config.NUMBA_NUM_THREADS, n_cells), -1, np.int64)
+    points = _support_points(dof_ptr, dof_node, topo.ctype, TABLES.n_q, topo.node_ptr, topo.node_cell, stamps)
+    size = block_size(n_dofs, n_free)
+    colour = block_colours(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo)
     n_col = int(colour.max()) + 1 if n_dofs else 0
     colour_ptr = np.zeros(n_col + 1, np.int64)
     np.cumsum(np.bincount(colour, minlength=n_col), out=colour_ptr[1:])
-    dofs = np.argsort(colour, kind="stable").astype(np.int64)
-    return Level(dof_ptr, dof_node.astype(np.int32), dof_w.astype(np.float32), colour_ptr, dofs, points)
+    order = np.argsort(colour, kind="stable").astype(np.int64)  # blocks by colour, ascending within
+    sizes = np.minimum(size, n_dofs - order * size)
+    block_ptr = np.zeros(order.size + 1, np.int64)
+    np.cumsum(sizes, out=block_ptr[1:])
+    dofs = (order[:, None] * size + np.arange(size)[None, :])
+    dofs = dofs[dofs < n_dofs].astype(np.int64) if order.size else np.zeros(0, np.int64)
+    return Level(dof_ptr, dof_node.astype(np.int32), dof_w.astype(np.float32), colour_ptr, block_ptr,
+                 np.ascontiguousarray(dofs), points)
 
 
 def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: int = 1) -> Hierarchy:
@@ -473,6 +610,7 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
     phi_col = np.flatnonzero(~held).astype(np.int64)
     phi_val = np.ones(phi_col.size)
     n_free = int((~held).sum())
+    n_fine = n_free
     levels = []
     while len(levels) + 1 < max_levels and n_free > min_dofs:
         agg, na = _aggregate(ptr, adj, held, AGGREGATE_RADIUS)
@@ -485,12 +623,12 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
         for _ in range(SMOOTHING_STEPS - 1):
             # one more damped Jacobi step on the level's graph (held rows stay zero)
             j_ptr, j_col, j_val = _jacobi(ptr, adj, held, OMEGA)
-            p_ptr, p_col, p_val = _compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
-        phi_ptr, phi_col, phi_val = _compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
+            p_ptr, p_col, p_val = compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
+        phi_ptr, phi_col, phi_val = compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
         # dofs numbered among the movable aggregates only
         renum = np.cumsum(~held_agg) - 1
         lev_col = np.ascontiguousarray(renum[phi_col])
-        levels.append(_level(phi_ptr, lev_col, phi_val, na_free, topo))
+        levels.append(_level(phi_ptr, lev_col, phi_val, na_free, n_fine, topo))
         # graph of the next level
         i = np.repeat(np.arange(n, dtype=np.int64), np.diff(ptr))
         ptr, adj = _csr_from_pairs(agg[i], agg[adj], na)
@@ -1066,29 +1204,33 @@ def _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dens
 
 @njit_parallel
 def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
-    """Moves of the dofs ``lev.dofs[start:start + count]`` (one colour) in parallel over
-    ``wk.shape[0]`` fixed chunks, adding each chunk's energy decrease and number of
-    moved dofs to ``gain[chunk]``; with ``count`` below the number of chunks, one dof
-    per chunk, skipping dofs whose support does not fit the buffer (see
-    :func:`coarse_sweep`). ``dense`` has one zero row per thread."""
+    """Moves of the dofs of the blocks ``start:start + count`` (one colour): the blocks in
+    parallel over ``wk.shape[0]`` fixed chunks, the dofs of a block one after another,
+    adding each chunk's energy decrease and number of moved dofs to ``gain[chunk]``;
+    with ``count`` below the number of chunks, one block per chunk, skipping dofs whose
+    support does not fit the buffer (see :func:`coarse_sweep`). ``dense`` has one zero
+    row per thread."""
     n_chunks = wk.shape[0]
     cap = scratch.shape[1]
+    block_ptr = lev.block_ptr
+    dofs = lev.dofs
     if count < n_chunks:
         for ch in prange(count):
-            a = lev.dofs[start + ch]
-            if lev.dof_points[a] <= cap:
-                g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch],
-                                  dense[numba.get_thread_id()])
-                if g > 0.0:
-                    gain[ch, 0] += g
-                    gain[ch, 1] += 1.0
+            row = dense[numba.get_thread_id()]
+            for jj in range(block_ptr[start + ch], block_ptr[start + ch + 1]):
+                a = dofs[jj]
+                if lev.dof_points[a] <= cap:
+                    g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
+                    if g > 0.0:
+                        gain[ch, 0] += g
+                        gain[ch, 1] += 1.0
         return
     for ch in prange(n_chunks):
         lo = start + (count * ch) // n_chunks
         hi = start + (count * (ch + 1)) // n_chunks
         row = dense[numba.get_thread_id()]
-        for jj in range(lo, hi):
-            g = coarse_update(lev.dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
+        for jj in range(block_ptr[lo], block_ptr[hi]):
+            g = coarse_update(dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
             if g > 0.0:
                 gain[ch, 0] += g
                 gain[ch, 1] += 1.0
@@ -1096,20 +1238,23 @@ def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain,
 
 def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain) -> tuple:
     """One sweep over the dofs of ``lev``, colour by colour; returns ``(decrease of
-    I_h, dofs moved)``. The dofs of a colour run in parallel, split into
-    ``wk.shape[0]`` fixed chunks; in a colour with fewer dofs than chunks, those whose
-    support does not fit the buffer (``scratch`` is ``(chunks, points, N_TERMS)``) run
-    one after another, each over parallel chunks of its nodes (:func:`wide_update`).
-    Either way the result does not depend on the number of threads (the decreases
-    are summed per chunk and then in chunk order). ``dense`` is ``(threads, nodes)``
-    of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)`` scratch."""
+    I_h, dofs moved)``. The blocks of a colour run in parallel, split into
+    ``wk.shape[0]`` fixed chunks, and the dofs of a block one after another (in
+    ascending order: neighbouring aggregates, whose supports overlap, so that a block's
+    cells stay in the caches). In a colour with fewer blocks than chunks, the dofs
+    whose support does not fit the buffer (``scratch`` is ``(chunks, points,
+    N_TERMS)``) run first, one after another, each over parallel chunks of its nodes
+    (:func:`wide_update`). Either way the result does not depend on the number of
+    threads (the decreases are summed per chunk and then in chunk order). ``dense`` is
+    ``(threads, nodes)`` of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)``
+    scratch."""
     n_chunks = wk.shape[0]
     gain[:] = 0.0
     for col in range(lev.colour_ptr.size - 1):
         start = int(lev.colour_ptr[col])
         count = int(lev.colour_ptr[col + 1]) - start
         if count < n_chunks:
-            for a in lev.dofs[start:start + count]:
+            for a in lev.dofs[lev.block_ptr[start]:lev.block_ptr[start + count]]:
                 if lev.dof_points[a] > scratch.shape[1]:
                     g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, scratch[:, 0, :], dense[0])
                     if g > 0.0:
