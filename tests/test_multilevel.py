@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import localsmooth as ls
 from localsmooth import generate as g
-from localsmooth.metric.cells import TABLES, TRIANGLE
+from localsmooth.metric.cells import QUAD, TABLES, TRIANGLE
 from localsmooth.reference import newton
 from localsmooth.solve import kernels, multilevel as ml
 from localsmooth.solve.driver import LevelSchedule
@@ -252,27 +252,32 @@ def test_coarse_move_derivatives_and_gain(kind):
     assert not dn.any()  # the per-thread scratch is left zeroed
 
 
+@pytest.mark.parametrize("kind", ["tri", "quad"])
 @pytest.mark.parametrize("eps", [0.0, 0.05])
-def test_triangle_passes_match_the_general_passes(eps):
-    """On an all-triangle mesh with per-type coefficients the coarse passes take their
-    triangle form (``_gather_triangles``, ``_trials_triangles``); with per-cell
-    coefficients the general one. Both give the same sums, the same infeasible steps
-    (a long step that inverts cells) and the same penalised form."""
-    pts, cells = square("tri", 16)
+def test_compact_passes_match_the_general_passes(kind, eps):
+    """On an all-triangle or all-quadrilateral mesh with per-type coefficients the
+    coarse passes take their compact form (``_gather_triangles``, ``_trials_triangles``,
+    ``_gather_quads``, ``_trials_quads``); with per-cell coefficients the general one.
+    Both give the same sums, the same stored point terms, the same infeasible steps (a
+    long step that inverts cells) and the same penalised form."""
+    pts, cells = square(kind, 16)
     sm = ls.Smoother(pts, cells)
     x, cp_cell = internal(sm)
     _, cp_type = internal(sm, per_type=True)
-    assert cp_cell.one_type < 0 and cp_type.one_type == TRIANGLE
+    assert cp_cell.one_type < 0 and cp_type.one_type == (TRIANGLE if kind == "tri" else QUAD)
     prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
     for lev in sm.hierarchy().levels[:2]:
         a = int(np.argmax(np.diff(lev.dof_ptr)))
         lo, hi = lev.dof_ptr[a], lev.dof_ptr[a + 1]
         dense = np.zeros(x.shape[0])
         dense[lev.dof_node[lo:hi]] = lev.dof_w[lo:hi]
-        out = [ml._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8),
-                          np.empty((1, kernels.N_TERMS)), False, lo, hi) for cp in (cp_cell, cp_type)]
+        bufs = [np.zeros((int(lev.dof_points[a]), kernels.N_TERMS)) for _ in range(2)]
+        out = [ml._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8), buf, True, lo, hi)
+               for cp, buf in zip((cp_cell, cp_type), bufs)]
         assert out[0][0] == out[1][0] > 0
         np.testing.assert_allclose(out[1][1:], out[0][1:], rtol=1e-12, atol=1e-12 * abs(out[0][1]))
+        m = out[0][0]
+        np.testing.assert_allclose(bufs[1][:m], bufs[0][:m], rtol=1e-12, atol=1e-14)
         g = np.array(out[0][2:4])
         for scale in (1e-3, 10.0):
             step = -scale * g / np.linalg.norm(g) * np.ptp(x, axis=0).max()

@@ -905,6 +905,144 @@ def _triangle_trials(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_
     return s_min
 
 
+@njit_inline
+def _quad_weights(dense, conn, c, k):
+    """Weight differences along the four edges of quadrilateral ``c`` (``w1 - w0, w2 - w1,
+    w2 - w3, w3 - w0``, the order of :func:`kernels.quad_edges`), reached from its vertex
+    ``k``; ``counted`` is False if a vertex before ``k`` has a weight (the cell is counted
+    from its first vertex in the support) or all four weights are equal."""
+    w0 = dense[conn[c, 0]]
+    if k >= 1 and w0 != 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    w1 = dense[conn[c, 1]]
+    if k >= 2 and w1 != 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    w2 = dense[conn[c, 2]]
+    if k == 3 and w2 != 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    w3 = dense[conn[c, 3]]
+    if w1 == w0 and w2 == w0 and w3 == w0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    return True, w1 - w0, w2 - w1, w2 - w3, w3 - w0
+
+
+@njit_inline
+def _quad_point(qe, dw, first, second):
+    """``(a, b0, b1, gamma, d, c0, c1)`` of a quadrilateral corner (``first``, ``second`` as
+    in :func:`kernels.quad_corner`; the reference square has ``W = I``, so ``S = J`` and
+    ``h`` is the weight difference along each column's edge)."""
+    j00, j10, j01, j11 = quad_corner(qe, first, second)
+    h0 = dw[0] if first else dw[2]
+    h1 = dw[3] if second else dw[1]
+    return (j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11, j00 * h0 + j01 * h1, j10 * h0 + j11 * h1,
+            h0 * h0 + h1 * h1, j00 * j11 - j01 * j10, j11 * h0 - j10 * h1, j00 * h1 - j01 * h0)
+
+
+@njit_inline
+def _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, first, second):
+    """One corner's terms added to the gather sums ``acc = (ok, E, g0, g1, h00, h01, h11)``
+    (stored in row ``m`` of ``buf`` with ``store``); returns ``(acc, m)``. A corner whose
+    ``h`` is zero does not change; ``ok`` turns False at an invalid corner (barrier)."""
+    pa, b0, b1, gam, d, c0, c1 = _quad_point(qe, dw, first, second)
+    if gam == 0.0:
+        return acc, m
+    if not d > 0.0 and eps == 0.0:
+        return (False, acc[1], acc[2], acc[3], acc[4], acc[5], acc[6]), m
+    if store:
+        store_point(buf, m, 2, ca, ck, cl, pa, b0, b1, 0.0, gam, d, c0, c1, 0.0, ep)
+    if eps > 0.0:
+        pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+    else:
+        pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
+    return (acc[0], acc[1] + pe, acc[2] + p0, acc[3] + p1, acc[4] + q00, acc[5] + q01, acc[6] + q11), m + 1
+
+
+@njit
+def _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi):
+    """:func:`_gather` of an all-quadrilateral mesh (``cp.one_type``), in the 2D layout
+    ``(m, E, g0, g1, h00, h01, h11)``: the cell's edges and weight differences are read
+    once and give its four corners, with no table lookups."""
+    conn = topo.conn
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    dof_node = lev.dof_node
+    cpe = cp.es
+    ca, ck, cl = coef(cp, 0, QUAD)
+    m = 0
+    acc = (True, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            ok, dw0, dw1, dw2, dw3 = _quad_weights(dense, conn, c, node_corner[r])
+            if not ok:
+                continue
+            dw = (dw0, dw1, dw2, dw3)
+            qe = quad_edges(x, conn, c, QUAD)
+            ep = eps * cpe[c]
+            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, True, True)
+            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, True, False)
+            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, False, False)
+            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, False, True)
+            if not acc[0]:
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return m, acc[1], acc[2], acc[3], acc[4], acc[5], acc[6]
+
+
+@njit
+def _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi):
+    """:func:`_trials` of an all-quadrilateral mesh (``cp.one_type``); the barrier and the
+    penalised form each compile their own copy of the loop (``pen`` a constant)."""
+    if prm.eps > 0.0:
+        return _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi, True)
+    return _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi, False)
+
+
+@njit_inline
+def _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, first, second, d0, d1, pp):
+    pa, b0, b1, gam, d, c0, c1 = _quad_point(qe, dw, first, second)
+    if gam == 0.0:
+        return acc, s_min
+    return _trial_point(acc, lo, s_min, t_lo, pen, safety, 2, ca, ck, cl, ep, pa, d, b0 * d0 + b1 * d1, gam * pp,
+                        c0 * d0 + c1 * d1)
+
+
+@njit_inline
+def _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi, pen):
+    conn = topo.conn
+    node_ptr = topo.node_ptr
+    node_cell = topo.node_cell
+    node_corner = topo.node_corner
+    dof_node = lev.dof_node
+    cpe = cp.es
+    ca, ck, cl = coef(cp, 0, QUAD)
+    safety = prm.safety
+    pp = d0 * d0 + d1 * d1
+    t_lo = 0.5 ** lo
+    acc = (0.0, 0.0, 0.0, 0.0)
+    for e in range(e_lo, e_hi):
+        j = dof_node[e]
+        for r in range(node_ptr[j], node_ptr[j + 1]):
+            c = node_cell[r]
+            ok, dw0, dw1, dw2, dw3 = _quad_weights(dense, conn, c, node_corner[r])
+            if not ok:
+                continue
+            dw = (dw0, dw1, dw2, dw3)
+            qe = quad_edges(x, conn, c, QUAD)
+            ep = prm.eps * cpe[c] if pen else 0.0
+            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, True, True, d0,
+                                           d1, pp)
+            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, True, False, d0,
+                                           d1, pp)
+            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, False, False, d0,
+                                           d1, pp)
+            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, False, True, d0,
+                                           d1, pp)
+    _add_trials(de, acc)
+    return s_min
+
+
 @njit
 def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     """Value, gradient and Hessian in ``delta`` of the weighted energy of the cells
@@ -917,6 +1055,9 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     if cp.one_type == TRIANGLE:
         m, e0, g0, g1, h00, h01, h11 = _gather_triangles(dense, x, topo, lev, cp, eps, tab.q_winv[TRIANGLE * MAX_Q],
                                                          buf, store, e_lo, e_hi)
+        return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
+    if cp.one_type == QUAD:
+        m, e0, g0, g1, h00, h01, h11 = _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi)
         return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
     conn = topo.conn
     ctype = topo.ctype
@@ -1005,6 +1146,8 @@ def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d
     if cp.one_type == TRIANGLE:
         return _trials_triangles(dense, x, topo, lev, cp, prm, tab.q_winv[TRIANGLE * MAX_Q], de, lo, s_min, d0, d1,
                                  e_lo, e_hi)
+    if cp.one_type == QUAD:
+        return _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi)
     conn = topo.conn
     ctype = topo.ctype
     node_ptr = topo.node_ptr
