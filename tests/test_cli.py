@@ -129,7 +129,11 @@ def test_demo(tmp_path):
 
 
 def test_levels_option(tmp_path, mesh_file):
-    code, out, err = run("smooth", mesh_file, tmp_path / "a.vtu", "--levels", "3", "--cycle", "full",
+    # a mesh with more than one coarse level (the hierarchy stops at 32 coarse unknowns)
+    pts, cells, _ = perturbed("mixed", 24, 0.24, 5)
+    big = tmp_path / "big.vtu"
+    ls.write(big, meshio.Mesh(np.column_stack([pts, np.zeros(len(pts))]), list(cells.items())))
+    code, out, err = run("smooth", big, tmp_path / "a.vtu", "--levels", "3", "--cycle", "full",
                          "--max-sweeps", "3", "--tol", "0")
     assert code == EXIT_OK, err
     lines = [ln for ln in err.splitlines() if ln.startswith("sweep")]

@@ -38,7 +38,8 @@ points than the input) with ``reason='tangled'``.
 Multilevel cycles (:mod:`localsmooth.solve.multilevel`, DESIGN.md section 7). With
 ``levels`` above 1 (or ``'auto'``) a record may follow a *cycle*: sweeps over coarse
 levels, coarsest first, each moving whole smooth bumps of nodes with the node
-kernel's exact step, then the fine sweep. Which coarse levels a cycle visits is
+kernel's exact step, then :data:`CYCLE_FINE_SWEEPS` fine sweeps (one where no coarse
+level is visited). Which coarse levels a cycle visits is
 decided by :class:`LevelSchedule`: none while the fine sweeps make good progress,
 those that pay once they stall, all of them in the untangle phase. ``'auto'`` allows
 every level on meshes with at least ``AUTO_LEVELS_MIN_NODES`` moving nodes; the
@@ -96,12 +97,17 @@ AUTO_LEVELS_MIN_NODES = 64  # levels="auto" below this many moving nodes: single
 PROBE_RATIO = 0.9
 UNTANGLE_HALVING = 0.5
 PAYOFF = 0.5
+#: fine sweeps after the coarse levels of a multilevel cycle: the fine sweep is cheap
+#: next to a coarse level (about a tenth at 10^6 triangles) and the error left near fixed
+#: boundaries, where the coarse weights taper, is what the last cycles remove (10^5 smooth
+#: triangles: Q_min within 1 % after 6 cycles with one fine sweep, 4 with three)
+CYCLE_FINE_SWEEPS = 3
 MAX_WAIT = 16  # fixed, so that the monitor's sums do not depend on the thread count
 
 
 class LevelSchedule:
     """Which coarse levels a multilevel cycle visits (coarsest first, then the fine
-    sweep).
+    sweeps).
 
     ``cycle='full'`` visits every level in every cycle. ``cycle='adaptive'`` decides
     from what each level paid: a level's *rate* is the decrease of ``I_h`` it
@@ -179,7 +185,10 @@ class LevelSchedule:
         return tuple(i for i in range(self._ensure() - 1, -1, -1)
                      if self.active[i] or (slow and k >= self.next_probe[i]))
 
-    def update(self, k: int, phase: str, visited, gains, fine_gain: float, n_inverted: int = 0) -> None:
+    def update(self, k: int, phase: str, visited, gains, fine_gain: float, n_inverted: int = 0,
+               n_fine: int = 1) -> None:
+        """Rate the record ``k``: ``gains`` of the coarse levels ``visited``, and
+        ``fine_gain`` of its ``n_fine`` fine sweeps (compared per sweep)."""
         switched, self._phase = self._phase != phase, phase
         if phase != "smooth":
             self.fine_gains = []
@@ -189,10 +198,10 @@ class LevelSchedule:
             return
         if switched:
             return  # its energy change is not a gain of the barrier functional alone
-        self.fine_gains.append(max(0.0, fine_gain))
+        self.fine_gains.append(max(0.0, fine_gain) / n_fine)
         if not visited:
             return
-        fine_rate = max(0.0, fine_gain) / self.fine_cost
+        fine_rate = max(0.0, fine_gain) / (n_fine * self.fine_cost)
         for i, g in zip(visited, gains):
             if g > 0.0 and g / self.costs[i] >= PAYOFF * fine_rate:
                 self.active[i], self.wait[i] = True, 1
@@ -690,6 +699,7 @@ class Smoother:
             dense = dense_scratch(m.n_points if ml else 1)
 
             gain = np.zeros((n_chunks, 2))
+            part = np.empty((n_chunks, 11))  # a wide coarse update's partial sums per chunk
             schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle,
                                      before.n_inverted_points) if ml else None
 
@@ -702,25 +712,28 @@ class Smoother:
                 gains = []
                 if visited and coarse_buf is None:
                     rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
-                    coarse_buf = np.empty((n_chunks, min(COARSE_BUFFER, rows), kernels.N_TERMS))
+                    coarse_buf = np.empty((numba.config.NUMBA_NUM_THREADS, min(COARSE_BUFFER, rows), kernels.N_TERMS))
                 for li in visited:
                     g, n_l = coarse_sweep(x, self.topology, TABLES, m.dim, schedule.hier.levels[li], cp, prm, wk,
-                                          de, coarse_buf, dense, gain)
+                                          de, coarse_buf, dense, gain, part)
                     gains.append(g)
                     n_moved += n_l
-                sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
-                      cp, prm, con, scratch, moved)
-                for fn, ids in self._projectors:
-                    moved[0] += callable_sweep(x, ids, fn, self.topology, TABLES, cp, prm, scratch[0], m.dim)
+                n_fine = CYCLE_FINE_SWEEPS if visited else 1
+                for _ in range(n_fine):
+                    sweep(x, self.topology, TABLES, m.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
+                          cp, prm, con, scratch, moved)
+                    for fn, ids in self._projectors:
+                        moved[0] += callable_sweep(x, ids, fn, self.topology, TABLES, cp, prm, scratch[0], m.dim)
+                    n_moved += int(moved.sum())
                 kernels.monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, float(eps),
                                       monitor)
                 rec = SweepRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
                                   float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
-                                  float(monitor[:, 4].sum()), n_moved + int(moved.sum()),
+                                  float(monitor[:, 4].sum()), n_moved,
                                   time.perf_counter() - t0, phase, float(eps), 1 + len(visited))
                 if schedule is not None:
                     schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - rec.energy,
-                                    rec.n_inverted)
+                                    rec.n_inverted, n_fine)
                 history.append(rec)
                 if snapshot is not None:
                     xs = x[self._node_rank]

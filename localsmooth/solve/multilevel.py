@@ -30,11 +30,15 @@ The hierarchy (:func:`build_hierarchy`), built once per topology:
    bench/results/multilevel.md);
 4. fine-node weights of level ``l`` as the product ``Phi_l = P_0 P_1 ... P_{l-1}``
    (weights below :data:`DROP` are dropped), stored per coarse unknown (*dof*) as
-   its nodes and weights, and a greedy colouring of the dofs (two dofs conflict
-   when their supports share a cell), so that one colour's moves are independent
-   and run in parallel, like the nodes of a sweep. No list of cells is stored: a
-   dof's cells are reached from its nodes' adjacency, each cell from the first of
-   its vertices in the support.
+   its nodes and weights;
+5. the dofs cut into blocks of consecutive dofs (neighbouring aggregates, about
+   :data:`COARSE_BLOCK_NODES` fine nodes' worth, at least 64 blocks) and a greedy
+   colouring of the blocks (two blocks conflict when the supports of a dof of each
+   share a cell), so that the blocks of one colour are independent and run in
+   parallel, like the node blocks of a sweep, while the dofs of a block move one
+   after another over cells that stay in the caches (their supports overlap). No list
+   of cells is stored: a dof's cells are reached from its nodes' adjacency, each cell
+   from the first of its vertices in the support.
 
 A coarse update (:func:`coarse_update`) scatters the dof's weights into a zeroed
 per-thread row, gathers value, gradient and Hessian of the weighted energy of the
@@ -81,6 +85,7 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
+    N_TERMS,
     _j_2d,
     _j_3d,
     backtrack,
@@ -107,12 +112,17 @@ TRIAL_BATCH = 4
 #: points of a dof's support kept in the per-chunk buffer (larger supports recompute); the
 #: buffers are allocated untouched, so a mesh whose supports are smaller pays only for the
 #: rows its supports fill
-COARSE_BUFFER = 32768
+COARSE_BUFFER = 262144
 #: fine nodes' worth of aggregates per block of dofs (:func:`block_size`)
 COARSE_BLOCK_NODES = 4096
 #: rows per parallel chunk of the weight products, and chunks per wave (:func:`_compose`)
 COMPOSE_ROWS = 4096
 COMPOSE_WAVE = 16
+#: stop coarsening at a level of at most this many dofs: the levels below it cost as much
+#: per cycle as any other (their supports span the mesh) and did not lower the number of
+#: cycles on the smooth bulge (10^5 triangles: Q_min within 1 % after 6 cycles without
+#: them, 7 with; 10^6: 7 either way, each cycle 0.4 s cheaper)
+COARSEST_DOFS = 32
 #: stop coarsening when a level keeps more than this fraction of the dofs
 MIN_COARSENING = 0.85
 
@@ -591,12 +601,13 @@ def _level(phi_ptr, phi_dof, phi_val, n_dofs, n_free, topo) -> Level:
                  np.ascontiguousarray(dofs), points)
 
 
-def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: int = 1) -> Hierarchy:
+def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: int = COARSEST_DOFS) -> Hierarchy:
     """Coarse levels for the nodes ``movable`` (internal numbering) of ``topo``.
 
     Levels are added while the number of movable aggregates shrinks by at least
-    ``1 - MIN_COARSENING`` and more than ``min_dofs`` remain, up to ``max_levels``
-    levels in all (the fine one included).
+    ``1 - MIN_COARSENING`` and the last level has more than ``min_dofs`` dofs (the
+    first coarse level is built whenever more than one node can move), up to
+    ``max_levels`` levels in all (the fine one included).
     """
     import time
 
@@ -612,7 +623,7 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
     n_free = int((~held).sum())
     n_fine = n_free
     levels = []
-    while len(levels) + 1 < max_levels and n_free > min_dofs:
+    while len(levels) + 1 < max_levels and n_free > (min_dofs if levels else 1):
         agg, na = _aggregate(ptr, adj, held, AGGREGATE_RADIUS)
         held_agg = np.zeros(na, bool)
         held_agg[agg[held]] = True
@@ -1352,18 +1363,19 @@ def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain,
     adding each chunk's energy decrease and number of moved dofs to ``gain[chunk]``;
     with ``count`` below the number of chunks, one block per chunk, skipping dofs whose
     support does not fit the buffer (see :func:`coarse_sweep`). ``dense`` has one zero
-    row per thread."""
+    row per thread, ``scratch`` one buffer per thread."""
     n_chunks = wk.shape[0]
     cap = scratch.shape[1]
     block_ptr = lev.block_ptr
     dofs = lev.dofs
     if count < n_chunks:
         for ch in prange(count):
-            row = dense[numba.get_thread_id()]
+            tid = numba.get_thread_id()
+            row = dense[tid]
             for jj in range(block_ptr[start + ch], block_ptr[start + ch + 1]):
                 a = dofs[jj]
                 if lev.dof_points[a] <= cap:
-                    g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
+                    g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
                     if g > 0.0:
                         gain[ch, 0] += g
                         gain[ch, 1] += 1.0
@@ -1371,26 +1383,28 @@ def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain,
     for ch in prange(n_chunks):
         lo = start + (count * ch) // n_chunks
         hi = start + (count * (ch + 1)) // n_chunks
-        row = dense[numba.get_thread_id()]
+        tid = numba.get_thread_id()
+        row = dense[tid]
         for jj in range(block_ptr[lo], block_ptr[hi]):
-            g = coarse_update(dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[ch], row)
+            g = coarse_update(dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
             if g > 0.0:
                 gain[ch, 0] += g
                 gain[ch, 1] += 1.0
 
 
-def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain) -> tuple:
+def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, part) -> tuple:
     """One sweep over the dofs of ``lev``, colour by colour; returns ``(decrease of
     I_h, dofs moved)``. The blocks of a colour run in parallel, split into
     ``wk.shape[0]`` fixed chunks, and the dofs of a block one after another (in
     ascending order: neighbouring aggregates, whose supports overlap, so that a block's
     cells stay in the caches). In a colour with fewer blocks than chunks, the dofs
-    whose support does not fit the buffer (``scratch`` is ``(chunks, points,
-    N_TERMS)``) run first, one after another, each over parallel chunks of its nodes
-    (:func:`wide_update`). Either way the result does not depend on the number of
-    threads (the decreases are summed per chunk and then in chunk order). ``dense`` is
+    whose support does not fit the buffer (``scratch`` is ``(threads, points,
+    N_TERMS)``: a buffer serves one update at a time) run first, one after another,
+    each over parallel chunks of its nodes (:func:`wide_update`, with ``part``
+    ``(chunks, 11)``). Either way the result does not depend on the number of threads
+    (the decreases are summed per chunk and then in chunk order). ``dense`` is
     ``(threads, nodes)`` of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)``
-    scratch."""
+    scratch; :func:`coarse_scratch` makes them all."""
     n_chunks = wk.shape[0]
     gain[:] = 0.0
     for col in range(lev.colour_ptr.size - 1):
@@ -1399,7 +1413,7 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain) 
         if count < n_chunks:
             for a in lev.dofs[lev.block_ptr[start]:lev.block_ptr[start + count]]:
                 if lev.dof_points[a] > scratch.shape[1]:
-                    g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, scratch[:, 0, :], dense[0])
+                    g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, part, dense[0])
                     if g > 0.0:
                         gain[0, 0] += g
                         gain[0, 1] += 1.0
@@ -1410,3 +1424,15 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain) 
 def dense_scratch(n_nodes: int) -> np.ndarray:
     """Zeroed per-thread weight rows for :func:`coarse_sweep`."""
     return np.zeros((numba.config.NUMBA_NUM_THREADS, n_nodes))
+
+
+def coarse_scratch(n_chunks: int, n_nodes: int, rows: int, buffer: int | None = None) -> tuple:
+    """``(wk, de, scratch, dense, gain, part)`` for :func:`coarse_sweep` with ``n_chunks``
+    chunks on a mesh of ``n_nodes`` nodes whose largest support has ``rows`` points:
+    per-thread buffers of ``min(rows, buffer)`` points (``buffer`` defaults to
+    :data:`COARSE_BUFFER`; allocated untouched, so only the rows that supports fill
+    are paid for)."""
+    rows = max(1, min(int(rows), COARSE_BUFFER if buffer is None else int(buffer)))
+    k = numba.config.NUMBA_NUM_THREADS
+    return (np.empty((n_chunks, 8)), np.empty((n_chunks, TRIAL_BATCH)), np.empty((k, rows, N_TERMS)),
+            dense_scratch(n_nodes), np.zeros((n_chunks, 2)), np.empty((n_chunks, 11)))
