@@ -992,10 +992,8 @@ def _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi):
             dw = (dw0, dw1, dw2, dw3)
             qe = quad_edges(x, conn, c, QUAD)
             ep = eps * cpe[c]
-            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, True, True)
-            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, True, False)
-            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, False, False)
-            acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, False, True)
+            for q in range(4):
+                acc, m = _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, q <= 1, q == 0 or q == 3)
             if not acc[0]:
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return m, acc[1], acc[2], acc[3], acc[4], acc[5], acc[6]
@@ -1042,14 +1040,9 @@ def _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi
             dw = (dw0, dw1, dw2, dw3)
             qe = quad_edges(x, conn, c, QUAD)
             ep = prm.eps * cpe[c] if pen else 0.0
-            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, True, True, d0,
-                                           d1, pp)
-            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, True, False, d0,
-                                           d1, pp)
-            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, False, False, d0,
-                                           d1, pp)
-            acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, False, True, d0,
-                                           d1, pp)
+            for q in range(4):
+                acc, s_min = _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, q <= 1,
+                                               q == 0 or q == 3, d0, d1, pp)
     _add_trials(de, acc)
     return s_min
 
