@@ -34,7 +34,7 @@ def main(argv=None):
     ap.add_argument("--buffer", type=int, default=None)
     args = ap.parse_args(argv)
     if args.buffer:
-        ml.COARSE_BUFFER = driver.COARSE_BUFFER = args.buffer
+        ml.COARSE_BUFFER = args.buffer
     pts, cells = mesh(args.kind, args.nodes, "smooth")
     sm = ls.Smoother(pts, cells)
     times = {}
@@ -49,7 +49,7 @@ def main(argv=None):
     driver.coarse_sweep = timed
     r = sm.smooth(levels=30, cycle="full", max_sweeps=3, tol=0)
     h = sm.hierarchy()
-    print(f"{args.kind}, {len(pts)} nodes, buffer {driver.COARSE_BUFFER}; hierarchy set-up {h.setup_time:.2f} s")
+    print(f"{args.kind}, {len(pts)} nodes, buffer {ml.COARSE_BUFFER}; hierarchy set-up {h.setup_time:.2f} s")
     for lev in h.levels:
         print(f"dofs {lev.dof_ptr.size - 1:8d}  entries {lev.dof_w.size:9d}  largest support "
               f"{int(lev.dof_points.max()):8d}  colours {lev.colour_ptr.size - 1:3d}  seconds "

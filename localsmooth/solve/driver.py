@@ -69,7 +69,7 @@ from ..topology.colouring import block_colouring
 from ..topology.constraints import CLASS_NAMES, build_constraints, constraints_from_entities
 from ..topology.ordering import locality_orders
 from . import kernels
-from .multilevel import COARSE_BUFFER, TRIAL_BATCH, build_hierarchy, coarse_sweep, dense_scratch
+from .multilevel import build_hierarchy, coarse_scratch, coarse_sweep
 from .sliding import CALLABLE, FREE, callable_sweep
 from .sweep import sweep
 
@@ -692,30 +692,23 @@ class Smoother:
             moved = np.zeros(n_chunks, np.int64)
 
             monitor = np.empty((MONITOR_CHUNKS, 6))  # with min det S / v, for the untangle phase
-            wk = np.empty((n_chunks, 8))
-            de = np.empty((n_chunks, TRIAL_BATCH))
             ml = n_levels > 1
-            coarse_buf = None  # allocated when a cycle first visits a coarse level
-            dense = dense_scratch(m.n_points if ml else 1)
-
-            gain = np.zeros((n_chunks, 2))
-            part = np.empty((n_chunks, 11))  # a wide coarse update's partial sums per chunk
+            coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
             schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle,
                                      before.n_inverted_points) if ml else None
 
             def one_sweep(k, eps, phase):
-                nonlocal coarse_buf
+                nonlocal coarse
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
                 n_moved = 0
                 visited = schedule.levels_for(k, phase) if schedule is not None else ()
                 gains = []
-                if visited and coarse_buf is None:
+                if visited and coarse is None:
                     rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
-                    coarse_buf = np.empty((numba.config.NUMBA_NUM_THREADS, min(COARSE_BUFFER, rows), kernels.N_TERMS))
+                    coarse = coarse_scratch(n_chunks, m.n_points, rows)
                 for li in visited:
-                    g, n_l = coarse_sweep(x, self.topology, TABLES, m.dim, schedule.hier.levels[li], cp, prm, wk,
-                                          de, coarse_buf, dense, gain, part)
+                    g, n_l = coarse_sweep(x, self.topology, TABLES, m.dim, schedule.hier.levels[li], cp, prm, *coarse)
                     gains.append(g)
                     n_moved += n_l
                 n_fine = CYCLE_FINE_SWEEPS if visited else 1

@@ -109,7 +109,7 @@ DROP = 1e-3
 #: TRIAL_BATCH per pass over the support (the next batch only if none was accepted)
 N_TRIALS = 12
 TRIAL_BATCH = 4
-#: points of a dof's support kept in the per-chunk buffer (larger supports recompute); the
+#: points of a dof's support kept in the per-thread buffer (larger supports recompute); the
 #: buffers are allocated untouched, so a mesh whose supports are smaller pays only for the
 #: rows its supports fill
 COARSE_BUFFER = 262144
