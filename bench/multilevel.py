@@ -130,7 +130,10 @@ def run_case(kind, nodes, case, cycles, cap):
         rows[name] = {"total_s": round(total, 3), "sweeps": r.sweeps, "reason": r.reason,
                       "q_min": r.history[-1].q_min, "I_rel": r.history[-1].energy / e_ref - 1,
                       "t_q1pct": tq, "sweeps_q1pct": kq, "t_I1e-6": te, "sweeps_I1e-6": ke,
-                      "levels_used": "".join(str(min(9, rec.levels)) for rec in r.history[1:61])}
+                      "levels_used": "".join(str(min(9, rec.levels)) for rec in r.history[1:61]),
+                      "extrapolated": int(sum(rec.extrapolation > 0 for rec in r.history)),
+                      "median_factor": float(np.median([rec.extrapolation for rec in r.history
+                                                        if rec.extrapolation > 0] or [0.0]))}
         if name == "single":
             out["fine_sweep_s"] = float(np.median([rec.seconds for rec in r.history[1:]]))
     out["cycle_in_fine_sweeps"] = round(full_cycle / out["fine_sweep_s"], 1)
@@ -163,16 +166,18 @@ def write_md(results, info, path):
               "`t(Q 1%)`: seconds until Q_min is within 1 % of the converged Q_min (sweeps or cycles in "
               "brackets); `t(I 1e-6)`: until I_h is within 1e-6; `total`: the whole run with the default "
               "stopping rule (or the time cap); `levels used`: levels of each of the first 60 records "
-              "(1 = a plain fine sweep).", "",
+              "(1 = a plain fine sweep); `extrapolated`: cycles ended by an extrapolation (median factor "
+              "in brackets).", "",
               "| mesh | case | nodes | run | t(Q 1%) | t(I 1e-6) | total s | sweeps | final Q_min | I_h - I_ref (rel) "
-              "| stop | levels used |",
-              "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---|"]
+              "| stop | extrapolated | levels used |",
+              "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|---|"]
     for r in results:
         for name, row in r["rows"].items():
             tq = "-" if row["t_q1pct"] is None else f"{row['t_q1pct']} ({row['sweeps_q1pct']})"
             te = "-" if row["t_I1e-6"] is None else f"{row['t_I1e-6']} ({row['sweeps_I1e-6']})"
             lines.append(f"| {r['kind']} | {r['case']} | {r['nodes']} | {name} | {tq} | {te} | {row['total_s']} "
                          f"| {row['sweeps']} | {row['q_min']:.4f} | {row['I_rel']:.1e} | {row['reason']} "
+                         f"| {row.get('extrapolated', 0)} ({row.get('median_factor', 0.0):.2f}) "
                          f"| `{row['levels_used']}` |")
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -447,6 +447,68 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
     assert cycles_to(default, min(e_final, default.history[-1].energy)) <= counts[-1]
 
 
+def test_extrapolation_factor_is_the_parabola_minimiser():
+    for b, c in [(-2.0, 1.5), (-0.3, 0.1), (-1.0, 0.05)]:
+        def e(s):
+            return 3.0 + b * s + c * s * s
+        assert driver.extrapolation_factor(e(-1), e(0), e(1), s_max=100.0) == pytest.approx(-b / (2 * c), rel=1e-12)
+    assert driver.extrapolation_factor(3.5, 3.0, 2.52, s_max=2.0) == 2.0  # capped (minimiser 24.5)
+    assert driver.extrapolation_factor(1.0, 3.0, 2.0) is None  # opens downwards
+    assert driver.extrapolation_factor(1.0, 0.5, 3.0) is None  # minimiser below 0
+    assert driver.extrapolation_factor(np.inf, 1.0, 0.5) is None
+
+
+def test_extrapolate_takes_the_lowest_accepted_trial():
+    tried = []
+
+    def bowl(s, m=1.6):
+        tried.append(s)
+        return (s - m) ** 2
+
+    assert driver.extrapolate(bowl, bowl(-1), bowl(0)) == pytest.approx(1.6, rel=1e-12)
+    assert tried[2:] == [1.0, pytest.approx(1.6)]
+    # s = 1 refused (an inverted point, or Q_min below its floor): s = 1/2 instead
+    assert driver.extrapolate(lambda s: np.inf if s >= 1 else (s - 0.4) ** 2, 1.96, 0.16) == 0.5
+    # no trial lowers the energy: the cycle's end is kept
+    assert driver.extrapolate(lambda s: 1.0 + s * s, 2.0, 1.0) == 0.0
+    # the parabola's minimiser is worse than s = 1: s = 1 is kept
+    assert driver.extrapolate(lambda s: {1.0: 0.5}.get(s, 0.9), 2.0, 1.0) == 1.0
+
+
+def test_cycle_extrapolation_moves_the_free_nodes_along_the_cycle(monkeypatch):
+    """The record ends at x + s (x - x_start) on the free nodes, with a lower I_h than the
+    cycle's end, and no lower Q_min than before or after the cycle; the rest is unmoved."""
+    pts, cells = square("tri", 64)
+    sm = ls.Smoother(pts, cells)
+    ext = sm.smooth(levels=30, cycle="full", max_sweeps=1, tol=0)
+    monkeypatch.setattr(driver, "CYCLE_EXTRAPOLATION", False)
+    plain = sm.smooth(levels=30, cycle="full", max_sweeps=1, tol=0)
+    s = ext.history[1].extrapolation
+    assert s > 0 and plain.history[1].extrapolation == 0
+    free = sm.free
+    x0, x1 = np.asarray(pts, float), plain.points
+    assert np.array_equal(ext.points[free], (x1 + s * (x1 - x0))[free])
+    assert np.array_equal(ext.points[~free], x0[~free])
+    rec = ext.history[1]
+    assert rec.energy < plain.history[1].energy
+    assert rec.energy == pytest.approx(sm.quality(ext.points).energy, rel=1e-12)
+    assert rec.q_min >= min(ext.history[0].q_min, plain.history[1].q_min)
+    assert rec.q_min == pytest.approx(sm.quality(ext.points).q_theta_min, rel=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad"])
+def test_extrapolation_saves_cycles_on_the_smooth_bulge(kind, monkeypatch):
+    pts, cells = square(kind, 64)
+    sm = ls.Smoother(pts, cells)
+    ext = sm.smooth(levels=30, cycle="full", max_sweeps=25, tol=0)
+    monkeypatch.setattr(driver, "CYCLE_EXTRAPOLATION", False)
+    plain = sm.smooth(levels=30, cycle="full", max_sweeps=25, tol=0)
+    e_final = min(ext.history[-1].energy, plain.history[-1].energy)
+    assert ext.history[-1].energy == pytest.approx(plain.history[-1].energy, rel=1e-9)  # the same minimum
+    assert cycles_to(ext, e_final) < cycles_to(plain, e_final)
+    assert sum(r.extrapolation > 0 for r in ext.history) >= 10
+
+
 @pytest.mark.parametrize("kind", ["tri", "quad", "hex"])
 def test_same_minimum_as_global_newton(kind):
     pts, cells = square(kind, 10) if kind in ("tri", "quad") else box(kind, 4)

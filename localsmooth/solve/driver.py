@@ -39,7 +39,18 @@ Multilevel cycles (:mod:`localsmooth.solve.multilevel`, DESIGN.md section 7). Wi
 ``levels`` above 1 (or ``'auto'``) a record may follow a *cycle*: sweeps over coarse
 levels, coarsest first, each moving whole smooth bumps of nodes with the node
 kernel's exact step, then :data:`CYCLE_FINE_SWEEPS` fine sweeps (one where no coarse
-level is visited). Which coarse levels a cycle visits is
+level is visited). In the smooth phase the cycle is then *extrapolated*: with ``D`` the
+displacement of the free nodes over the cycle (sliding nodes keep their place on their
+constraint), the record ends at ``x + s D`` for the factor ``s`` among ``1`` and the
+minimiser of the parabola through ``I_h`` at ``s = -1, 0, 1`` (at most
+:data:`MAX_EXTRAPOLATION`; ``1/2`` where ``s = 1`` is refused) with the lowest ``I_h``,
+provided every quadrature point's ``det S`` stays positive there, ``Q_min`` stays at
+least the lower of its values before and after the cycle, and ``I_h`` decreases;
+otherwise at ``x`` (:func:`extrapolate`). A cycle moves smooth distortions by a steady fraction of
+what is left, so its own displacement is a good direction to go further along: on the
+smooth bulge it cut the cycles to ``Q_min`` within 1 % from 6 to 3 (10^6 triangles) and
+from 4 to 2 (quads), for two evaluations of ``I_h`` per cycle. Which coarse levels a
+cycle visits is
 decided by :class:`LevelSchedule`: none while the fine sweeps make good progress,
 those that pay once they stall, all of them in the untangle phase. ``'auto'`` allows
 every level on meshes with at least ``AUTO_LEVELS_MIN_NODES`` moving nodes; the
@@ -102,6 +113,10 @@ PAYOFF = 0.5
 #: boundaries, where the coarse weights taper, is what the last cycles remove (10^5 smooth
 #: triangles: Q_min within 1 % after 6 cycles with one fine sweep, 4 with three)
 CYCLE_FINE_SWEEPS = 3
+#: extrapolate each multilevel cycle of the smooth phase (module docstring), and the
+#: largest factor tried
+CYCLE_EXTRAPOLATION = True
+MAX_EXTRAPOLATION = 4.0
 MAX_WAIT = 16  # fixed, so that the monitor's sums do not depend on the thread count
 
 
@@ -226,6 +241,7 @@ class SweepRecord:
     phase: str = "smooth"  # 'untangle' (penalised form) or 'smooth' (barrier form)
     eps: float = 0.0  # the penalty parameter of the sweep (0 in the smooth phase)
     levels: int = 1  # levels of the cycle this record follows (1: a plain fine sweep)
+    extrapolation: float = 0.0  # factor s of the cycle's extrapolation x + s D (0: none)
 
 
 HISTORY_FIELDS = tuple(SweepRecord.__dataclass_fields__)
@@ -269,6 +285,38 @@ class SmoothResult:
             for r in self.history:
                 w.writerow([repr(getattr(r, f)) if isinstance(getattr(r, f), float) else getattr(r, f)
                             for f in HISTORY_FIELDS])
+
+
+def extrapolation_factor(e_prev: float, e0: float, e1: float, s_max: float = MAX_EXTRAPOLATION) -> float | None:
+    """The minimiser of the parabola through ``(-1, e_prev)``, ``(0, e0)``, ``(1, e1)``,
+    capped at ``s_max``; ``None`` where the parabola does not open upwards or its
+    minimiser is not positive (or a value is not finite)."""
+    if not (np.isfinite(e_prev) and np.isfinite(e0) and np.isfinite(e1)):
+        return None
+    slope = 0.5 * (e1 - e_prev)
+    curv = 0.5 * (e1 + e_prev) - e0
+    if curv <= 0.0:
+        return None
+    s = -slope / (2.0 * curv)
+    return min(float(s_max), s) if s > 0.0 else None
+
+
+def extrapolate(energy: Callable[[float], float], e_prev: float, e0: float) -> float:
+    """The extrapolation factor ``s`` of a cycle from the energies along ``x + s D``:
+    ``e_prev`` at ``s = -1`` (the cycle's start), ``e0`` at ``s = 0`` (its end) and
+    ``energy(s)`` (``inf`` for a trial that is refused). Tries ``s = 1``, then the
+    parabola's minimiser (:func:`extrapolation_factor`; ``s = 1/2`` if ``s = 1`` was
+    refused) and returns the factor of the lowest energy below ``e0``, or 0."""
+    best_s, best_e = 0.0, e0
+    e1 = energy(1.0)
+    if e1 < best_e:
+        best_s, best_e = 1.0, e1
+    s = extrapolation_factor(e_prev, e0, e1) if np.isfinite(e1) else 0.5
+    if s is not None and abs(s - 1.0) > 1e-3:
+        es = energy(s)
+        if es < best_e:
+            best_s = s
+    return best_s
 
 
 @contextmanager
@@ -694,15 +742,23 @@ class Smoother:
             monitor = np.empty((MONITOR_CHUNKS, 6))  # with min det S / v, for the untangle phase
             ml = n_levels > 1
             coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
+            x_start = trial = free_moving = None  # the extrapolation's arrays, made at its first cycle
+            spare = np.empty_like(monitor)
             schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle,
                                      before.n_inverted_points) if ml else None
 
             def one_sweep(k, eps, phase):
-                nonlocal coarse
+                nonlocal coarse, x_start, trial, free_moving
                 t0 = time.perf_counter()
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
                 n_moved = 0
                 visited = schedule.levels_for(k, phase) if schedule is not None else ()
+                extrap = CYCLE_EXTRAPOLATION and bool(visited) and phase == "smooth"
+                if extrap:
+                    if x_start is None:
+                        x_start, trial = np.empty_like(x), np.empty_like(x)
+                        free_moving = self._free_moving()
+                    x_start[:] = x
                 gains = []
                 if visited and coarse is None:
                     rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
@@ -720,12 +776,18 @@ class Smoother:
                     n_moved += int(moved.sum())
                 kernels.monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, float(eps),
                                       monitor)
+                e_cycle = float(monitor[:, 4].sum())
+                factor = 0.0
+                if extrap and history[-1].phase == "smooth" and monitor[:, 3].sum() == 0:
+                    factor = self._extrapolate(x, x_start, trial, free_moving, history[-1].energy,
+                                               history[-1].q_min, cp, monitor, spare)
                 rec = SweepRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
                                   float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
                                   float(monitor[:, 4].sum()), n_moved,
-                                  time.perf_counter() - t0, phase, float(eps), 1 + len(visited))
+                                  time.perf_counter() - t0, phase, float(eps), 1 + len(visited), factor)
                 if schedule is not None:
-                    schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - rec.energy,
+                    # the extrapolation's decrease is left out of the fine sweeps' gain
+                    schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - e_cycle,
                                     rec.n_inverted, n_fine)
                 history.append(rec)
                 if snapshot is not None:
@@ -797,6 +859,41 @@ class Smoother:
         inverted = self.describe_inverted(after, x) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
                             start_points, n_untangle, inverted)
+
+    def _free_moving(self) -> np.ndarray:
+        """Mask of the moving nodes that are free (not sliding on a constraint)."""
+        mask = np.zeros(self.model.n_points, bool)
+        nodes = self.colour_nodes
+        mask[nodes[self.constraints.kind[nodes] == FREE]] = True
+        return mask
+
+    def _extrapolate(self, x, x_start, trial, free_moving, e_prev, q_prev, cp, monitor, spare) -> float:
+        """Extrapolate the cycle that took ``x_start`` (energy ``e_prev``, ``Q_min``
+        ``q_prev``) to ``x`` (``monitor`` holds its monitor) by :func:`extrapolate`;
+        ``x`` and ``monitor`` become those of the factor taken. Returns it (0: ``x`` kept).
+        ``x_start`` is overwritten (it holds the displacement)."""
+        d = x_start
+        np.subtract(x, x_start, out=d)
+        d[~free_moving] = 0.0
+        topo, dim = self.topology, self.model.dim
+        floor = min(float(monitor[:, 0].min()), q_prev)
+        tried = {}
+
+        def energy(s):
+            np.multiply(d, s, out=trial)
+            np.add(trial, x, out=trial)
+            kernels.monitor_cells(trial, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, spare)
+            if spare[:, 3].sum() or spare[:, 0].min() < floor:
+                return np.inf
+            tried[s] = spare.copy()
+            return float(spare[:, 4].sum())
+
+        s = extrapolate(energy, e_prev, float(monitor[:, 4].sum()))
+        if s > 0.0:  # the trial's sum again, on the free nodes only (the others stay bit-identical)
+            monitor[:] = tried[s]
+            np.multiply(d, s, out=trial)
+            np.add(x, trial, out=x, where=free_moving[:, None])
+        return s
 
     def _fine_cost(self) -> float:
         """Work of one fine sweep for the level schedule: the quadrature points over the
