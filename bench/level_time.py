@@ -1,13 +1,13 @@
 """Time of each coarse level's sweep in full multilevel cycles.
 
-Runs three full cycles (``levels=30, cycle='full'``) on the smooth-bulge case of
+Runs three (``--cycles``) full cycles (``levels=30, cycle='full'``) on the smooth-bulge case of
 bench/multilevel.py and prints, per level, its dofs, weight entries, largest support
 (quadrature points) and colours, and the seconds of each of its coarse sweeps (the first
 cycle of a fresh process includes compilation if the cache is cold), then the seconds of
 each cycle (the first includes the hierarchy's set-up). ``--buffer`` overrides
 ``multilevel.COARSE_BUFFER`` (supports with more points take the trial-step line search).
 
-Usage: ``python bench/level_time.py [--kind tri] [--nodes 1e6] [--buffer N]``
+Usage: ``python bench/level_time.py [--kind tri] [--nodes 1e6] [--buffer N] [--cycles 3]``
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--kind", default="tri")
     ap.add_argument("--nodes", type=float, default=1e6)
     ap.add_argument("--buffer", type=int, default=None)
+    ap.add_argument("--cycles", type=int, default=3)
     args = ap.parse_args(argv)
     if args.buffer:
         ml.COARSE_BUFFER = args.buffer
@@ -47,7 +48,7 @@ def main(argv=None):
         return out
 
     driver.coarse_sweep = timed
-    r = sm.smooth(levels=30, cycle="full", max_sweeps=3, tol=0)
+    r = sm.smooth(levels=30, cycle="full", max_sweeps=args.cycles, tol=0)
     h = sm.hierarchy()
     print(f"{args.kind}, {len(pts)} nodes, buffer {ml.COARSE_BUFFER}; hierarchy set-up {h.setup_time:.2f} s")
     for lev in h.levels:

@@ -131,6 +131,7 @@ def run_case(kind, nodes, case, cycles, cap):
                       "q_min": r.history[-1].q_min, "I_rel": r.history[-1].energy / e_ref - 1,
                       "t_q1pct": tq, "sweeps_q1pct": kq, "t_I1e-6": te, "sweeps_I1e-6": ke,
                       "levels_used": "".join(str(min(9, rec.levels)) for rec in r.history[1:61]),
+                      "record_seconds": [round(rec.seconds, 3) for rec in r.history[1:61]],
                       "extrapolated": int(sum(rec.extrapolation > 0 for rec in r.history)),
                       "median_factor": float(np.median([rec.extrapolation for rec in r.history
                                                         if rec.extrapolation > 0] or [0.0]))}

@@ -159,6 +159,8 @@ def _progress(out):
         extra = f"  eps {rec.eps:.3g}" if rec.phase == "untangle" else ""
         if rec.levels > 1:
             extra += f"  levels {rec.levels}"
+        if rec.extrapolation:
+            extra += f"  extrapolated x{rec.extrapolation:.3g}"
         print(
             f"sweep {rec.sweep:4d} {rec.phase:8s}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  "
             f"det_min {rec.det_min:.4g}  inverted {rec.n_inverted}  I_h {rec.energy:.10g}  "

@@ -364,6 +364,32 @@ def test_valid_stays_valid_and_energy_never_rises_at_every_level(kind, amp, smoo
     assert np.array_equal(x[held], x0[held])  # fixed nodes bit-identical
 
 
+@settings(max_examples=10, deadline=None)
+@given(kind=st.sampled_from(["tri", "quad", "mixed", "tet", "hex"]), amp=st.floats(0.0, 0.24),
+       bump=st.floats(0.0, 0.12), seed=st.integers(0, 2**16))
+def test_extrapolated_cycles_keep_the_invariants(kind, amp, bump, seed):
+    """Full cycles with their extrapolation: valid at every record, I_h never rises, the
+    fixed nodes bit-identical, every record's monitor that of its mesh."""
+    if kind in ("tri", "quad", "mixed"):
+        pts, cells, _ = perturbed(kind, 10, amp, seed)
+        pts = bulge(pts, bump)
+    else:
+        pts, cells = g.box_mesh(4, kind)
+        pts = g.perturb_valid(bulge(np.asarray(pts, float), bump / 2), cells, amp, seed=seed)
+    sm = ls.Smoother(pts, cells)
+    seen = []
+    res = sm.smooth(levels=10, cycle="full", max_sweeps=4, tol=0, snapshot=lambda k, p: seen.append(p.copy()))
+    e = [r.energy for r in res.history]
+    assert all(b <= a * (1 + 1e-13) for a, b in zip(e, e[1:]))
+    v = sm.target_sizes(pts, "mean")  # the run's target: the input's mean size
+    for rec, p in zip(res.history[1:], seen):
+        q = sm.quality(p, target=v)
+        assert q.n_inverted_points == 0 and rec.n_inverted == 0
+        assert rec.energy == pytest.approx(q.energy, rel=1e-11)
+        assert rec.q_min == pytest.approx(q.q_theta_min, rel=1e-11)
+    assert np.array_equal(res.points[sm.fixed], np.asarray(pts, float)[sm.fixed])
+
+
 def test_smooth_history_monotone_and_fixed_nodes_with_levels():
     pts, cells = square("quad", 20)
     res = ls.smooth(pts, cells, levels=10, cycle="full", max_sweeps=8, tol=0)
