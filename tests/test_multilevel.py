@@ -475,9 +475,8 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
 
 def test_extrapolation_factor_is_the_parabola_minimiser():
     for b, c in [(-2.0, 1.5), (-0.3, 0.1), (-1.0, 0.05)]:
-        def e(s):
-            return 3.0 + b * s + c * s * s
-        assert driver.extrapolation_factor(e(-1), e(0), e(1), s_max=100.0) == pytest.approx(-b / (2 * c), rel=1e-12)
+        e = [3.0 + b * s + c * s * s for s in (-1.0, 0.0, 1.0)]
+        assert driver.extrapolation_factor(*e, s_max=100.0) == pytest.approx(-b / (2 * c), rel=1e-12)
     assert driver.extrapolation_factor(3.5, 3.0, 2.52, s_max=2.0) == 2.0  # capped (minimiser 24.5)
     assert driver.extrapolation_factor(1.0, 3.0, 2.0) is None  # opens downwards
     assert driver.extrapolation_factor(1.0, 0.5, 3.0) is None  # minimiser below 0
