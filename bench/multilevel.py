@@ -178,7 +178,7 @@ def write_md(results, info, path):
             te = "-" if row["t_I1e-6"] is None else f"{row['t_I1e-6']} ({row['sweeps_I1e-6']})"
             lines.append(f"| {r['kind']} | {r['case']} | {r['nodes']} | {name} | {tq} | {te} | {row['total_s']} "
                          f"| {row['sweeps']} | {row['q_min']:.4f} | {row['I_rel']:.1e} | {row['reason']} "
-                         f"| {row.get('extrapolated', 0)} ({row.get('median_factor', 0.0):.2f}) "
+                         f"| {row['extrapolated']} ({row['median_factor']:.2f}) "
                          f"| `{row['levels_used']}` |")
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -753,7 +753,8 @@ class Smoother:
                 prm = kernels.SweepParams(float(safety), 1e-4, 30, float(eps))
                 n_moved = 0
                 visited = schedule.levels_for(k, phase) if schedule is not None else ()
-                extrap = CYCLE_EXTRAPOLATION and bool(visited) and phase == "smooth"
+                # the cycle's start must be a record of the barrier functional
+                extrap = CYCLE_EXTRAPOLATION and bool(visited) and phase == history[-1].phase == "smooth"
                 if extrap:
                     if x_start is None:
                         x_start, trial = np.empty_like(x), np.empty_like(x)
@@ -778,7 +779,7 @@ class Smoother:
                                       monitor)
                 e_cycle = float(monitor[:, 4].sum())
                 factor = 0.0
-                if extrap and history[-1].phase == "smooth" and monitor[:, 3].sum() == 0:
+                if extrap and monitor[:, 3].sum() == 0:
                     factor = self._extrapolate(x, x_start, trial, free_moving, history[-1].energy,
                                                history[-1].q_min, cp, monitor, spare)
                 rec = SweepRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
@@ -909,10 +910,7 @@ class Smoother:
         built on first use and kept: they depend on the connectivity only. Nodes that
         slide or are fixed take no part in coarse moves."""
         if self._hierarchy is None:
-            movable = np.zeros(self.model.n_points, bool)
-            movable[self.colour_nodes] = True
-            movable &= self.constraints.kind == FREE
-            self._hierarchy = build_hierarchy(self.topology, movable)
+            self._hierarchy = build_hierarchy(self.topology, self._free_moving())
         return self._hierarchy
 
     def _levels(self, levels) -> int:
