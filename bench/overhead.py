@@ -55,7 +55,7 @@ def main():
     cp = kernels.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype], ctype=sm.topology.ctype)
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
     n_chunks = max(8, 4 * numba.get_num_threads())
-    scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
+    scratch = kernels.term_buffers(sm._max_pts, n_chunks)
     moved = np.zeros(n_chunks, np.int64)
 
     def five():

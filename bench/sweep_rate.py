@@ -104,7 +104,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
     for nt in threads:
         numba.set_num_threads(nt)
         n_chunks = max(8, 4 * nt)
-        scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
+        scratch = kernels.term_buffers(sm._max_pts, n_chunks)
         moved = np.zeros(n_chunks, np.int64)
         x = x0.copy()
         ts = []

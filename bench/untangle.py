@@ -44,7 +44,7 @@ def phase_rates(sm, x, repeats=3):
     v = sm._target(xi, "mean")
     cp = kernels.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     n_chunks = max(8, 4 * numba.get_num_threads())
-    scratch = np.empty((n_chunks, sm._max_pts, kernels.N_TERMS))
+    scratch = kernels.term_buffers(sm._max_pts, n_chunks)
     moved = np.zeros(n_chunks, np.int64)
     out = {}
     for name, eps in (("barrier", 0.0), ("penalty", 1e-3 * float(v.mean()))):

@@ -23,3 +23,10 @@ def njit_parallel(fn):
 #: decorator for helpers that take arrays and are called in hot loops: inlined at
 #: the Numba IR level, so that no reference counting happens per call
 njit_inline = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", inline="always")
+
+
+#: decorator for sums over the points of a patch (``kernels.patch_derivs_3d``): called, not
+#: inlined, and compiled with reassociation too, so that the compiler may sum several
+#: points at once (vector instructions); the order of the sum is then fixed by the
+#: compiled code, the same on every call, so results still do not depend on threads
+njit_reduce = numba.njit(cache=True, fastmath=FASTMATH | {"reassoc"}, nogil=True, error_model="numpy")

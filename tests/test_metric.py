@@ -664,7 +664,7 @@ def _node_terms(case, x, i, cp, buf):
 
 def _kernel_inputs(case):
     cp = kernels.cell_params(case.theta, case.v, TABLES.sigma[case.ctype])
-    return cp, np.empty((case.sm._max_pts, kernels.N_TERMS))
+    return cp, kernels.term_buffers(case.sm._max_pts)
 
 
 def _test_nodes(case):
@@ -724,6 +724,65 @@ def test_node_terms_match_the_oracle(name, mirror):
             yt[i] = x[i] + t * q[:dim]
             assert np.all(all_dets(yt, conn, ctype) > 0)
     assert cut > 0  # the long step inverted a cell at some node, and was cut
+
+
+def _penalised_node_energy(case, x, i, cp, eps):
+    """The oracle's penalised energy of the points of node ``i``'s patch that involve it,
+    with the kernels' coefficients and each cell's penalty ``eps * es``."""
+    total = 0.0
+    for c in np.flatnonzero(np.any(case.conn == i, axis=1)):
+        code = int(case.ctype[c])
+        cell = [int(k) for k in case.conn[c, :TABLES.n_verts[code]]]
+        ca, ck, cl = kernels.coef(cp, c, code)
+        Ss = naive.S_matrices(x, cell, code)
+        for q in naive._points_involving(cell, code, i):
+            total += local.penalised_energy(np.sum(Ss[q] ** 2), np.linalg.det(Ss[q]), case.dim, ca, ck, cl,
+                                            eps * cp.es[c])
+    return total
+
+
+@pytest.mark.parametrize("name", MESHES)
+def test_penalised_node_terms_match_the_oracle(name):
+    """The penalised form (``eps > 0``, untangling) of ``node_terms_2d/3d`` on a patch with
+    an inverted cell: its value is the oracle's penalised patch energy, its gradient the
+    central differences of that energy and its Hessian the differences of the gradient;
+    ``patch_value`` of the stored terms gives the energy of a displaced node."""
+    case = smoother_case(name)
+    cp, buf = _kernel_inputs(case)
+    i = int(np.argmax(np.bincount(case.conn[case.conn >= 0])))  # an interior node
+    x = case.x.copy()
+    x[i] += 0.9 * case.L * np.array([1.0, -0.7, 0.4][:case.dim])  # folds some of its cells
+    assert np.any(all_dets(x, case.conn, case.ctype) <= 0)
+    eps = 0.05 * float(np.mean(case.v))
+    topo, dim, L = case.sm.topology, case.dim, case.L
+
+    def terms(y):
+        if dim == 2:
+            m, e, g0, g1, h00, h01, h11 = kernels.node_terms_2d(i, y, topo, TABLES, cp, buf, eps)
+            return m, e, np.array([g0, g1]), np.array([[h00, h01], [h01, h11]])
+        m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = kernels.node_terms_3d(i, y, topo, TABLES, cp, buf, eps)
+        return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
+
+    m, E, g, H = terms(x)
+    assert m == naive.node_point_count(case.conn, case.ctype, i)
+    assert E == pytest.approx(_penalised_node_energy(case, x, i, cp, eps), rel=1e-12)
+    h = 1e-5 * L
+    g_fd, H_fd = np.zeros(dim), np.zeros((dim, dim))
+    for j in range(dim):
+        yp, ym = x.copy(), x.copy()
+        yp[i, j] += h
+        ym[i, j] -= h
+        g_fd[j] = (_penalised_node_energy(case, yp, i, cp, eps) - _penalised_node_energy(case, ym, i, cp, eps)) / (2 * h)
+        H_fd[:, j] = (terms(yp)[2] - terms(ym)[2]) / (2 * h)
+    assert np.linalg.norm(g - g_fd) <= 1e-6 * np.linalg.norm(g), (g, g_fd)
+    assert np.linalg.norm(H - H_fd) <= 1e-5 * np.linalg.norm(H), (H, H_fd)
+    terms(x)  # the buffer holds x's terms again
+    delta = np.zeros(3)
+    delta[:dim] = 0.1 * L * np.array([-0.3, 0.5, 0.2][:dim])
+    y = x.copy()
+    y[i] += delta[:dim]
+    assert kernels.patch_value(buf, m, dim, *delta, eps) == pytest.approx(
+        _penalised_node_energy(case, y, i, cp, eps), rel=1e-11)
 
 
 @pytest.mark.parametrize("name", ("quad", "hex"))
@@ -844,11 +903,11 @@ def test_column_layout_the_node_kernels_gather_directly():
 
 
 def test_hexahedron_rows_are_unit():
-    """The hexahedron kernels (``kernels._hex_terms``, both rules) rely on the reference
-    columns being the unit axes: every incidence row has ``M = I``, ``det W^-1 = 1``,
-    ``u = w = h`` with entries -1, 0 or 1 and ``gamma`` the number of columns holding
-    the node; 3 of a vertex's 4 corner points and 27 of its 37 bound matrices hold it in
-    one column only."""
+    """The hexahedron kernels (``kernels._hex_terms``, both rules, and the corner rule's
+    ``kernels.hex_corner_points``) rely on the reference columns being the unit axes:
+    every incidence row has ``M = I``, ``det W^-1 = 1``, ``u = w = h`` with entries -1, 0
+    or 1 and ``gamma`` the number of columns holding the node; 3 of a vertex's 4 corner
+    points and 27 of its 37 bound matrices hold it in one column only."""
     for code, n_rows, n_single in ((ct.HEX, 4, 3), (ct.HEX_BOUND, 37, 27)):
         for k in range(8):
             lo, hi = TABLES.inc_ptr[code * ct.MAX_V + k], TABLES.inc_ptr[code * ct.MAX_V + k + 1]
@@ -861,6 +920,54 @@ def test_hexahedron_rows_are_unit():
             assert set(np.unique(u)) <= {-1.0, 0.0, 1.0}
             np.testing.assert_array_equal(inc[:, ct.INC_GAM], np.count_nonzero(u, axis=1))
             assert np.count_nonzero(inc[:, ct.INC_GAM] == 1) == n_single
+
+
+def test_hex_corner_table_names_the_neighbours_and_signs():
+    """Row k of ``TABLES.hex_adj``: the vertices one step from corner k along reference
+    axes 0, 1, 2, then two steps along axes (0, 1), (1, 2), (2, 0), then prod(1 - 2 xi)."""
+    ref = np.asarray(ct.REFERENCE_VERTICES[ct.HEX], np.int64)
+    assert TABLES.hex_adj.shape == (8, 7)
+    for k in range(8):
+        row = TABLES.hex_adj[k]
+        for a in range(3):
+            assert np.abs(ref[row[a]] - ref[k]).tolist() == np.eye(3, dtype=int)[a].tolist()
+            two = np.eye(3, dtype=int)[a] + np.eye(3, dtype=int)[(a + 1) % 3]
+            assert np.abs(ref[row[3 + a]] - ref[k]).tolist() == two.tolist()
+        assert row[6] == np.prod(1 - 2 * ref[k])
+        # the sign is that of the corner's Jacobian on the reference cell itself
+        S = naive.S_matrices(ref.astype(float), range(8), ct.HEX)[k]
+        assert np.sign(np.linalg.det(S)) == 1.0 and np.allclose(S, np.eye(3))
+        e = np.array([ref[row[a]] - ref[k] for a in range(3)], float)
+        assert row[6] * np.dot(e[0], np.cross(e[1], e[2])) == 1.0
+
+
+@pytest.mark.parametrize("mirror", (False, True))
+def test_hex_corner_points_are_exact(mirror):
+    """``kernels.hex_corner_points`` gives, for the four corner matrices that hold corner
+    k (its own and its three neighbours'), ``tr(S^T S)(delta) = a + 2 b.delta + gamma
+    |delta|^2`` and ``det S(delta) = d + c.delta`` exactly, when k moves by delta: checked
+    against the oracle's corner matrices at random displacements, for every corner of
+    random (and mirrored, all-negative) hexahedra."""
+    rng = np.random.default_rng(31 + mirror)
+    ref = np.asarray(ct.REFERENCE_VERTICES[ct.HEX], float)
+    conn = np.arange(8, dtype=np.int64)[None, :]
+    for _ in range(5):
+        X = ref * rng.uniform(0.5, 2.0, 3) + rng.uniform(-0.25, 0.25, ref.shape)
+        if mirror:
+            X[:, 0] *= -1.0
+        for k in range(8):
+            adj = TABLES.hex_adj[k]
+            owners = [k, adj[0], adj[1], adj[2]]
+            P = np.array(kernels.hex_corner_points(X, conn, 0, TABLES.hex_adj, k, *X[k])).reshape(4, 9)
+            for delta in (np.zeros(3), rng.uniform(-0.3, 0.3, 3)):
+                Y = X.copy()
+                Y[k] += delta
+                S = naive.S_matrices(Y, range(8), ct.HEX)
+                for (a, b0, b1, b2, gam, d, c0, c1, c2), q in zip(P, owners):
+                    b, c = np.array([b0, b1, b2]), np.array([c0, c1, c2])
+                    assert a + 2.0 * b @ delta + gam * delta @ delta == pytest.approx(np.sum(S[q] ** 2), rel=1e-13)
+                    assert d + c @ delta == pytest.approx(np.linalg.det(S[q]), rel=1e-12, abs=1e-13)
+                    assert gam == (3.0 if q == k else 1.0)
 
 
 def test_bound_points_are_the_64_combinational_matrices():

@@ -208,7 +208,7 @@ def test_coarse_move_derivatives_and_gain(kind):
     nodes, w = lev.dof_node[sl], lev.dof_w[sl].astype(float)
     dense = np.zeros(x.shape[0])
     dense[nodes] = w
-    buf = np.empty((ml.COARSE_BUFFER, kernels.N_TERMS))
+    buf = kernels.term_buffers(ml.COARSE_BUFFER)
     m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = ml._gather(
         dense, x, sm.topology, TABLES, dim, lev, cp, 0.0, np.empty(8), buf, True, lev.dof_ptr[a], lev.dof_ptr[a + 1])
     assert m > 0
@@ -271,7 +271,7 @@ def test_compact_passes_match_the_general_passes(kind, eps):
         lo, hi = lev.dof_ptr[a], lev.dof_ptr[a + 1]
         dense = np.zeros(x.shape[0])
         dense[lev.dof_node[lo:hi]] = lev.dof_w[lo:hi]
-        bufs = [np.zeros((int(lev.dof_points[a]), kernels.N_TERMS)) for _ in range(2)]
+        bufs = [np.zeros((kernels.N_TERMS, int(lev.dof_points[a]))) for _ in range(2)]
         out = [ml._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8), buf, True, lo, hi)
                for cp, buf in zip((cp_cell, cp_type), bufs)]
         assert out[0][0] == out[1][0] > 0

@@ -21,7 +21,7 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     v = sm._target(x0, "mean")
     cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
-    scratch = np.empty((4, sm._max_pts, kernels.N_TERMS))
+    scratch = kernels.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     xk = x0.copy()
     xo = x0.copy()
@@ -58,7 +58,7 @@ def test_sweep_matches_oracle_3d(kind):
 
 def _sweeps(sm, cp, n_sweeps):
     prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
-    scratch = np.empty((4, sm._max_pts, kernels.N_TERMS))
+    scratch = kernels.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     x = sm._points(None)
     for _ in range(n_sweeps):

@@ -197,6 +197,7 @@ class CellTables(NamedTuple):
     inc_ptr: np.ndarray  # (T * MAX_V + 1,) rows of the points involving vertex k of type t
     inc_cols: np.ndarray  # (R, 6) columns of each such point
     inc_data: np.ndarray  # (R, 14) per point and vertex, see INC_* below
+    hex_adj: np.ndarray  # (8, 7) per hexahedron corner, see hex_corner_table
 
 
 def _build_tables() -> CellTables:
@@ -260,7 +261,30 @@ def _build_tables() -> CellTables:
     return CellTables(
         n_verts, n_q, sigma, col_head, col_tail, w_inv, h, vq_count, vq_list,
         q_cols, q_winv, inc_ptr, np.array(inc_cols, np.int64), np.array(inc_data),
+        hex_corner_table(),
     )
+
+
+def hex_corner_table() -> np.ndarray:
+    """For each corner ``k`` of the hexahedron (rows, local vertices): its neighbours
+    along the reference axes 0, 1, 2, the three vertices that differ from it along two
+    axes, ``(0, 1)``, ``(1, 2)`` and ``(2, 0)``, and the sign
+    ``prod_a (1 - 2 xi_a(k))`` of its reference coordinates ``xi``, which makes
+    ``det J_k = sign e_0 . (e_1 x e_2)`` with ``e_a`` the edge from ``k`` to its
+    neighbour along axis ``a``. These seven vertices carry every corner matrix that
+    involves ``k`` under the corner rule (``kernels.hex_corner_points``)."""
+    ref = REFERENCE_VERTICES[HEX].astype(np.int64)
+    index = {tuple(r): j for j, r in enumerate(ref)}
+    out = np.zeros((8, 7), np.int64)
+    for k, xi in enumerate(ref):
+        for a in range(3):
+            f = xi.copy()
+            f[a] ^= 1
+            out[k, a] = index[tuple(f)]
+            f[(a + 1) % 3] ^= 1
+            out[k, 3 + a] = index[tuple(f)]
+        out[k, 6] = np.prod(1 - 2 * xi)
+    return out
 
 
 #: the tables of all cell types

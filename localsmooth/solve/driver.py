@@ -736,7 +736,7 @@ class Smoother:
             reason, converged, max_sweeps, max_untangle_sweeps = "no_free_nodes", before.n_inverted_points == 0, 0, 0
         with _threads(threads):
             n_chunks = max(8, 4 * numba.get_num_threads())
-            scratch = np.empty((n_chunks, self._max_pts, kernels.N_TERMS))
+            scratch = kernels.term_buffers(self._max_pts, n_chunks)
             moved = np.zeros(n_chunks, np.int64)
 
             monitor = np.empty((MONITOR_CHUNKS, 6))  # with min det S / v, for the untangle phase

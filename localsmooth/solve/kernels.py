@@ -9,8 +9,10 @@ so the result does not depend on the number of threads.
 Per node (DESIGN.md section 2):
 
 1. gather the terms ``(a, b, gamma, d0, c)`` of every quadrature point of its patch
-   that involves it (:func:`_terms_2d`, :func:`_terms_3d`);
-2. sum value, gradient and Hessian of the weighted patch energy at ``delta = 0``;
+   that involves it (:func:`node_terms_2d`, :func:`node_terms_3d`; the hexahedron's
+   corner rule from the seven vertices around the node, :func:`hex_corner_points`);
+2. sum value, gradient and Hessian of the weighted patch energy at ``delta = 0`` (in
+   3D in a second pass over the stored terms, :func:`patch_derivs_3d`);
 3. Newton direction ``p = -H^{-1} g`` (Cholesky; a diagonal shift if ``H`` is not
    positive definite, the gradient direction as the last resort);
 4. exact feasibility cap ``t_max = min_{c_q.p<0} d_q / (-c_q.p)``, first trial step
@@ -31,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from .._jit import njit_inline, njit_parallel
+from .._jit import njit_inline, njit_parallel, njit_reduce
 from ..metric.cells import HEX, HEX_BOUND, QUAD, TETRA, TRIANGLE
 from ..metric.local import (
     THIRD_15,
@@ -45,16 +47,25 @@ from ..metric.local import (
     weighted_derivs_3d,
 )
 
-# columns of the per-point term buffer (store_point, patch_value): det S = D + C.delta,
-# the dilation coefficient, the penalty parameter, then the numerator of the point's
-# energy, ``sigma E = N(delta) / det S + CL det S`` (``det S`` replaced by ``chi`` in
-# the penalised form): in 2D ``N = N0 + NB.delta + NG |delta|^2`` (the shape term
+# rows of the per-point term buffer (store_point, patch_value; one column per point, so
+# that a sum over the points reads each term contiguously): det S = D + C.delta, the
+# dilation coefficient, the penalty parameter, then the numerator of the point's energy,
+# ``sigma E = N(delta) / det S + CL det S`` (``det S`` replaced by ``chi`` in the
+# penalised form): in 2D ``N = N0 + NB.delta + NG |delta|^2`` (the shape term
 # ``ca tr / 2`` is linear in ``tr``), in 3D ``N = CA3 tr^(3/2) + CK`` with
-# ``tr = A + 2 B.delta + GAM |delta|^2``.
+# ``tr = A + 2 B.delta + GAM |delta|^2``, and the shape coefficient ``CA`` itself.
 _D, _C0, _C1, _C2, _CL, _EPS = range(6)
 _N0, _NB0, _NB1, _NG = range(6, 10)
-_A, _B0, _B1, _B2, _GAM, _CA3, _CK = range(6, 13)
-N_TERMS = 13
+_A, _B0, _B1, _B2, _GAM, _CA3, _CK, _CA = range(6, 14)
+N_TERMS = 14
+
+
+def term_buffers(points: int, copies: int | None = None) -> np.ndarray:
+    """Uninitialised term buffer for patches of up to ``points`` points,
+    ``(N_TERMS, points)``, or ``copies`` of them (one per chunk or thread),
+    ``(copies, N_TERMS, points)``."""
+    shape = (N_TERMS, points) if copies is None else (copies, N_TERMS, points)
+    return np.empty(shape)
 
 
 class Topology(NamedTuple):
@@ -424,26 +435,27 @@ def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
     terms ``(a, b, gamma, d, c)`` of ``S = S_cur + delta h^T`` and its penalty parameter
     (read back by :func:`patch_value` and :func:`first_step`). In 2D the coefficients are
     folded into the numerator's terms; the penalty is stored only in the penalised form."""
-    buf[m, _D] = d
-    buf[m, _C0] = c0
-    buf[m, _C1] = c1
-    buf[m, _CL] = cl
+    buf[_D, m] = d
+    buf[_C0, m] = c0
+    buf[_C1, m] = c1
+    buf[_CL, m] = cl
     if dim == 2:
-        buf[m, _N0] = 0.5 * ca * a + ck
-        buf[m, _NB0] = ca * b0
-        buf[m, _NB1] = ca * b1
-        buf[m, _NG] = 0.5 * ca * gam
+        buf[_N0, m] = 0.5 * ca * a + ck
+        buf[_NB0, m] = ca * b0
+        buf[_NB1, m] = ca * b1
+        buf[_NG, m] = 0.5 * ca * gam
     else:
-        buf[m, _C2] = c2
-        buf[m, _A] = a
-        buf[m, _B0] = b0
-        buf[m, _B1] = b1
-        buf[m, _B2] = b2
-        buf[m, _GAM] = gam
-        buf[m, _CA3] = ca * THIRD_15
-        buf[m, _CK] = ck
+        buf[_C2, m] = c2
+        buf[_A, m] = a
+        buf[_B0, m] = b0
+        buf[_B1, m] = b1
+        buf[_B2, m] = b2
+        buf[_GAM, m] = gam
+        buf[_CA3, m] = ca * THIRD_15
+        buf[_CK, m] = ck
+        buf[_CA, m] = ca
     if ep > 0.0:  # read by the penalised form only
-        buf[m, _EPS] = ep
+        buf[_EPS, m] = ep
 
 
 @njit_inline
@@ -626,8 +638,105 @@ def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
 
 
 @njit_inline
+def _vertex(x, conn, c, lv):
+    """Coordinates of local vertex ``lv`` of cell ``c``."""
+    v = conn[c, lv]
+    return x[v, 0], x[v, 1], x[v, 2]
+
+
+@njit_inline
+def _cross(u0, u1, u2, w0, w1, w2):
+    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+
+
+@njit_inline
+def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
+    """The terms ``(a, b, gamma, d, c)`` of the four corner points of hexahedron ``c``
+    (corner rule) that involve its corner ``k`` at ``(x0, y0, z0)``, from the seven
+    vertices of ``adj`` (:func:`localsmooth.metric.cells.hex_corner_table`): the corner
+    ``k`` itself, then its neighbours along the reference axes 0, 1, 2. The reference
+    columns are the unit axes (``W = I``). With ``e_a`` the edge from ``k`` to its
+    neighbour ``n_a`` and ``s`` the corner's sign, moving ``k`` by ``delta``:
+
+    * corner ``k``: ``tr = sum_a |e_a - delta|^2``, so ``b = -(e_0 + e_1 + e_2)``,
+      ``gamma = 3``; ``det = s (e_0 - delta) . ((e_1 - delta) x (e_2 - delta))``, affine
+      in ``delta``, so ``c = -s (e_1 x e_2 + e_2 x e_0 + e_0 x e_1)``;
+    * corner ``n_a``, whose other two edges ``u, w`` go along axes ``a + 1, a + 2`` to
+      the vertices that differ from ``k`` along two axes: ``tr = |e_a - delta|^2 + |u|^2
+      + |w|^2``, so ``b = -e_a``, ``gamma = 1``; ``det = s (e_a - delta) . (u x w)``
+      (``n_a`` has the opposite sign to ``k``, and its edge to ``k`` is ``-e_a``), so
+      ``c = -s u x w``.
+
+    Returns 36 values, nine per point: ``a, b0, b1, b2, gamma, d, c0, c1, c2``."""
+    sg = float(adj[k, 6])
+    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
+    f0x, f0y, f0z = _vertex(x, conn, c, adj[k, 3])  # along axes 0 and 1
+    f1x, f1y, f1z = _vertex(x, conn, c, adj[k, 4])  # 1 and 2
+    f2x, f2y, f2z = _vertex(x, conn, c, adj[k, 5])  # 2 and 0
+    e0x = p0x - x0
+    e0y = p0y - y0
+    e0z = p0z - z0
+    e1x = p1x - x0
+    e1y = p1y - y0
+    e1z = p1z - z0
+    e2x = p2x - x0
+    e2y = p2y - y0
+    e2z = p2z - z0
+    n0 = e0x * e0x + e0y * e0y + e0z * e0z
+    n1 = e1x * e1x + e1y * e1y + e1z * e1z
+    n2 = e2x * e2x + e2y * e2y + e2z * e2z
+    # corner k
+    q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
+    r0, r1, r2 = _cross(e2x, e2y, e2z, e0x, e0y, e0z)
+    t0, t1, t2 = _cross(e0x, e0y, e0z, e1x, e1y, e1z)
+    dk = sg * (e0x * q0 + e0y * q1 + e0z * q2)
+    # corner n_0: u = f(0, 1) - n_0 (axis 1), w = f(2, 0) - n_0 (axis 2)
+    ux = f0x - p0x
+    uy = f0y - p0y
+    uz = f0z - p0z
+    wx = f2x - p0x
+    wy = f2y - p0y
+    wz = f2z - p0z
+    k00, k01, k02 = _cross(ux, uy, uz, wx, wy, wz)
+    a0 = n0 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
+    d0 = sg * (e0x * k00 + e0y * k01 + e0z * k02)
+    # corner n_1: u = f(1, 2) - n_1 (axis 2), w = f(0, 1) - n_1 (axis 0)
+    ux = f1x - p1x
+    uy = f1y - p1y
+    uz = f1z - p1z
+    wx = f0x - p1x
+    wy = f0y - p1y
+    wz = f0z - p1z
+    k10, k11, k12 = _cross(ux, uy, uz, wx, wy, wz)
+    a1 = n1 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
+    d1 = sg * (e1x * k10 + e1y * k11 + e1z * k12)
+    # corner n_2: u = f(2, 0) - n_2 (axis 0), w = f(1, 2) - n_2 (axis 1)
+    ux = f2x - p2x
+    uy = f2y - p2y
+    uz = f2z - p2z
+    wx = f1x - p2x
+    wy = f1y - p2y
+    wz = f1z - p2z
+    k20, k21, k22 = _cross(ux, uy, uz, wx, wy, wz)
+    a2 = n2 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
+    d2 = sg * (e2x * k20 + e2y * k21 + e2z * k22)
+    return (
+        n0 + n1 + n2, -(e0x + e1x + e2x), -(e0y + e1y + e2y), -(e0z + e1z + e2z), 3.0, dk,
+        -sg * (q0 + r0 + t0), -sg * (q1 + r1 + t1), -sg * (q2 + r2 + t2),
+        a0, -e0x, -e0y, -e0z, 1.0, d0, -sg * k00, -sg * k01, -sg * k02,
+        a1, -e1x, -e1y, -e1z, 1.0, d1, -sg * k10, -sg * k11, -sg * k12,
+        a2, -e2x, -e2y, -e2z, 1.0, d2, -sg * k20, -sg * k21, -sg * k22,
+    )
+
+
+@njit_inline
 def node_terms_3d(i, x, topo, tab, cp, buf, eps):
-    """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``."""
+    """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``.
+
+    The terms of the patch's points go to ``buf`` first; value, gradient and Hessian are
+    then summed over them in one pass (:func:`patch_derivs_3d`)."""
     conn = topo.conn
     inc = tab.inc_data
     cols = tab.inc_cols
@@ -635,16 +744,9 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     one = cp.one_type >= 0
     ca1, ck1, cl1 = mesh_coef(cp)
     m = 0
-    e0 = 0.0
-    g0 = 0.0
-    g1 = 0.0
-    g2 = 0.0
-    h00 = 0.0
-    h01 = 0.0
-    h02 = 0.0
-    h11 = 0.0
-    h12 = 0.0
-    h22 = 0.0
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2]
     for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
@@ -654,12 +756,22 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         else:
             ca, ck, cl = coef(cp, c, t)
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
+        if t == HEX:  # the four corner points from the cell's seven vertices around k
+            P = hex_corner_points(x, conn, c, tab.hex_adj, k, xi0, xi1, xi2)
+            if eps == 0.0 and not (P[5] > 0.0 and P[14] > 0.0 and P[23] > 0.0 and P[32] > 0.0):
+                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            store_point(buf, m, 3, ca, ck, cl, P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], ep)
+            store_point(buf, m + 1, 3, ca, ck, cl, P[9], P[10], P[11], P[12], P[13], P[14], P[15], P[16], P[17], ep)
+            store_point(buf, m + 2, 3, ca, ck, cl, P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25], P[26], ep)
+            store_point(buf, m + 3, 3, ca, ck, cl, P[27], P[28], P[29], P[30], P[31], P[32], P[33], P[34], P[35], ep)
+            m += 4
+            continue
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
             if t == TETRA:
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_tetra(x, conn, c)
                 a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
                                                                         j12, j22)
-            elif t == HEX or t == HEX_BOUND:
+            elif t == HEX_BOUND:  # (HEX is handled above)
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
                 a, b0, b1, b2, gam, d, c0, c1, c2 = _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22)
             else:
@@ -670,14 +782,31 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
                 return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
             m += 1
-            if eps > 0.0:
-                pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
-                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, ep
-                )
-            else:
-                pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
-                    a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl
-                )
+    e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = patch_derivs_3d(buf, m, eps)
+    return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+
+
+@njit_reduce
+def patch_derivs_3d(buf, m, eps):
+    """Value, gradient and Hessian (upper triangle) at ``delta = 0`` of the patch energy
+    whose ``m`` points are stored in ``buf`` (:func:`store_point`): the sums over the
+    points of :func:`weighted_derivs_3d` (``eps = 0``) or :func:`penalised_derivs_3d`.
+    Compiled with reassociation, so that the sums run over several points at once."""
+    e0 = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    h00 = 0.0
+    h01 = 0.0
+    h02 = 0.0
+    h11 = 0.0
+    h12 = 0.0
+    h22 = 0.0
+    if eps > 0.0:
+        for r in range(m):
+            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
+                buf[_A, r], buf[_B0, r], buf[_B1, r], buf[_B2, r], buf[_GAM, r], buf[_D, r], buf[_C0, r],
+                buf[_C1, r], buf[_C2, r], buf[_CA, r], buf[_CK, r], buf[_CL, r], buf[_EPS, r])
             e0 += pe
             g0 += p0
             g1 += p1
@@ -688,24 +817,39 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
             h11 += q11
             h12 += q12
             h22 += q22
-    return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+    else:
+        for r in range(m):
+            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
+                buf[_A, r], buf[_B0, r], buf[_B1, r], buf[_B2, r], buf[_GAM, r], buf[_D, r], buf[_C0, r],
+                buf[_C1, r], buf[_C2, r], buf[_CA, r], buf[_CK, r], buf[_CL, r])
+            e0 += pe
+            g0 += p0
+            g1 += p1
+            g2 += p2
+            h00 += q00
+            h01 += q01
+            h02 += q02
+            h11 += q11
+            h12 += q12
+            h22 += q22
+    return e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
 @njit_inline
 def _point_value(buf, r, dim, p0, p1, p2, pp):
     """Numerator ``N`` of point ``r``'s energy at displacement ``p`` (``pp = |p|^2``)."""
     if dim == 2:
-        return buf[r, _N0] + (buf[r, _NB0] * p0 + buf[r, _NB1] * p1) + buf[r, _NG] * pp
-    tr = buf[r, _A] + 2.0 * (buf[r, _B0] * p0 + buf[r, _B1] * p1 + buf[r, _B2] * p2) + buf[r, _GAM] * pp
-    return buf[r, _CA3] * tr * math.sqrt(tr) + buf[r, _CK]
+        return buf[_N0, r] + (buf[_NB0, r] * p0 + buf[_NB1, r] * p1) + buf[_NG, r] * pp
+    tr = buf[_A, r] + 2.0 * (buf[_B0, r] * p0 + buf[_B1, r] * p1 + buf[_B2, r] * p2) + buf[_GAM, r] * pp
+    return buf[_CA3, r] * tr * math.sqrt(tr) + buf[_CK, r]
 
 
 @njit_inline
 def _point_cp(buf, r, dim, p0, p1, p2):
     """``c_q . p`` of point ``r``: ``det S_q(p) = d_q + c_q . p``."""
-    cq = buf[r, _C0] * p0 + buf[r, _C1] * p1
+    cq = buf[_C0, r] * p0 + buf[_C1, r] * p1
     if dim == 3:
-        cq += buf[r, _C2] * p2
+        cq += buf[_C2, r] * p2
     return cq
 
 
@@ -717,14 +861,14 @@ def patch_value(buf, m, dim, p0, p1, p2, eps):
     total = 0.0
     pp = p0 * p0 + p1 * p1 + p2 * p2
     for r in range(m):
-        d = buf[r, _D] + _point_cp(buf, r, dim, p0, p1, p2)
+        d = buf[_D, r] + _point_cp(buf, r, dim, p0, p1, p2)
         num = _point_value(buf, r, dim, p0, p1, p2, pp)
         if eps > 0.0:
-            total += num / chi(d, buf[r, _EPS]) + buf[r, _CL] * d
+            total += num / chi(d, buf[_EPS, r]) + buf[_CL, r] * d
             continue
         if not d > 0.0:
             return np.inf
-        total += num / d + buf[r, _CL] * d
+        total += num / d + buf[_CL, r] * d
     return total
 
 
@@ -736,9 +880,33 @@ def first_step(buf, m, dim, p0, p1, p2, prm):
     t = 1.0
     for r in range(m if prm.eps == 0.0 else 0):
         cq = _point_cp(buf, r, dim, p0, p1, p2)
-        if buf[r, _D] + t * cq <= (1.0 - prm.safety) * buf[r, _D]:
-            t = prm.safety * buf[r, _D] / (-cq)
+        if buf[_D, r] + t * cq <= (1.0 - prm.safety) * buf[_D, r]:
+            t = prm.safety * buf[_D, r] / (-cq)
     return t
+
+
+@njit_reduce
+def full_step_value(buf, m, dim, p0, p1, p2, keep):
+    """``(n, E(p))``: the number ``n`` of points whose ``det S`` the step ``p`` takes to
+    ``keep`` times its value or below (where the cap of :func:`first_step` binds), and
+    the barrier form's patch energy at ``p``, meaningful where ``n = 0``. Compiled with
+    reassociation (a sum over the points, like :func:`patch_derivs_3d`)."""
+    total = 0.0
+    n = 0
+    pp = p0 * p0 + p1 * p1 + p2 * p2
+    if dim == 2:
+        for r in range(m):
+            d0 = buf[_D, r]
+            d = d0 + _point_cp(buf, r, 2, p0, p1, p2)
+            n += d <= keep * d0
+            total += _point_value(buf, r, 2, p0, p1, p2, pp) / d + buf[_CL, r] * d
+    else:
+        for r in range(m):
+            d0 = buf[_D, r]
+            d = d0 + _point_cp(buf, r, 3, p0, p1, p2)
+            n += d <= keep * d0
+            total += _point_value(buf, r, 3, p0, p1, p2, pp) / d + buf[_CL, r] * d
+    return n, total
 
 
 @njit_inline
@@ -749,16 +917,8 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
     and evaluated again only if the cap binds."""
     if prm.eps > 0.0:
         return 1.0, patch_value(buf, m, dim, p0, p1, p2, prm.eps)
-    total = 0.0
-    pp = p0 * p0 + p1 * p1 + p2 * p2
-    keep = 1.0 - prm.safety
-    capped = False
-    for r in range(m):
-        d0 = buf[r, _D]
-        d = d0 + _point_cp(buf, r, dim, p0, p1, p2)
-        capped |= d <= keep * d0
-        total += _point_value(buf, r, dim, p0, p1, p2, pp) / d + buf[r, _CL] * d
-    if not capped:
+    n_capped, total = full_step_value(buf, m, dim, p0, p1, p2, 1.0 - prm.safety)
+    if n_capped == 0:
         return 1.0, total
     t = first_step(buf, m, dim, p0, p1, p2, prm)
     return t, patch_value(buf, m, dim, t * p0, t * p1, t * p2, 0.0)

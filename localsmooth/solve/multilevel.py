@@ -85,7 +85,6 @@ from ..metric.local import (
     weighted_energy,
 )
 from .kernels import (
-    N_TERMS,
     _j_2d,
     _j_3d,
     backtrack,
@@ -95,6 +94,7 @@ from .kernels import (
     quad_corner,
     quad_edges,
     store_point,
+    term_buffers,
 )
 
 #: Jacobi damping of the aggregate indicators, and the number of damped Jacobi steps
@@ -1223,9 +1223,9 @@ def _apply(a_dof, x, lev, dim, t, d0, d1, d2):
 def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
     """One damped Newton move of dof ``a_dof``; returns the decrease of the weighted
     energy (0 if it did not move, > 0 if it did). ``wk`` (at
-    least ``MAX_V``), ``de`` (``TRIAL_BATCH``), ``buf`` (points x ``N_TERMS``) are
+    least ``MAX_V``), ``de`` (``TRIAL_BATCH``), ``buf`` (``N_TERMS`` x points) are
     scratch and ``dense`` (one value per node) is zero on entry and on return. A
-    support with at most ``buf.shape[0]`` points keeps their terms in ``buf`` and
+    support with at most ``buf.shape[1]`` points keeps their terms in ``buf`` and
     takes the exact backtracking line search of a node move; a larger one evaluates
     batches of trial steps (module docstring)."""
     e_lo = lev.dof_ptr[a_dof]
@@ -1242,7 +1242,7 @@ def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
 
 @njit_inline
 def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi):
-    store = lev.dof_points[a_dof] <= buf.shape[0]
+    store = lev.dof_points[a_dof] <= buf.shape[1]
     m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather(
         dense, x, topo, tab, dim, lev, cp, prm.eps, wk, buf, store, e_lo, e_hi)
     if m <= 0:
@@ -1358,7 +1358,7 @@ def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain,
     support does not fit the buffer (see :func:`coarse_sweep`). ``dense`` has one zero
     row per thread, ``scratch`` one buffer per thread."""
     n_chunks = wk.shape[0]
-    cap = scratch.shape[1]
+    cap = scratch.shape[2]
     block_ptr = lev.block_ptr
     dofs = lev.dofs
     if count < n_chunks:
@@ -1391,8 +1391,8 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
     ``wk.shape[0]`` fixed chunks, and the dofs of a block one after another (in
     ascending order: neighbouring aggregates, whose supports overlap, so that a block's
     cells stay in the caches). In a colour with fewer blocks than chunks, the dofs
-    whose support does not fit the buffer (``scratch`` is ``(threads, points,
-    N_TERMS)``: a buffer serves one update at a time) run first, one after another,
+    whose support does not fit the buffer (``scratch`` is ``(threads, N_TERMS,
+    points)``: a buffer serves one update at a time) run first, one after another,
     each over parallel chunks of its nodes (:func:`wide_update`, with ``part``
     ``(chunks, 11)``). Either way the result does not depend on the number of threads
     (the decreases are summed per chunk and then in chunk order). ``dense`` is
@@ -1405,7 +1405,7 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
         count = int(lev.colour_ptr[col + 1]) - start
         if count < n_chunks:
             for a in lev.dofs[lev.block_ptr[start]:lev.block_ptr[start + count]]:
-                if lev.dof_points[a] > scratch.shape[1]:
+                if lev.dof_points[a] > scratch.shape[2]:
                     g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, part, dense[0])
                     if g > 0.0:
                         gain[0, 0] += g
@@ -1427,5 +1427,5 @@ def coarse_scratch(n_chunks: int, n_nodes: int, rows: int, buffer: int | None = 
     are paid for)."""
     rows = max(1, min(int(rows), COARSE_BUFFER if buffer is None else int(buffer)))
     k = numba.config.NUMBA_NUM_THREADS
-    return (np.empty((n_chunks, 8)), np.empty((n_chunks, TRIAL_BATCH)), np.empty((k, rows, N_TERMS)),
+    return (np.empty((n_chunks, 8)), np.empty((n_chunks, TRIAL_BATCH)), term_buffers(rows, k),
             dense_scratch(n_nodes), np.zeros((n_chunks, 2)), np.empty((n_chunks, 11)))

@@ -402,7 +402,7 @@ def callable_sweep(x, nodes, projector, topo, tab, cp, prm, buf, dim):
         H = np.array([[hv[0], hv[1]], [hv[1], hv[2]]]) if dim == 2 else np.array(
             [[hv[0], hv[1], hv[2]], [hv[1], hv[3], hv[4]], [hv[2], hv[4], hv[5]]])
         xi = x[i, :dim].copy()
-        scale = max(1e-300, float(np.abs(buf[:m, _D]).max()) ** (1.0 / dim) * 1e-6)  # ~1e-6 of the patch size
+        scale = max(1e-300, float(np.abs(buf[_D, :m]).max()) ** (1.0 / dim) * 1e-6)  # ~1e-6 of the patch size
         eye = np.eye(dim)
         plus = projector(xi[None, :] + scale * eye)
         minus = projector(xi[None, :] - scale * eye)

@@ -16,7 +16,7 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
     The blocks of one colour (``colour_ptr``) share no cell, so they run in
     parallel; the nodes of a block (``nodes[block_ptr[b]:block_ptr[b+1]]``) are
     updated one after another, in index order. ``scratch`` has shape
-    ``(n_chunks, max_patch_points, N_TERMS)``: each colour is split into
+    ``(n_chunks, N_TERMS, max_patch_points)`` (``kernels.term_buffers``): each colour is split into
     ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``FREE``
     slide on their constraint.
     """
