@@ -758,8 +758,6 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
         if t == HEX:  # the four corner points from the cell's seven vertices around k
             P = hex_corner_points(x, conn, c, tab.hex_adj, k, xi0, xi1, xi2)
-            if eps == 0.0 and not (P[5] > 0.0 and P[14] > 0.0 and P[23] > 0.0 and P[32] > 0.0):
-                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             store_point(buf, m, 3, ca, ck, cl, P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], ep)
             store_point(buf, m + 1, 3, ca, ck, cl, P[9], P[10], P[11], P[12], P[13], P[14], P[15], P[16], P[17], ep)
             store_point(buf, m + 2, 3, ca, ck, cl, P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25], P[26], ep)
@@ -778,20 +776,24 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
                 j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
                 a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
                                                                         j12, j22)
-            if not d > 0.0 and eps == 0.0:
-                return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
             m += 1
-    e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = patch_derivs_3d(buf, m, eps)
+    n_bad, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = patch_derivs_3d(buf, m, eps)
+    if n_bad > 0:  # an inverted point: the barrier form is not defined there
+        return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
 @njit_reduce
 def patch_derivs_3d(buf, m, eps):
-    """Value, gradient and Hessian (upper triangle) at ``delta = 0`` of the patch energy
-    whose ``m`` points are stored in ``buf`` (:func:`store_point`): the sums over the
-    points of :func:`weighted_derivs_3d` (``eps = 0``) or :func:`penalised_derivs_3d`.
-    Compiled with reassociation, so that the sums run over several points at once."""
+    """``(n, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``: value, gradient and Hessian
+    (upper triangle) at ``delta = 0`` of the patch energy whose ``m`` points are stored
+    in ``buf`` (:func:`store_point`), the sums over the points of
+    :func:`weighted_derivs_3d` (``eps = 0``) or :func:`penalised_derivs_3d`, and the
+    number ``n`` of points with ``det S <= 0`` in the barrier form (where the sums mean
+    nothing; 0 in the penalised form). Compiled with reassociation, so that the sums run
+    over several points at once."""
+    n = 0
     e0 = 0.0
     g0 = 0.0
     g1 = 0.0
@@ -819,6 +821,7 @@ def patch_derivs_3d(buf, m, eps):
             h22 += q22
     else:
         for r in range(m):
+            n += not buf[_D, r] > 0.0
             pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
                 buf[_A, r], buf[_B0, r], buf[_B1, r], buf[_B2, r], buf[_GAM, r], buf[_D, r], buf[_C0, r],
                 buf[_C1, r], buf[_C2, r], buf[_CA, r], buf[_CK, r], buf[_CL, r])
@@ -832,7 +835,7 @@ def patch_derivs_3d(buf, m, eps):
             h11 += q11
             h12 += q12
             h22 += q22
-    return e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+    return n, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
 @njit_inline
@@ -886,26 +889,20 @@ def first_step(buf, m, dim, p0, p1, p2, prm):
 
 
 @njit_reduce
-def full_step_value(buf, m, dim, p0, p1, p2, keep):
-    """``(n, E(p))``: the number ``n`` of points whose ``det S`` the step ``p`` takes to
-    ``keep`` times its value or below (where the cap of :func:`first_step` binds), and
-    the barrier form's patch energy at ``p``, meaningful where ``n = 0``. Compiled with
-    reassociation (a sum over the points, like :func:`patch_derivs_3d`)."""
+def full_step_value_3d(buf, m, p0, p1, p2, keep):
+    """``(n, E(p))`` of a 3D patch: the number ``n`` of points whose ``det S`` the step
+    ``p`` takes to ``keep`` times its value or below (where the cap of
+    :func:`first_step` binds), and the barrier form's patch energy at ``p``, meaningful
+    where ``n = 0``. Compiled with reassociation (a sum over the points, like
+    :func:`patch_derivs_3d`)."""
     total = 0.0
     n = 0
     pp = p0 * p0 + p1 * p1 + p2 * p2
-    if dim == 2:
-        for r in range(m):
-            d0 = buf[_D, r]
-            d = d0 + _point_cp(buf, r, 2, p0, p1, p2)
-            n += d <= keep * d0
-            total += _point_value(buf, r, 2, p0, p1, p2, pp) / d + buf[_CL, r] * d
-    else:
-        for r in range(m):
-            d0 = buf[_D, r]
-            d = d0 + _point_cp(buf, r, 3, p0, p1, p2)
-            n += d <= keep * d0
-            total += _point_value(buf, r, 3, p0, p1, p2, pp) / d + buf[_CL, r] * d
+    for r in range(m):
+        d0 = buf[_D, r]
+        d = d0 + _point_cp(buf, r, 3, p0, p1, p2)
+        n += d <= keep * d0
+        total += _point_value(buf, r, 3, p0, p1, p2, pp) / d + buf[_CL, r] * d
     return n, total
 
 
@@ -917,7 +914,18 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
     and evaluated again only if the cap binds."""
     if prm.eps > 0.0:
         return 1.0, patch_value(buf, m, dim, p0, p1, p2, prm.eps)
-    n_capped, total = full_step_value(buf, m, dim, p0, p1, p2, 1.0 - prm.safety)
+    keep = 1.0 - prm.safety
+    if dim == 3:
+        n_capped, total = full_step_value_3d(buf, m, p0, p1, p2, keep)
+    else:  # few points per patch: summed in line, without a call
+        n_capped = 0
+        total = 0.0
+        pp = p0 * p0 + p1 * p1
+        for r in range(m):
+            d0 = buf[_D, r]
+            d = d0 + _point_cp(buf, r, 2, p0, p1, p2)
+            n_capped += d <= keep * d0
+            total += _point_value(buf, r, 2, p0, p1, p2, pp) / d + buf[_CL, r] * d
     if n_capped == 0:
         return 1.0, total
     t = first_step(buf, m, dim, p0, p1, p2, prm)
