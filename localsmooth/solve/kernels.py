@@ -431,7 +431,7 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
 
 @njit_inline
 def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
-    """Row ``m`` of a patch buffer from the point's coefficients ``(ca, ck, cl)``, the
+    """Column ``m`` of a patch buffer from the point's coefficients ``(ca, ck, cl)``, the
     terms ``(a, b, gamma, d, c)`` of ``S = S_cur + delta h^T`` and its penalty parameter
     (read back by :func:`patch_value` and :func:`first_step`). In 2D the coefficients are
     folded into the numerator's terms; the penalty is stored only in the penalised form."""

@@ -952,7 +952,7 @@ def _quad_point(qe, dw, first, second):
 @njit_inline
 def _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, first, second):
     """One corner's terms added to the gather sums ``acc = (ok, E, g0, g1, h00, h01, h11)``
-    (stored in row ``m`` of ``buf`` with ``store``); returns ``(acc, m)``. A corner whose
+    (stored in column ``m`` of ``buf`` with ``store``); returns ``(acc, m)``. A corner whose
     ``h`` is zero does not change; ``ok`` turns False at an invalid corner (barrier)."""
     pa, b0, b1, gam, d, c0, c1 = _quad_point(qe, dw, first, second)
     if gam == 0.0:
@@ -1053,7 +1053,7 @@ def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
     reached from the nodes ``lev.dof_node[e_lo:e_hi]`` of one dof (weights in
     ``dense``; a cell is counted from its first vertex in the support) over the points that change
     (``h != 0``). Returns ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``; with
-    ``store`` the points' terms go to the rows ``0 .. m-1`` of ``buf`` (the layout of
+    ``store`` the points' terms go to the columns ``0 .. m-1`` of ``buf`` (the layout of
     :func:`localsmooth.solve.kernels.node_terms_2d`). ``m = -1`` if a point is not
     valid in the barrier form."""
     if cp.one_type == TRIANGLE:
