@@ -726,6 +726,34 @@ def test_node_terms_match_the_oracle(name, mirror):
     assert cut > 0  # the long step inverted a cell at some node, and was cut
 
 
+@pytest.mark.parametrize("name", ("quad", "hex", "tetra", "mixed3d"))
+def test_node_terms_with_coefficients_per_type(name):
+    """With one ``theta`` and ``v`` for the whole mesh the coefficients are kept per cell
+    type (``cell_params(..., ctype=...)``), and a single-type mesh takes the node terms'
+    own path (for hexahedra without the dispatch per cell): the same terms, value,
+    gradient and Hessian as with the coefficients stored per cell."""
+    case = smoother_case(name)
+    n = len(case.ctype)
+    theta, v = np.full(n, 0.3), np.full(n, float(np.mean(case.v)))
+    sig = TABLES.sigma[case.ctype]
+    per_cell = kernels.cell_params(theta, v, sig)
+    per_type = kernels.cell_params(theta, v, sig, ctype=case.ctype)
+    assert per_cell.one_type < 0
+    assert per_type.one_type == (case.ctype[0] if len(set(case.ctype)) == 1 else -1)
+    for i in _test_nodes(case):
+        buf1, buf2 = kernels.term_buffers(case.sm._max_pts), kernels.term_buffers(case.sm._max_pts)
+        m1, e1, g1, H1 = _node_terms(case, case.x, i, per_cell, buf1)
+        m2, e2, g2, H2 = _node_terms(case, case.x, i, per_type, buf2)
+        assert m1 == m2 == naive.node_point_count(case.conn, case.ctype, i)
+        assert e2 == pytest.approx(e1, rel=1e-14)
+        np.testing.assert_allclose(g2, g1, rtol=1e-13, atol=1e-13 * np.abs(g1).max())
+        np.testing.assert_allclose(H2, H1, rtol=1e-13, atol=1e-13 * np.abs(H1).max())
+        rows = [kernels._D, kernels._C0, kernels._C1, kernels._CL]
+        rows += [kernels._C2, kernels._A, kernels._B0, kernels._B1, kernels._B2, kernels._GAM, kernels._CA3,
+                 kernels._CK, kernels._CA] if case.dim == 3 else [kernels._N0, kernels._NB0, kernels._NB1, kernels._NG]
+        np.testing.assert_allclose(buf2[rows, :m2], buf1[rows, :m1], rtol=1e-14)
+
+
 def _penalised_node_energy(case, x, i, cp, eps):
     """The oracle's penalised energy of the points of node ``i``'s patch that involve it,
     with the kernels' coefficients and each cell's penalty ``eps * es``."""

@@ -732,6 +732,17 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
 
 
 @njit_inline
+def _hex_corner_store(buf, m, x, conn, c, adj, k, x0, y0, z0, ca, ck, cl, ep):
+    """Columns ``m .. m + 3`` of ``buf``: the corner points of hexahedron ``c`` that
+    involve its corner ``k`` (:func:`hex_corner_points`)."""
+    P = hex_corner_points(x, conn, c, adj, k, x0, y0, z0)
+    store_point(buf, m, 3, ca, ck, cl, P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], ep)
+    store_point(buf, m + 1, 3, ca, ck, cl, P[9], P[10], P[11], P[12], P[13], P[14], P[15], P[16], P[17], ep)
+    store_point(buf, m + 2, 3, ca, ck, cl, P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25], P[26], ep)
+    store_point(buf, m + 3, 3, ca, ck, cl, P[27], P[28], P[29], P[30], P[31], P[32], P[33], P[34], P[35], ep)
+
+
+@njit_inline
 def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``.
 
@@ -747,7 +758,16 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     xi0 = x[i, 0]
     xi1 = x[i, 1]
     xi2 = x[i, 2]
-    for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
+    lo = topo.node_ptr[i]
+    hi = topo.node_ptr[i + 1]
+    if cp.one_type == HEX:  # hexahedra only, one theta and v: no dispatch per cell
+        for e in range(lo, hi):
+            c = topo.node_cell[e]
+            ep = eps * cp.es[c] if eps > 0.0 else 0.0
+            _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, topo.node_corner[e], xi0, xi1, xi2, ca1, ck1, cl1, ep)
+            m += 4
+        hi = lo  # (the general loop below has nothing left to do)
+    for e in range(lo, hi):
         c = topo.node_cell[e]
         k = topo.node_corner[e]
         t = topo.ctype[c]
@@ -757,11 +777,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
             ca, ck, cl = coef(cp, c, t)
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
         if t == HEX:  # the four corner points from the cell's seven vertices around k
-            P = hex_corner_points(x, conn, c, tab.hex_adj, k, xi0, xi1, xi2)
-            store_point(buf, m, 3, ca, ck, cl, P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], ep)
-            store_point(buf, m + 1, 3, ca, ck, cl, P[9], P[10], P[11], P[12], P[13], P[14], P[15], P[16], P[17], ep)
-            store_point(buf, m + 2, 3, ca, ck, cl, P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25], P[26], ep)
-            store_point(buf, m + 3, 3, ca, ck, cl, P[27], P[28], P[29], P[30], P[31], P[32], P[33], P[34], P[35], ep)
+            _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, k, xi0, xi1, xi2, ca, ck, cl, ep)
             m += 4
             continue
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
