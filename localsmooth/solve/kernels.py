@@ -650,6 +650,23 @@ def _cross(u0, u1, u2, w0, w1, w2):
 
 
 @njit_inline
+def _hex_neighbour_corner(sg, ex, ey, ez, ne, px, py, pz, ux_, uy_, uz_, wx_, wy_, wz_):
+    """``(a, d, k)`` of the corner point of ``k``'s neighbour ``n_a`` at ``p`` (see
+    :func:`hex_corner_points`): ``e`` is the edge from ``k`` to ``n_a`` (``ne = |e|^2``),
+    ``u`` and ``w`` end the neighbour's edges along axes ``a + 1`` and ``a + 2``; ``k = u
+    x w`` and ``d = sg e . k``."""
+    ux = ux_ - px
+    uy = uy_ - py
+    uz = uz_ - pz
+    wx = wx_ - px
+    wy = wy_ - py
+    wz = wz_ - pz
+    k0, k1, k2 = _cross(ux, uy, uz, wx, wy, wz)
+    a = ne + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
+    return a, sg * (ex * k0 + ey * k1 + ez * k2), k0, k1, k2
+
+
+@njit_inline
 def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
     """The terms ``(a, b, gamma, d, c)`` of the four corner points of hexahedron ``c``
     (corner rule) that involve its corner ``k`` at ``(x0, y0, z0)``, from the seven
@@ -692,36 +709,10 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
     r0, r1, r2 = _cross(e2x, e2y, e2z, e0x, e0y, e0z)
     t0, t1, t2 = _cross(e0x, e0y, e0z, e1x, e1y, e1z)
     dk = sg * (e0x * q0 + e0y * q1 + e0z * q2)
-    # corner n_0: u = f(0, 1) - n_0 (axis 1), w = f(2, 0) - n_0 (axis 2)
-    ux = f0x - p0x
-    uy = f0y - p0y
-    uz = f0z - p0z
-    wx = f2x - p0x
-    wy = f2y - p0y
-    wz = f2z - p0z
-    k00, k01, k02 = _cross(ux, uy, uz, wx, wy, wz)
-    a0 = n0 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
-    d0 = sg * (e0x * k00 + e0y * k01 + e0z * k02)
-    # corner n_1: u = f(1, 2) - n_1 (axis 2), w = f(0, 1) - n_1 (axis 0)
-    ux = f1x - p1x
-    uy = f1y - p1y
-    uz = f1z - p1z
-    wx = f0x - p1x
-    wy = f0y - p1y
-    wz = f0z - p1z
-    k10, k11, k12 = _cross(ux, uy, uz, wx, wy, wz)
-    a1 = n1 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
-    d1 = sg * (e1x * k10 + e1y * k11 + e1z * k12)
-    # corner n_2: u = f(2, 0) - n_2 (axis 0), w = f(1, 2) - n_2 (axis 1)
-    ux = f2x - p2x
-    uy = f2y - p2y
-    uz = f2z - p2z
-    wx = f1x - p2x
-    wy = f1y - p2y
-    wz = f1z - p2z
-    k20, k21, k22 = _cross(ux, uy, uz, wx, wy, wz)
-    a2 = n2 + (ux * ux + uy * uy + uz * uz) + (wx * wx + wy * wy + wz * wz)
-    d2 = sg * (e2x * k20 + e2y * k21 + e2z * k22)
+    # corner n_a: its edges along axes a + 1 and a + 2 end at f(a, a + 1) and f(a + 2, a)
+    a0, d0, k00, k01, k02 = _hex_neighbour_corner(sg, e0x, e0y, e0z, n0, p0x, p0y, p0z, f0x, f0y, f0z, f2x, f2y, f2z)
+    a1, d1, k10, k11, k12 = _hex_neighbour_corner(sg, e1x, e1y, e1z, n1, p1x, p1y, p1z, f1x, f1y, f1z, f0x, f0y, f0z)
+    a2, d2, k20, k21, k22 = _hex_neighbour_corner(sg, e2x, e2y, e2z, n2, p2x, p2y, p2z, f2x, f2y, f2z, f1x, f1y, f1z)
     return (
         n0 + n1 + n2, -(e0x + e1x + e2x), -(e0y + e1y + e2y), -(e0z + e1z + e2z), 3.0, dk,
         -sg * (q0 + r0 + t0), -sg * (q1 + r1 + t1), -sg * (q2 + r2 + t2),
@@ -758,42 +749,40 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     xi0 = x[i, 0]
     xi1 = x[i, 1]
     xi2 = x[i, 2]
-    lo = topo.node_ptr[i]
-    hi = topo.node_ptr[i + 1]
     if cp.one_type == HEX:  # hexahedra only, one theta and v: no dispatch per cell
-        for e in range(lo, hi):
+        for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
             c = topo.node_cell[e]
             ep = eps * cp.es[c] if eps > 0.0 else 0.0
             _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, topo.node_corner[e], xi0, xi1, xi2, ca1, ck1, cl1, ep)
             m += 4
-        hi = lo  # (the general loop below has nothing left to do)
-    for e in range(lo, hi):
-        c = topo.node_cell[e]
-        k = topo.node_corner[e]
-        t = topo.ctype[c]
-        if one:
-            ca, ck, cl = ca1, ck1, cl1
-        else:
-            ca, ck, cl = coef(cp, c, t)
-        ep = eps * cp.es[c] if eps > 0.0 else 0.0
-        if t == HEX:  # the four corner points from the cell's seven vertices around k
-            _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, k, xi0, xi1, xi2, ca, ck, cl, ep)
-            m += 4
-            continue
-        for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            if t == TETRA:
-                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_tetra(x, conn, c)
-                a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
-                                                                        j12, j22)
-            elif t == HEX_BOUND:  # (HEX is handled above)
-                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
-                a, b0, b1, b2, gam, d, c0, c1, c2 = _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22)
+    else:
+        for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
+            c = topo.node_cell[e]
+            k = topo.node_corner[e]
+            t = topo.ctype[c]
+            if one:
+                ca, ck, cl = ca1, ck1, cl1
             else:
-                j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
-                a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
-                                                                        j12, j22)
-            store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
-            m += 1
+                ca, ck, cl = coef(cp, c, t)
+            ep = eps * cp.es[c] if eps > 0.0 else 0.0
+            if t == HEX:  # the four corner points from the cell's seven vertices around k
+                _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, k, xi0, xi1, xi2, ca, ck, cl, ep)
+                m += 4
+                continue
+            for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
+                if t == TETRA:
+                    j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_tetra(x, conn, c)
+                    a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
+                                                                            j12, j22)
+                elif t == HEX_BOUND:  # (HEX is handled above)
+                    j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
+                    a, b0, b1, b2, gam, d, c0, c1, c2 = _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22)
+                else:
+                    j00, j10, j20, j01, j11, j21, j02, j12, j22 = _j_3d(x, conn, c, cols, r)
+                    a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
+                                                                            j12, j22)
+                store_point(buf, m, 3, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep)
+                m += 1
     n_bad, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = patch_derivs_3d(buf, m, eps)
     if n_bad > 0:  # an inverted point: the barrier form is not defined there
         return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -820,37 +809,26 @@ def patch_derivs_3d(buf, m, eps):
     h11 = 0.0
     h12 = 0.0
     h22 = 0.0
-    if eps > 0.0:
-        for r in range(m):
+    for r in range(m):
+        if eps > 0.0:
             pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
                 buf[_A, r], buf[_B0, r], buf[_B1, r], buf[_B2, r], buf[_GAM, r], buf[_D, r], buf[_C0, r],
                 buf[_C1, r], buf[_C2, r], buf[_CA, r], buf[_CK, r], buf[_CL, r], buf[_EPS, r])
-            e0 += pe
-            g0 += p0
-            g1 += p1
-            g2 += p2
-            h00 += q00
-            h01 += q01
-            h02 += q02
-            h11 += q11
-            h12 += q12
-            h22 += q22
-    else:
-        for r in range(m):
+        else:
             n += not buf[_D, r] > 0.0
             pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
                 buf[_A, r], buf[_B0, r], buf[_B1, r], buf[_B2, r], buf[_GAM, r], buf[_D, r], buf[_C0, r],
                 buf[_C1, r], buf[_C2, r], buf[_CA, r], buf[_CK, r], buf[_CL, r])
-            e0 += pe
-            g0 += p0
-            g1 += p1
-            g2 += p2
-            h00 += q00
-            h01 += q01
-            h02 += q02
-            h11 += q11
-            h12 += q12
-            h22 += q22
+        e0 += pe
+        g0 += p0
+        g1 += p1
+        g2 += p2
+        h00 += q00
+        h01 += q01
+        h02 += q02
+        h11 += q11
+        h12 += q12
+        h22 += q22
     return n, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
@@ -904,22 +882,27 @@ def first_step(buf, m, dim, p0, p1, p2, prm):
     return t
 
 
-@njit_reduce
-def full_step_value_3d(buf, m, p0, p1, p2, keep):
-    """``(n, E(p))`` of a 3D patch: the number ``n`` of points whose ``det S`` the step
-    ``p`` takes to ``keep`` times its value or below (where the cap of
-    :func:`first_step` binds), and the barrier form's patch energy at ``p``, meaningful
-    where ``n = 0``. Compiled with reassociation (a sum over the points, like
-    :func:`patch_derivs_3d`)."""
+@njit_inline
+def _full_step_sum(buf, m, dim, p0, p1, p2, keep):
+    """``(n, E(p))``: the number ``n`` of points whose ``det S`` the step ``p`` takes to
+    ``keep`` times its value or below (where the cap of :func:`first_step` binds), and
+    the barrier form's patch energy at ``p``, meaningful where ``n = 0``."""
     total = 0.0
     n = 0
     pp = p0 * p0 + p1 * p1 + p2 * p2
     for r in range(m):
         d0 = buf[_D, r]
-        d = d0 + _point_cp(buf, r, 3, p0, p1, p2)
+        d = d0 + _point_cp(buf, r, dim, p0, p1, p2)
         n += d <= keep * d0
-        total += _point_value(buf, r, 3, p0, p1, p2, pp) / d + buf[_CL, r] * d
+        total += _point_value(buf, r, dim, p0, p1, p2, pp) / d + buf[_CL, r] * d
     return n, total
+
+
+@njit_reduce
+def full_step_value_3d(buf, m, p0, p1, p2, keep):
+    """:func:`_full_step_sum` of a 3D patch, compiled with reassociation (a sum over
+    the points, like :func:`patch_derivs_3d`)."""
+    return _full_step_sum(buf, m, 3, p0, p1, p2, keep)
 
 
 @njit_inline
@@ -934,14 +917,7 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
     if dim == 3:
         n_capped, total = full_step_value_3d(buf, m, p0, p1, p2, keep)
     else:  # few points per patch: summed in line, without a call
-        n_capped = 0
-        total = 0.0
-        pp = p0 * p0 + p1 * p1
-        for r in range(m):
-            d0 = buf[_D, r]
-            d = d0 + _point_cp(buf, r, 2, p0, p1, p2)
-            n_capped += d <= keep * d0
-            total += _point_value(buf, r, 2, p0, p1, p2, pp) / d + buf[_CL, r] * d
+        n_capped, total = _full_step_sum(buf, m, 2, p0, p1, p2, keep)
     if n_capped == 0:
         return 1.0, total
     t = first_step(buf, m, dim, p0, p1, p2, prm)
