@@ -323,6 +323,43 @@ def _point_tr_det(x, conn, c, r, tab, dim):
     return tr, d
 
 
+@njit_inline
+def _vertex(x, conn, c, lv):
+    """Coordinates of local vertex ``lv`` of cell ``c``."""
+    v = conn[c, lv]
+    return x[v, 0], x[v, 1], x[v, 2]
+
+
+@njit_inline
+def _cross(u0, u1, u2, w0, w1, w2):
+    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+
+
+@njit_inline
+def _hex_corner_tr_det(x, conn, c, adj, k):
+    """``(tr(S^T S), det S)`` of the corner-rule point at corner ``k`` of hexahedron
+    ``c``, from ``k`` and its three neighbours along the reference axes
+    (:func:`localsmooth.metric.cells.hex_corner_table`): ``S`` has the edges ``e_a``
+    from ``k`` to them as columns (``W = I``), up to the corner's sign, so
+    ``tr = sum_a |e_a|^2`` and ``det S = sign e_0 . (e_1 x e_2)``."""
+    x0, y0, z0 = _vertex(x, conn, c, k)
+    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
+    e0x = p0x - x0
+    e0y = p0y - y0
+    e0z = p0z - z0
+    e1x = p1x - x0
+    e1y = p1y - y0
+    e1z = p1z - z0
+    e2x = p2x - x0
+    e2y = p2y - y0
+    e2z = p2z - z0
+    q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
+    tr = (e0x * e0x + e0y * e0y + e0z * e0z) + (e1x * e1x + e1y * e1y + e1z * e1z) + (e2x * e2x + e2y * e2y + e2z * e2z)
+    return tr, float(adj[k, 6]) * (e0x * q0 + e0y * q1 + e0z * q2)
+
+
 # ----------------------------------------------------------------------------
 # evaluation of the whole mesh
 
@@ -345,7 +382,10 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
     esum = 0.0
     dsum = 0.0
     for q in range(tab.n_q[t]):
-        tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
+        if t == HEX:  # corner q's matrix from q and its three neighbours
+            tr, d = _hex_corner_tr_det(x, conn, c, tab.hex_adj, q)
+        else:
+            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
         dsum += w * d
         if d < dmin:
             dmin = d
@@ -635,18 +675,6 @@ def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
         k2 = j00 * j11 - j10 * j01
     d = p0 * k0 + p1 * k1 + p2 * k2
     return a, s * p0, s * p1, s * p2, gam, d, s * k0, s * k1, s * k2
-
-
-@njit_inline
-def _vertex(x, conn, c, lv):
-    """Coordinates of local vertex ``lv`` of cell ``c``."""
-    v = conn[c, lv]
-    return x[v, 0], x[v, 1], x[v, 2]
-
-
-@njit_inline
-def _cross(u0, u1, u2, w0, w1, w2):
-    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
 @njit_inline
