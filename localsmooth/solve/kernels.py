@@ -705,7 +705,7 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
 
     * corner ``k``: ``tr = sum_a |e_a - delta|^2``, so ``b = -(e_0 + e_1 + e_2)``,
       ``gamma = 3``; ``det = s (e_0 - delta) . ((e_1 - delta) x (e_2 - delta))``, affine
-      in ``delta``, so ``c = -s (e_1 x e_2 + e_2 x e_0 + e_0 x e_1)``;
+      in ``delta``, so ``c = -s (e_1 x e_2 + e_2 x e_0 + e_0 x e_1) = -s (e_1 - e_0) x (e_2 - e_0)``;
     * corner ``n_a``, whose other two edges ``u, w`` go along axes ``a + 1, a + 2`` to
       the vertices that differ from ``k`` along two axes: ``tr = |e_a - delta|^2 + |u|^2
       + |w|^2``, so ``b = -e_a``, ``gamma = 1``; ``det = s (e_a - delta) . (u x w)``
@@ -732,10 +732,9 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
     n0 = e0x * e0x + e0y * e0y + e0z * e0z
     n1 = e1x * e1x + e1y * e1y + e1z * e1z
     n2 = e2x * e2x + e2y * e2y + e2z * e2z
-    # corner k
+    # corner k: e_1 x e_2 + e_2 x e_0 + e_0 x e_1 = (e_1 - e_0) x (e_2 - e_0)
     q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
-    r0, r1, r2 = _cross(e2x, e2y, e2z, e0x, e0y, e0z)
-    t0, t1, t2 = _cross(e0x, e0y, e0z, e1x, e1y, e1z)
+    s0, s1, s2 = _cross(e1x - e0x, e1y - e0y, e1z - e0z, e2x - e0x, e2y - e0y, e2z - e0z)
     dk = sg * (e0x * q0 + e0y * q1 + e0z * q2)
     # corner n_a: its edges along axes a + 1 and a + 2 end at f(a, a + 1) and f(a + 2, a)
     a0, d0, k00, k01, k02 = _hex_neighbour_corner(sg, e0x, e0y, e0z, n0, p0x, p0y, p0z, f0x, f0y, f0z, f2x, f2y, f2z)
@@ -743,7 +742,7 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
     a2, d2, k20, k21, k22 = _hex_neighbour_corner(sg, e2x, e2y, e2z, n2, p2x, p2y, p2z, f2x, f2y, f2z, f1x, f1y, f1z)
     return (
         n0 + n1 + n2, -(e0x + e1x + e2x), -(e0y + e1y + e2y), -(e0z + e1z + e2z), 3.0, dk,
-        -sg * (q0 + r0 + t0), -sg * (q1 + r1 + t1), -sg * (q2 + r2 + t2),
+        -sg * s0, -sg * s1, -sg * s2,
         a0, -e0x, -e0y, -e0z, 1.0, d0, -sg * k00, -sg * k01, -sg * k02,
         a1, -e1x, -e1y, -e1z, 1.0, d1, -sg * k10, -sg * k11, -sg * k12,
         a2, -e2x, -e2y, -e2z, 1.0, d2, -sg * k20, -sg * k21, -sg * k22,
