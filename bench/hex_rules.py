@@ -6,11 +6,12 @@ records the wall time, the sweeps, and the worst quality of the result measured
 both ways: over the 8 corner matrices, and over all 64 combinational matrices,
 whose minimum bounds ``Q_theta`` from below everywhere inside every trilinear cell
 (the maximum principle), i.e. the worst interior quality that is guaranteed.
-Results go to ``bench/results/hex_rules.md``.
+Results go to ``bench/results/hex_rules.md`` (``--out``).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -25,6 +26,9 @@ from localsmooth import generate as g  # noqa: E402
 from bench.sweep_rate import machine  # noqa: E402
 
 
+OUT = os.path.join(HERE, "results", "hex_rules")
+
+
 def block(n, twist):
     pts, cells = g.box_mesh(n, "hex")
     x, y, z = (pts - 0.5).T
@@ -35,9 +39,16 @@ def block(n, twist):
 
 
 def main():
+    global OUT
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=OUT, help="output path without the .md suffix")
+    OUT = ap.parse_args().out
     rows = []
-    ls.smooth(*block(3, 0.0), max_sweeps=2)  # compile
-    ls.smooth(*block(3, 0.0), max_sweeps=2, hex_rule="bound")
+    # compile every kernel the timed runs use, the multilevel cycle's coarse sweeps included
+    # (a 3-cube block has too few nodes for coarse levels)
+    for rule in ("corner", "bound"):
+        ls.smooth(*block(3, 0.0), max_sweeps=2, hex_rule=rule)
+        ls.smooth(*block(12, 0.8), max_sweeps=200, hex_rule=rule, theta=0.5)
     for n, twist in ((20, 0.0), (20, 0.8), (40, 0.8)):
         pts, cells = block(n, twist)
         q0c = ls.quality(pts, cells, hex_rule="corner").q_theta_min
@@ -64,7 +75,7 @@ def main():
     for r in rows:
         lines.append("| " + " | ".join([str(r[0]), f"{r[1]:g}", str(r[2]), r[3], str(r[4]), r[5], f"{r[6]:.2f}"]
                                       + [f"{v:.4f}" for v in r[7:]]) + " |")
-    with open(os.path.join(HERE, "results", "hex_rules.md"), "w") as fh:
+    with open(OUT + ".md", "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
 
