@@ -968,7 +968,11 @@ def backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm):
 
 
 @njit_inline
-def _line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
+def line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
+    """Move node ``i`` along the Newton direction ``p`` by the step :func:`backtrack`
+    accepts on its patch (``m`` points in ``buf``, energy ``e0``, gradient ``g``).
+    Returns 1 if it moved, 0 if ``p`` is not a descent direction or no step was
+    accepted."""
     gp = g0 * p0 + g1 * p1 + g2 * p2
     if not gp < 0.0:
         return 0
@@ -1038,26 +1042,6 @@ def newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22):
                     break
         shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
     return p0, p1, p2
-
-
-@njit_inline
-def update_node_2d(i, x, topo, tab, cp, prm, buf):
-    """One damped Newton step for node ``i`` (2D). Returns 1 if it moved."""
-    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
-    if m <= 0:
-        return 0
-    p0, p1 = newton_direction_2d(g0, g1, h00, h01, h11)
-    return _line_search(i, x, buf, m, 2, e0, g0, g1, 0.0, p0, p1, 0.0, prm)
-
-
-@njit_inline
-def update_node_3d(i, x, topo, tab, cp, prm, buf):
-    """One damped Newton step for node ``i`` (3D). Returns 1 if it moved."""
-    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf, prm.eps)
-    if m <= 0:
-        return 0
-    p0, p1, p2 = newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22)
-    return _line_search(i, x, buf, m, 3, e0, g0, g1, g2, p0, p1, p2, prm)
 
 
 @njit_parallel

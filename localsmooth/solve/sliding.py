@@ -316,24 +316,15 @@ def tangents(con, i, x0, x1, x2):
 
 
 @njit
-def slide_node(i, x, topo, tab, cp, prm, buf, con, dim):
-    """One damped, projected Newton step of a sliding node. Returns 1 if it moved.
+def slide_step(i, x, buf, m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22, prm, con, dim):
+    """The projected Newton step of sliding node ``i`` from its patch's ``m`` points in
+    ``buf``, energy ``e0``, gradient ``g`` and Hessian ``h`` (upper triangle; the third
+    row and column zero in 2D). Returns 1 if it moved.
 
     Compiled as a function of its own (not inlined into the sweep) to keep the
     sweep's compile time down; only boundary nodes pay for the call.
     """
-    g2 = 0.0
-    h02 = 0.0
-    h12 = 0.0
-    h22 = 0.0
-    if dim == 2:
-        m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
-        x2 = 0.0
-    else:
-        m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf, prm.eps)
-        x2 = x[i, 2]
-    if m <= 0:
-        return 0
+    x2 = 0.0 if dim == 2 else x[i, 2]
     x0 = x[i, 0]
     x1 = x[i, 1]
     k, a0, a1, a2, b0, b1, b2 = tangents(con, i, x0, x1, x2)

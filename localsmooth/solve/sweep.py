@@ -5,8 +5,14 @@ from __future__ import annotations
 from numba import prange
 
 from .._jit import njit_parallel
-from .kernels import update_node_2d, update_node_3d
-from .sliding import CALLABLE, FREE, slide_node
+from .kernels import (
+    line_search,
+    newton_direction_2d,
+    newton_direction_3d,
+    node_terms_2d,
+    node_terms_3d,
+)
+from .sliding import CALLABLE, FREE, slide_step
 
 
 @njit_parallel
@@ -18,7 +24,10 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
     updated one after another, in index order. ``scratch`` has shape
     ``(n_chunks, N_TERMS, max_patch_points)`` (``kernels.term_buffers``): each colour is split into
     ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``FREE``
-    slide on their constraint.
+    slide on their constraint. Every node's terms are gathered here, in the sweep's own
+    compiled body, which numba compiles with its arrays marked as not aliasing each other
+    (a separately compiled function gathered them about half as fast); a free node's
+    Newton step follows in line, a sliding node's in :func:`sliding.slide_step`.
     """
     n_chunks = scratch.shape[0]
     for ch in range(n_chunks):
@@ -36,10 +45,24 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
                 kind = con.kind[i]
                 if kind == CALLABLE:
                     continue  # updated in Python after the sweep (sliding.callable_sweep)
-                if kind != FREE:
-                    k += slide_node(i, x, topo, tab, cp, prm, buf, con, dim)
-                elif dim == 2:
-                    k += update_node_2d(i, x, topo, tab, cp, prm, buf)
+                g2 = 0.0
+                h02 = 0.0
+                h12 = 0.0
+                h22 = 0.0
+                if dim == 2:
+                    m, e0, g0, g1, h00, h01, h11 = node_terms_2d(i, x, topo, tab, cp, buf, prm.eps)
                 else:
-                    k += update_node_3d(i, x, topo, tab, cp, prm, buf)
+                    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = node_terms_3d(i, x, topo, tab, cp, buf,
+                                                                                     prm.eps)
+                if m <= 0:
+                    continue
+                if kind != FREE:
+                    k += slide_step(i, x, buf, m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22, prm, con, dim)
+                    continue
+                if dim == 2:
+                    p0, p1 = newton_direction_2d(g0, g1, h00, h01, h11)
+                    p2 = 0.0
+                else:
+                    p0, p1, p2 = newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22)
+                k += line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm)
             moved[ch] += k
