@@ -104,6 +104,54 @@ def test_coefficients_per_type_give_the_same_sweep(kind):
     assert kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype).by_cell
 
 
+def _direction(n, g, H):
+    u = H[np.triu_indices(n)]
+    if n == 2:
+        return np.array(kernels.newton_direction_2d(g[0], g[1], u[0], u[1], u[2]))
+    return np.array(kernels.newton_direction_3d(g[0], g[1], g[2], *u))
+
+
+def _shifted_oracle(g, H):
+    """``-(H + s I)^{-1} g`` for the first shift ``s`` of ``0, 1e-6 tr, 1e-5 tr, ...`` (8 tries)
+    that leaves ``H + s I`` clearly positive definite (Cholesky with the kernels' relative
+    margin), else ``-g / tr`` (``tr`` replaced by 1 unless positive)."""
+    n = len(g)
+    tr = np.trace(H) if np.trace(H) > 0 else 1.0
+    shift = 0.0
+    for _ in range(8):
+        A = H + shift * np.eye(n)
+        try:
+            L = np.linalg.cholesky(A)
+            if np.all(np.diag(L) ** 2 > 1e-14 * np.diag(A)):
+                return -np.linalg.solve(A, g)
+        except np.linalg.LinAlgError:
+            pass
+        shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
+    return -g / tr
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_newton_direction_solves_the_shifted_system(n):
+    rng = np.random.default_rng(11 + n)
+    kinds = {"spd": 0, "indefinite": 0, "negative": 0}
+    for _ in range(300):
+        g = rng.normal(size=n)
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        kind = rng.choice(list(kinds))
+        lam = rng.uniform(0.1, 10.0, n) * 10.0 ** rng.uniform(-3, 3)
+        if kind == "indefinite":
+            lam[0] = -lam[0] * 1e-7  # a slightly negative eigenvalue: one of the shifts fixes it
+        elif kind == "negative":
+            lam = -lam  # no shift of the eight helps: the scaled gradient direction
+        H = (Q * lam) @ Q.T
+        H = 0.5 * (H + H.T)
+        kinds[kind] += 1
+        p = _direction(n, g, H)
+        np.testing.assert_allclose(p, _shifted_oracle(g, H), rtol=1e-8, atol=1e-12 * np.abs(p).max())
+        assert g @ p < 0  # a descent direction in every case
+    assert min(kinds.values()) > 50
+
+
 def test_laplacian_sweep_matches_definition():
     pts, cells, _ = perturbed("mixed", 5, 0.24, 1)
     sm = Smoother(pts, cells)

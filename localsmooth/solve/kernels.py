@@ -1010,7 +1010,11 @@ def newton_direction_2d(g0, g1, h00, h01, h11):
 
 @njit_inline
 def newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22):
-    """3D form of :func:`newton_direction_2d` (Cholesky of ``H + shift I``)."""
+    """3D form of :func:`newton_direction_2d`: ``p = -adj(H + shift I) g / det``, the
+    shifted matrix taken as positive definite where its leading minors are (Sylvester's
+    criterion, with the same relative margins as a Cholesky factorisation: ``a > 0``,
+    ``m2 > 1e-14 a d``, ``det > 1e-14 f m2`` for the diagonal ``a, d, f``), which needs
+    no square root."""
     tr = h00 + h11 + h22
     if not tr > 0.0:
         tr = 1.0
@@ -1019,27 +1023,23 @@ def newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22):
     p2 = -g2 / tr
     shift = 0.0
     for _ in range(8):
-        # Cholesky of H + shift I
-        l00 = h00 + shift
-        if l00 > 0.0:
-            l00 = math.sqrt(l00)
-            l10 = h01 / l00
-            l20 = h02 / l00
-            r11 = h11 + shift - l10 * l10
-            if r11 > 1e-14 * (h11 + shift):
-                l11 = math.sqrt(r11)
-                l21 = (h12 - l20 * l10) / l11
-                r22 = h22 + shift - l20 * l20 - l21 * l21
-                if r22 > 1e-14 * (h22 + shift):
-                    l22 = math.sqrt(r22)
-                    # solve L y = -g, then L^T p = y
-                    y0 = -g0 / l00
-                    y1 = (-g1 - l10 * y0) / l11
-                    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
-                    p2 = y2 / l22
-                    p1 = (y1 - l21 * p2) / l11
-                    p0 = (y0 - l10 * p1 - l20 * p2) / l00
-                    break
+        a = h00 + shift
+        d = h11 + shift
+        f = h22 + shift
+        m2 = a * d - h01 * h01
+        if a > 0.0 and m2 > 1e-14 * a * d:
+            c00 = d * f - h12 * h12
+            c01 = h02 * h12 - h01 * f
+            c02 = h01 * h12 - h02 * d
+            det = a * c00 + h01 * c01 + h02 * c02
+            if det > 1e-14 * f * m2:
+                c11 = a * f - h02 * h02
+                c12 = h01 * h02 - a * h12
+                r = -1.0 / det
+                p0 = (c00 * g0 + c01 * g1 + c02 * g2) * r
+                p1 = (c01 * g0 + c11 * g1 + c12 * g2) * r
+                p2 = (c02 * g0 + c12 * g1 + m2 * g2) * r
+                break
         shift = 1e-6 * tr if shift == 0.0 else 10.0 * shift
     return p0, p1, p2
 
