@@ -24,10 +24,10 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
     updated one after another, in index order. ``scratch`` has shape
     ``(n_chunks, N_TERMS, max_patch_points)`` (``kernels.term_buffers``): each colour is split into
     ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``FREE``
-    slide on their constraint. Every node's terms are gathered here, in the sweep's own
-    compiled body, which numba compiles with its arrays marked as not aliasing each other
-    (a separately compiled function gathered them about half as fast); a free node's
-    Newton step follows in line, a sliding node's in :func:`sliding.slide_step`.
+    slide on their constraint. Every node's terms are gathered here, in the ``prange``
+    body, whose arrays numba marks as not aliasing each other where its alias analysis
+    finds no aliases (a separately compiled function gathered them about half as fast); a
+    free node's Newton step follows in line, a sliding node's in :func:`sliding.slide_step`.
     """
     n_chunks = scratch.shape[0]
     for ch in range(n_chunks):
