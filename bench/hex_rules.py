@@ -39,10 +39,9 @@ def block(n, twist):
 
 
 def main():
-    global OUT
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=OUT, help="output path without the .md suffix")
-    OUT = ap.parse_args().out
+    out = ap.parse_args().out
     rows = []
     # compile every kernel the timed runs use, the multilevel cycle's coarse sweeps included
     # (a 3-cube block has too few nodes for coarse levels)
@@ -75,7 +74,7 @@ def main():
     for r in rows:
         lines.append("| " + " | ".join([str(r[0]), f"{r[1]:g}", str(r[2]), r[3], str(r[4]), r[5], f"{r[6]:.2f}"]
                                       + [f"{v:.4f}" for v in r[7:]]) + " |")
-    with open(OUT + ".md", "w") as fh:
+    with open(out + ".md", "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
 

@@ -336,6 +336,18 @@ def _cross(u0, u1, u2, w0, w1, w2):
 
 
 @njit_inline
+def _hex_axis_edges(x, conn, c, adj, k, x0, y0, z0):
+    """The neighbours ``p_a`` of corner ``k`` of hexahedron ``c`` along the reference axes
+    (:func:`localsmooth.metric.cells.hex_corner_table`) and the edges ``e_a = p_a - x_k``
+    to them from ``x_k = (x0, y0, z0)``: ``p_0, p_1, p_2, e_0, e_1, e_2``, 18 values."""
+    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
+    return (p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z,
+            p0x - x0, p0y - y0, p0z - z0, p1x - x0, p1y - y0, p1z - z0, p2x - x0, p2y - y0, p2z - z0)
+
+
+@njit_inline
 def _hex_corner_tr_det(x, conn, c, adj, k):
     """``(tr(S^T S), det S)`` of the corner-rule point at corner ``k`` of hexahedron
     ``c``, from ``k`` and its three neighbours along the reference axes
@@ -343,18 +355,8 @@ def _hex_corner_tr_det(x, conn, c, adj, k):
     from ``k`` to them as columns (``W = I``), up to the corner's sign, so
     ``tr = sum_a |e_a|^2`` and ``det S = sign e_0 . (e_1 x e_2)``."""
     x0, y0, z0 = _vertex(x, conn, c, k)
-    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
-    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
-    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
-    e0x = p0x - x0
-    e0y = p0y - y0
-    e0z = p0z - z0
-    e1x = p1x - x0
-    e1y = p1y - y0
-    e1z = p1z - z0
-    e2x = p2x - x0
-    e2y = p2y - y0
-    e2z = p2z - z0
+    _, _, _, _, _, _, _, _, _, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _hex_axis_edges(x, conn, c, adj, k,
+                                                                                            x0, y0, z0)
     q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
     tr = (e0x * e0x + e0y * e0y + e0z * e0z) + (e1x * e1x + e1y * e1y + e1z * e1z) + (e2x * e2x + e2y * e2y + e2z * e2z)
     return tr, float(adj[k, 6]) * (e0x * q0 + e0y * q1 + e0z * q2)
@@ -714,21 +716,11 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
 
     Returns 36 values, nine per point: ``a, b0, b1, b2, gamma, d, c0, c1, c2``."""
     sg = float(adj[k, 6])
-    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
-    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
-    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
+    p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _hex_axis_edges(
+        x, conn, c, adj, k, x0, y0, z0)
     f0x, f0y, f0z = _vertex(x, conn, c, adj[k, 3])  # along axes 0 and 1
     f1x, f1y, f1z = _vertex(x, conn, c, adj[k, 4])  # 1 and 2
     f2x, f2y, f2z = _vertex(x, conn, c, adj[k, 5])  # 2 and 0
-    e0x = p0x - x0
-    e0y = p0y - y0
-    e0z = p0z - z0
-    e1x = p1x - x0
-    e1y = p1y - y0
-    e1z = p1z - z0
-    e2x = p2x - x0
-    e2y = p2y - y0
-    e2z = p2z - z0
     n0 = e0x * e0x + e0y * e0y + e0z * e0z
     n1 = e1x * e1x + e1y * e1y + e1z * e1z
     n2 = e2x * e2x + e2y * e2y + e2z * e2z
