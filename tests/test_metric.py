@@ -813,6 +813,74 @@ def test_penalised_node_terms_match_the_oracle(name):
         _penalised_node_energy(case, y, i, cp, eps), rel=1e-11)
 
 
+def _terms_3d(fn, *args):
+    m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = fn(*args)
+    return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
+
+
+_HEX_ROWS = [kernels._D, kernels._C0, kernels._C1, kernels._C2, kernels._CL, kernels._A, kernels._B0, kernels._B1,
+             kernels._B2, kernels._GAM, kernels._CA3, kernels._CK, kernels._CA]
+
+
+@pytest.mark.parametrize("mirror", (False, True))
+@pytest.mark.parametrize("name", ("hex", "hex_wedge"))
+def test_hex_vector_path_gives_the_node_terms(name, mirror):
+    """The vector path of nodes in eight hexahedra (``node_terms_hex8``, used by the
+    sweep) against ``node_terms_3d``: the same points (columns of the term buffer, in
+    another order), value, gradient and Hessian, in the barrier and the penalised form,
+    with the coefficients per cell and per type; ``-1`` for an inverted patch; and ``-2``
+    (not taken) where a node's eight cells are not all hexahedra of the corner rule."""
+    p, c = hex_mesh(3, 3, 3)
+    if name == "hex_wedge":  # the middle cube as two wedges: four interior nodes in 7 hexahedra and a wedge
+        h = c["hexahedron"]
+        mid = h[13]
+        assert np.allclose(p[mid].mean(axis=0), 0.5 * p.max(axis=0))
+        c = {"hexahedron": np.delete(h, 13, axis=0), "wedge": mid[[[0, 1, 2, 4, 5, 6], [0, 2, 3, 4, 6, 7]]]}
+    sm = localsmooth.Smoother(perturbed_3d(p, 0.15, 9) * np.r_[-1.0 if mirror else 1.0, 1.0, 1.0], c)
+    x = np.ascontiguousarray(sm.model.points[getattr(sm, "node_order", np.arange(sm.model.n_points))])
+    topo = sm.topology
+    rng = np.random.default_rng(3)
+    theta, v = rng.uniform(0.0, 0.9, len(topo.ctype)), rng.uniform(0.5, 2.0, len(topo.ctype))
+    max_pts = sm._max_pts
+    assert np.all(all_dets(x, topo.conn, topo.ctype) > 0)
+    n = len(topo.ctype)
+    sig = TABLES.sigma[topo.ctype]
+    params = [kernels.cell_params(theta, v, sig),
+              kernels.cell_params(np.full(n, 0.3), np.full(n, float(np.mean(v))), sig, ctype=topo.ctype)]
+    eight = np.flatnonzero(np.diff(topo.node_ptr) == kernels.HEX_LANES)
+    taken = refused = 0
+    for i in eight:
+        all_hex = bool(np.all(topo.ctype[topo.node_cell[topo.node_ptr[i]:topo.node_ptr[i + 1]]] == ct.HEX))
+        for cp in params:
+            for eps in (0.0, 0.05 * float(np.mean(v))):
+                buf1, buf2 = kernels.term_buffers(max_pts), kernels.term_buffers(max_pts)
+                flat, hb = kernels.hex8_view(buf2)
+                assert hb.shape == (kernels.N_TERMS, kernels.HEX_COLS)
+                m2, e2, g2, H2 = _terms_3d(kernels.node_terms_hex8, i, x, topo, TABLES, cp, flat, hb, eps)
+                if not all_hex:
+                    assert m2 == -2
+                    refused += 1
+                    continue
+                m1, e1, g1, H1 = _terms_3d(kernels.node_terms_3d, i, x, topo, TABLES, cp, buf1, eps)
+                assert m1 == m2 == 32
+                assert e2 == pytest.approx(e1, rel=1e-13)
+                np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-13 * np.abs(g1).max())
+                np.testing.assert_allclose(H2, H1, rtol=0, atol=1e-13 * np.abs(H1).max())
+                rows = _HEX_ROWS + ([kernels._EPS] if eps > 0 else [])
+                a1 = buf1[rows, :m1].T
+                a2 = hb[rows, :m2].T
+                a1 = a1[np.lexsort(a1.T[::-1])]
+                a2 = a2[np.lexsort(a2.T[::-1])]
+                np.testing.assert_allclose(a2, a1, rtol=1e-14, atol=1e-15)
+                taken += 1
+                # a far move inverts the patch: the barrier form reports it
+                y = x.copy()
+                y[i] += 3.0
+                if eps == 0.0:
+                    assert kernels.node_terms_hex8(i, y, topo, TABLES, cp, flat, hb, eps)[0] == -1
+    assert (taken, refused) == ((32, 0) if name == "hex" else (0, 16))  # 8 or 4 nodes, 4 cases each
+
+
 @pytest.mark.parametrize("name", ("quad", "hex"))
 def test_node_terms_report_an_inverted_patch(name):
     case = smoother_case(name)

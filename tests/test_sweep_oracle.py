@@ -67,12 +67,12 @@ def _sweeps(sm, cp, n_sweeps):
     return x
 
 
-@pytest.mark.parametrize("kind", ["tri", "quad", "mixed", "tet", "hybrid"])
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed", "tet", "hex", "hybrid"])
 def test_coefficients_per_type_give_the_same_sweep(kind):
     """With one theta and one v the coefficients are stored per cell type (what the
     driver passes; single-type meshes also load them once per node): the same sweep,
     bit for bit, as with the coefficients stored per cell."""
-    if kind in ("tet", "hybrid"):
+    if kind in ("tet", "hex", "hybrid"):
         pts, cells = g.box_mesh(3, kind)
         sm0 = Smoother(pts, cells)
         pts = g.perturb_valid(pts, cells, 0.25, fixed=sm0.boundary, seed=2, h=1 / 3)

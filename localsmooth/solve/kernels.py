@@ -10,7 +10,9 @@ Per node (DESIGN.md section 2):
 
 1. gather the terms ``(a, b, gamma, d0, c)`` of every quadrature point of its patch
    that involves it (:func:`node_terms_2d`, :func:`node_terms_3d`; the hexahedron's
-   corner rule from the seven vertices around the node, :func:`hex_corner_points`);
+   corner rule from the seven vertices around the node, :func:`hex_corner_points`, and
+   for a node in eight hexahedra, the usual interior node, eight cells at a time in
+   vector instructions, :func:`node_terms_hex8`);
 2. sum value, gradient and Hessian of the weighted patch energy at ``delta = 0`` (in
    3D in a second pass over the stored terms, :func:`patch_derivs_3d`);
 3. Newton direction ``p = -H^{-1} g`` (Cholesky; a diagonal shift if ``H`` is not
@@ -60,10 +62,30 @@ _A, _B0, _B1, _B2, _GAM, _CA3, _CK, _CA = range(6, 14)
 N_TERMS = 14
 
 
+# the hexahedron corner rule's vector path (node_terms_hex8): a node with HEX_LANES
+# hexahedra has its cells' vertices copied to a staging block of HEX_LANES columns
+# (_STAGE_ROWS rows: the six vertices other than the node that its four corner points
+# use, then per cell the corner sign and the coefficients), from which its 4 HEX_LANES
+# points are computed a whole row of cells at a time, into a term block with a fixed
+# row length HEX_COLS. Both blocks lie in the flat memory of one term buffer
+# (term_buffers makes every buffer large enough): at fixed offsets from one base,
+# the compiler can prove the loads and stores of the computation independent and use
+# vector instructions.
+HEX_LANES = 8
+_S_SG, _S_CA, _S_CK, _S_CL, _S_EP = range(18, 23)
+_STAGE_ROWS = 23
+HEX_COLS = 4 * HEX_LANES
+_HEX_TERMS = _STAGE_ROWS * HEX_LANES  # flat offset of the term block
+HEX_SCRATCH = _HEX_TERMS + N_TERMS * HEX_COLS
+
+
 def term_buffers(points: int, copies: int | None = None) -> np.ndarray:
     """Uninitialised term buffer for patches of up to ``points`` points,
     ``(N_TERMS, points)``, or ``copies`` of them (one per chunk or thread),
-    ``(copies, N_TERMS, points)``."""
+    ``(copies, N_TERMS, points)``. At least ``HEX_SCRATCH / N_TERMS`` columns, so that
+    the flat memory of every buffer holds the hexahedron vector path's blocks
+    (:func:`hex8_view`)."""
+    points = max(int(points), -(-HEX_SCRATCH // N_TERMS))
     shape = (N_TERMS, points) if copies is None else (copies, N_TERMS, points)
     return np.empty(shape)
 
@@ -806,6 +828,150 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     if n_bad > 0:  # an inverted point: the barrier form is not defined there
         return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+
+
+@njit_inline
+def hex8_view(buf):
+    """``(flat, hb)``: the flat memory of the term buffer ``buf`` and its term block of
+    the hexahedron vector path (:func:`node_terms_hex8`), ``(N_TERMS, HEX_COLS)``, or
+    ``buf`` itself if ``buf`` is too small for the path (see :func:`term_buffers`)."""
+    flat = buf.reshape(buf.size)
+    if buf.size < HEX_SCRATCH:
+        return flat, buf
+    return flat, flat[_HEX_TERMS:HEX_SCRATCH].reshape((N_TERMS, HEX_COLS))
+
+
+@njit_inline
+def _hex8_stage(i, x, topo, tab, cp, w, eps):
+    """Copy to the staging block of ``w`` (flat, :func:`hex8_view`) the six vertices of
+    each of node ``i``'s ``HEX_LANES`` cells that its corner points use (its neighbours
+    along the reference axes 0, 1, 2, then the vertices that differ from it along axes
+    ``(0, 1)``, ``(1, 2)``, ``(2, 0)``: :func:`localsmooth.metric.cells.hex_corner_table`),
+    the corner's sign, the cell's coefficients and penalty parameter. False if a cell is
+    not a hexahedron of the corner rule (then the block means nothing)."""
+    lo = topo.node_ptr[i]
+    adj = tab.hex_adj
+    conn = topo.conn
+    one = cp.one_type == HEX
+    ca1, ck1, cl1 = mesh_coef(cp)
+    L = HEX_LANES
+    for j in range(L):
+        c = topo.node_cell[lo + j]
+        k = topo.node_corner[lo + j]
+        if one:
+            ca, ck, cl = ca1, ck1, cl1
+        else:
+            t = topo.ctype[c]
+            if t != HEX:
+                return False
+            ca, ck, cl = coef(cp, c, t)
+        for v in range(6):
+            u = conn[c, adj[k, v]]
+            w[(3 * v) * L + j] = x[u, 0]
+            w[(3 * v + 1) * L + j] = x[u, 1]
+            w[(3 * v + 2) * L + j] = x[u, 2]
+        w[_S_SG * L + j] = float(adj[k, 6])
+        w[_S_CA * L + j] = ca
+        w[_S_CK * L + j] = ck
+        w[_S_CL * L + j] = cl
+        w[_S_EP * L + j] = eps * cp.es[c] if eps > 0.0 else 0.0
+    return True
+
+
+@njit_inline
+def _hex8_put(w, col, ca, ck, cl, ep, a, b0, b1, b2, gam, d, c0, c1, c2):
+    """Column ``col`` of the term block of ``w`` (the rows of :func:`store_point`)."""
+    o = _HEX_TERMS + col
+    w[o + _D * HEX_COLS] = d
+    w[o + _C0 * HEX_COLS] = c0
+    w[o + _C1 * HEX_COLS] = c1
+    w[o + _C2 * HEX_COLS] = c2
+    w[o + _CL * HEX_COLS] = cl
+    w[o + _EPS * HEX_COLS] = ep
+    w[o + _A * HEX_COLS] = a
+    w[o + _B0 * HEX_COLS] = b0
+    w[o + _B1 * HEX_COLS] = b1
+    w[o + _B2 * HEX_COLS] = b2
+    w[o + _GAM * HEX_COLS] = gam
+    w[o + _CA3 * HEX_COLS] = ca * THIRD_15
+    w[o + _CK * HEX_COLS] = ck
+    w[o + _CA * HEX_COLS] = ca
+
+
+@njit_inline
+def _hex8_points(w, x0, y0, z0):
+    """The term block of ``w`` from its staging block (:func:`_hex8_stage`) for the node
+    at ``(x0, y0, z0)``: the four corner points of :func:`hex_corner_points` of lane
+    (cell) ``j`` go to columns ``j``, ``L + j``, ``2 L + j``, ``3 L + j`` (``L =
+    HEX_LANES``). The loop over the lanes reads and writes ``w`` only, at fixed offsets,
+    so the compiler runs it on several lanes at once."""
+    L = HEX_LANES
+    for j in range(L):
+        p0x = w[0 * L + j]
+        p0y = w[1 * L + j]
+        p0z = w[2 * L + j]
+        p1x = w[3 * L + j]
+        p1y = w[4 * L + j]
+        p1z = w[5 * L + j]
+        p2x = w[6 * L + j]
+        p2y = w[7 * L + j]
+        p2z = w[8 * L + j]
+        f0x = w[9 * L + j]
+        f0y = w[10 * L + j]
+        f0z = w[11 * L + j]
+        f1x = w[12 * L + j]
+        f1y = w[13 * L + j]
+        f1z = w[14 * L + j]
+        f2x = w[15 * L + j]
+        f2y = w[16 * L + j]
+        f2z = w[17 * L + j]
+        sg = w[_S_SG * L + j]
+        ca = w[_S_CA * L + j]
+        ck = w[_S_CK * L + j]
+        cl = w[_S_CL * L + j]
+        ep = w[_S_EP * L + j]
+        e0x = p0x - x0
+        e0y = p0y - y0
+        e0z = p0z - z0
+        e1x = p1x - x0
+        e1y = p1y - y0
+        e1z = p1z - z0
+        e2x = p2x - x0
+        e2y = p2y - y0
+        e2z = p2z - z0
+        n0 = e0x * e0x + e0y * e0y + e0z * e0z
+        n1 = e1x * e1x + e1y * e1y + e1z * e1z
+        n2 = e2x * e2x + e2y * e2y + e2z * e2z
+        q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
+        s0, s1, s2 = _cross(e1x - e0x, e1y - e0y, e1z - e0z, e2x - e0x, e2y - e0y, e2z - e0z)
+        dk = sg * (e0x * q0 + e0y * q1 + e0z * q2)
+        a0, d0, k00, k01, k02 = _hex_neighbour_corner(sg, e0x, e0y, e0z, n0, p0x, p0y, p0z, f0x, f0y, f0z, f2x, f2y,
+                                                      f2z)
+        a1, d1, k10, k11, k12 = _hex_neighbour_corner(sg, e1x, e1y, e1z, n1, p1x, p1y, p1z, f1x, f1y, f1z, f0x, f0y,
+                                                      f0z)
+        a2, d2, k20, k21, k22 = _hex_neighbour_corner(sg, e2x, e2y, e2z, n2, p2x, p2y, p2z, f2x, f2y, f2z, f1x, f1y,
+                                                      f1z)
+        _hex8_put(w, j, ca, ck, cl, ep, n0 + n1 + n2, -(e0x + e1x + e2x), -(e0y + e1y + e2y), -(e0z + e1z + e2z), 3.0,
+                  dk, -sg * s0, -sg * s1, -sg * s2)
+        _hex8_put(w, L + j, ca, ck, cl, ep, a0, -e0x, -e0y, -e0z, 1.0, d0, -sg * k00, -sg * k01, -sg * k02)
+        _hex8_put(w, 2 * L + j, ca, ck, cl, ep, a1, -e1x, -e1y, -e1z, 1.0, d1, -sg * k10, -sg * k11, -sg * k12)
+        _hex8_put(w, 3 * L + j, ca, ck, cl, ep, a2, -e2x, -e2y, -e2z, 1.0, d2, -sg * k20, -sg * k21, -sg * k22)
+
+
+@njit_inline
+def node_terms_hex8(i, x, topo, tab, cp, flat, hb, eps):
+    """:func:`node_terms_3d` of a node with ``HEX_LANES`` cells, all hexahedra of the
+    corner rule, by the vector path: the terms go to the term block ``hb`` of the flat
+    buffer ``flat`` (:func:`hex8_view`), ``HEX_COLS`` points. Returns ``m = -2`` (and
+    fills nothing that matters) if a cell is of another type; otherwise what
+    :func:`node_terms_3d` returns, with the points in another order."""
+    if not _hex8_stage(i, x, topo, tab, cp, flat, eps):
+        return -2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    _hex8_points(flat, x[i, 0], x[i, 1], x[i, 2])
+    n_bad, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = patch_derivs_3d(hb, HEX_COLS, eps)
+    if n_bad > 0:
+        return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return HEX_COLS, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
 
 
 @njit_reduce
