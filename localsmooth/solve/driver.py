@@ -371,7 +371,11 @@ class Smoother:
         ``False`` only ``fixed`` (and pass-through cell) nodes are held, for callers
         who know their boundary: then every other node is interior.
     hex_rule
-        ``'corner'`` or ``'bound'`` quadrature for hexahedra.
+        ``'corner'`` (default: the 8 corner matrices) or ``'bound'`` (the 64
+        combinational matrices, whose extremes bound the metric inside a trilinear cell)
+        quadrature for hexahedra; the corner rule reaches the same guaranteed interior
+        quality on the benchmark's blocks in about a tenth of the time (README, "Cells
+        and quadrature").
     fix_lower_dim
         Hold the nodes of pass-through cells (lines and vertices of a 2D mesh,
         facets of a volume mesh) fixed, so embedded curves and surfaces keep
