@@ -154,8 +154,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _progress(out):
+#: seconds without a finished sweep after which ``smooth`` and ``demo`` say why they wait
+SLOW_START_S = 5.0
+SLOW_START_TEXT = ("no sweep has finished yet: on the first run on a machine numba compiles the kernels "
+                   "first (about a minute and a half on 2 cores); later runs load them from the cache")
+
+
+class _SlowStart:
+    """Prints :data:`SLOW_START_TEXT` to ``out`` once, from a timer thread, unless
+    :meth:`cancel` is called within :data:`SLOW_START_S` seconds of :meth:`start`."""
+
+    def __init__(self, out):
+        import threading
+
+        self._out = out
+        self._timer = threading.Timer(SLOW_START_S, self._say)
+        self._timer.daemon = True
+
+    def _say(self):
+        print(f"({SLOW_START_TEXT})", file=self._out, flush=True)
+
+    def start(self):
+        self._timer.start()
+        return self
+
+    def cancel(self, *_):
+        self._timer.cancel()
+
+
+def _progress(out, started=None):
     def cb(rec):
+        if started is not None:
+            started.cancel()
         extra = f"  eps {rec.eps:.3g}" if rec.phase == "untangle" else ""
         if rec.levels > 1:
             extra += f"  levels {rec.levels}"
@@ -203,8 +233,6 @@ def _steps_writer(mesh, pattern):
 
 def _smooth_file(args, out, err) -> int:
     from . import io
-    from .solve.driver import Smoother
-    from .plot import before_after
 
     src = os.path.abspath(args.input)
     dst = os.path.abspath(args.output)
@@ -213,6 +241,19 @@ def _smooth_file(args, out, err) -> int:
         return EXIT_USAGE
     mesh = io.read(args.input)
     t0 = time.perf_counter()
+    started = None if args.quiet else _SlowStart(err).start()
+    try:
+        return _smooth_mesh(args, mesh, t0, started, out, err)
+    finally:
+        if started is not None:
+            started.cancel()
+
+
+def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
+    from . import io
+    from .plot import before_after
+    from .solve.driver import Smoother
+
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
                   feature_angle=args.feature_angle, geometry=args.geometry)
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
@@ -224,7 +265,7 @@ def _smooth_file(args, out, err) -> int:
                     energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
                     untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
                     levels=getattr(args, "levels", "auto"), cycle=getattr(args, "cycle", "adaptive"),
-                    callback=None if args.quiet else _progress(err), snapshot=snapshot)
+                    callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)

@@ -117,6 +117,24 @@ def test_quality_command(tmp_path, mesh_file):
     assert q.min() == pytest.approx(rep.q_theta_min)
 
 
+@pytest.mark.parametrize("delay", (0.0, 600.0))
+def test_a_slow_start_is_explained(tmp_path, mesh_file, monkeypatch, delay):
+    """Without a finished sweep after ``SLOW_START_S`` seconds (compilation on a cold
+    cache), ``smooth`` says why it waits, once, before the first progress line; with a
+    first sweep in time it says nothing, and ``-q`` silences it."""
+    monkeypatch.setattr(ls.cli, "SLOW_START_S", delay)
+    code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-sweeps", "3")
+    assert code == EXIT_OK, err
+    lines = err.splitlines()
+    if delay == 0.0:
+        assert lines.count(f"({ls.cli.SLOW_START_TEXT})") == 1
+        assert lines.index(f"({ls.cli.SLOW_START_TEXT})") < [ln.startswith("sweep") for ln in lines].index(True)
+        code, _, err = run("smooth", mesh_file, tmp_path / "o2.vtu", "--max-sweeps", "3", "-q")
+        assert code == EXIT_OK and err == ""
+    else:
+        assert ls.cli.SLOW_START_TEXT not in err and any(ln.startswith("sweep") for ln in lines)
+
+
 def test_demo(tmp_path):
     code, out, err = run("demo", "--out-dir", tmp_path / "demo", "-q")
     assert code == EXIT_OK, err
