@@ -737,12 +737,31 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
       ``c = -s u x w``.
 
     Returns 36 values, nine per point: ``a, b0, b1, b2, gamma, d, c0, c1, c2``."""
-    sg = float(adj[k, 6])
-    p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _hex_axis_edges(
-        x, conn, c, adj, k, x0, y0, z0)
+    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
     f0x, f0y, f0z = _vertex(x, conn, c, adj[k, 3])  # along axes 0 and 1
     f1x, f1y, f1z = _vertex(x, conn, c, adj[k, 4])  # 1 and 2
     f2x, f2y, f2z = _vertex(x, conn, c, adj[k, 5])  # 2 and 0
+    return _hex_corner_terms(float(adj[k, 6]), x0, y0, z0, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z,
+                             f0x, f0y, f0z, f1x, f1y, f1z, f2x, f2y, f2z)
+
+
+@njit_inline
+def _hex_corner_terms(sg, x0, y0, z0, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z,
+                      f0x, f0y, f0z, f1x, f1y, f1z, f2x, f2y, f2z):
+    """The 36 values of :func:`hex_corner_points` from the corner's sign ``sg``, its
+    position ``x_k``, its neighbours ``p_a`` along the reference axes and the vertices
+    ``f`` that differ from it along axes ``(0, 1)``, ``(1, 2)`` and ``(2, 0)``."""
+    e0x = p0x - x0
+    e0y = p0y - y0
+    e0z = p0z - z0
+    e1x = p1x - x0
+    e1y = p1y - y0
+    e1z = p1z - z0
+    e2x = p2x - x0
+    e2y = p2y - y0
+    e2z = p2z - z0
     n0 = e0x * e0x + e0y * e0y + e0z * e0z
     n1 = e1x * e1x + e1y * e1y + e1z * e1z
     n2 = e2x * e2x + e2y * e2y + e2z * e2z
@@ -930,32 +949,12 @@ def _hex8_points(w, x0, y0, z0):
         ck = w[_S_CK * L + j]
         cl = w[_S_CL * L + j]
         ep = w[_S_EP * L + j]
-        e0x = p0x - x0
-        e0y = p0y - y0
-        e0z = p0z - z0
-        e1x = p1x - x0
-        e1y = p1y - y0
-        e1z = p1z - z0
-        e2x = p2x - x0
-        e2y = p2y - y0
-        e2z = p2z - z0
-        n0 = e0x * e0x + e0y * e0y + e0z * e0z
-        n1 = e1x * e1x + e1y * e1y + e1z * e1z
-        n2 = e2x * e2x + e2y * e2y + e2z * e2z
-        q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
-        s0, s1, s2 = _cross(e1x - e0x, e1y - e0y, e1z - e0z, e2x - e0x, e2y - e0y, e2z - e0z)
-        dk = sg * (e0x * q0 + e0y * q1 + e0z * q2)
-        a0, d0, k00, k01, k02 = _hex_neighbour_corner(sg, e0x, e0y, e0z, n0, p0x, p0y, p0z, f0x, f0y, f0z, f2x, f2y,
-                                                      f2z)
-        a1, d1, k10, k11, k12 = _hex_neighbour_corner(sg, e1x, e1y, e1z, n1, p1x, p1y, p1z, f1x, f1y, f1z, f0x, f0y,
-                                                      f0z)
-        a2, d2, k20, k21, k22 = _hex_neighbour_corner(sg, e2x, e2y, e2z, n2, p2x, p2y, p2z, f2x, f2y, f2z, f1x, f1y,
-                                                      f1z)
-        _hex8_put(w, j, ca, ck, cl, ep, n0 + n1 + n2, -(e0x + e1x + e2x), -(e0y + e1y + e2y), -(e0z + e1z + e2z), 3.0,
-                  dk, -sg * s0, -sg * s1, -sg * s2)
-        _hex8_put(w, L + j, ca, ck, cl, ep, a0, -e0x, -e0y, -e0z, 1.0, d0, -sg * k00, -sg * k01, -sg * k02)
-        _hex8_put(w, 2 * L + j, ca, ck, cl, ep, a1, -e1x, -e1y, -e1z, 1.0, d1, -sg * k10, -sg * k11, -sg * k12)
-        _hex8_put(w, 3 * L + j, ca, ck, cl, ep, a2, -e2x, -e2y, -e2z, 1.0, d2, -sg * k20, -sg * k21, -sg * k22)
+        P = _hex_corner_terms(sg, x0, y0, z0, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, f0x, f0y, f0z, f1x, f1y, f1z,
+                              f2x, f2y, f2z)
+        _hex8_put(w, j, ca, ck, cl, ep, P[0], P[1], P[2], P[3], 3.0, P[5], P[6], P[7], P[8])
+        _hex8_put(w, L + j, ca, ck, cl, ep, P[9], P[10], P[11], P[12], 1.0, P[14], P[15], P[16], P[17])
+        _hex8_put(w, 2 * L + j, ca, ck, cl, ep, P[18], P[19], P[20], P[21], 1.0, P[23], P[24], P[25], P[26])
+        _hex8_put(w, 3 * L + j, ca, ck, cl, ep, P[27], P[28], P[29], P[30], 1.0, P[32], P[33], P[34], P[35])
 
 
 @njit_inline
