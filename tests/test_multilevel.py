@@ -13,7 +13,7 @@ from localsmooth import generate as g
 from localsmooth.metric.cells import QUAD, TABLES, TRIANGLE
 from localsmooth.reference import newton
 from localsmooth.solve import driver, kernels, multilevel as ml
-from localsmooth.solve.driver import LevelSchedule
+from localsmooth.solve.driver import PROBE_HORIZON, LevelSchedule
 
 from meshes import perturbed
 import naive
@@ -605,6 +605,43 @@ def test_schedule_does_not_rate_the_sweep_across_the_phase_switch():
     sch.update(5, "smooth", (), [], 0.49)  # stalled: the next cycle probes every level
     assert sch.levels_for(6, "smooth") == tuple(range(sm.hierarchy().n_levels - 2, -1, -1))
     assert built == [1]
+
+
+def test_schedule_does_not_probe_within_the_horizon():
+    """Stalled fine sweeps start a probe only if their gains, decaying at the ratio of the
+    last two, would need at least ``PROBE_HORIZON`` more sweeps to meet the energy test
+    (``sweeps_left = log(energy_tol I_h / g) / log(r)``); without an energy test the
+    horizon is infinite and the stall test alone decides."""
+    sm = ls.Smoother(*square("tri", 8))
+    built = []
+
+    def build():
+        built.append(1)
+        return sm.hierarchy()
+
+    energy, tol = 1000.0, 1e-6
+    # r = 0.92, g = 0.0092: log(1e-3 / 0.0092) / log(0.92) = 26.6 sweeps left
+    sch = LevelSchedule(build, 30, lambda: 1.0, "adaptive", energy_tol=tol)
+    sch.update(1, "smooth", (), [], 0.01, energy=energy)
+    sch.update(2, "smooth", (), [], 0.0092, energy=energy)
+    assert sch.sweeps_left() == pytest.approx(np.log(tol * energy / 0.0092) / np.log(0.92), rel=1e-12)
+    assert 26 < sch.sweeps_left() < PROBE_HORIZON
+    assert sch.levels_for(3, "smooth") == () and not built
+    # a hundredth of the energy (larger relative gains): 81 sweeps left, beyond the horizon
+    sch.update(3, "smooth", (), [], 0.0092 * 0.92, energy=energy / 100)
+    assert sch.sweeps_left() == pytest.approx(np.log(tol * energy / 100 / (0.0092 * 0.92)) / np.log(0.92), rel=1e-12)
+    assert sch.sweeps_left() > 2 * PROBE_HORIZON
+    assert sch.levels_for(4, "smooth") == tuple(range(sm.hierarchy().n_levels - 2, -1, -1)) and built == [1]
+    # no energy test (criterion 'qmin' or tol = 0): the stall test alone
+    sch2 = LevelSchedule(build, 30, lambda: 1.0, "adaptive", energy_tol=0.0)
+    sch2.update(1, "smooth", (), [], 0.01, energy=energy)
+    sch2.update(2, "smooth", (), [], 0.0092, energy=energy)
+    assert sch2.sweeps_left() == np.inf and sch2.levels_for(3, "smooth") != ()
+    # gains that do not decay: infinitely many sweeps left
+    sch3 = LevelSchedule(build, 30, lambda: 1.0, "adaptive", energy_tol=tol)
+    sch3.update(1, "smooth", (), [], 0.01, energy=energy)
+    sch3.update(2, "smooth", (), [], 0.0101, energy=energy)
+    assert sch3.sweeps_left() == np.inf
 
 
 def test_auto_keeps_single_level_sweeps_after_untangling_a_local_fold():

@@ -61,6 +61,7 @@ hierarchy is built the first time a cycle needs it and kept by the
 from __future__ import annotations
 
 import csv
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -106,6 +107,11 @@ MONITOR_CHUNKS = 64  # fixed, so that the monitor's sums do not depend on the th
 MAX_LEVELS = 30
 AUTO_LEVELS_MIN_NODES = 64  # levels="auto" below this many moving nodes: single-level sweeps
 PROBE_RATIO = 0.9
+#: coarse levels are not probed while the fine sweeps' geometric decay predicts fewer than
+#: this many sweeps to the energy test: a probe (the hierarchy's set-up and a cycle over
+#: every level) costs 15 to 55 fine sweeps on the benchmark's meshes and about 80 on a
+#: twisted hexahedral block, so it cannot pay there (LevelSchedule.sweeps_left)
+PROBE_HORIZON = 30.0
 UNTANGLE_HALVING = 0.5
 PAYOFF = 0.5
 #: fine sweeps after the coarse levels of a multilevel cycle: the fine sweep is cheap
@@ -131,8 +137,10 @@ class LevelSchedule:
     (per point of the moving nodes' patches). Coarse levels are *probed* only once
     the fine sweeps stall, i.e. a fine sweep gains more than :data:`PROBE_RATIO` of
     what the previous one gained (a smooth, mesh-wide distortion: the ratio is
-    about 1; local distortion: the ratio stays well below until convergence); the
-    hierarchy is built at the first probe. Once coarse levels have been used,
+    about 1; local distortion: the ratio stays well below until convergence) and
+    the gains, decaying at that ratio, would take at least :data:`PROBE_HORIZON` more
+    sweeps to meet the energy test (:meth:`sweeps_left`); the hierarchy is built at the
+    first probe. Once coarse levels have been used,
     convergence (the stopping rule) reached after a cycle that left levels out is
     only accepted when a following cycle over every level meets it as well. A level stays in the cycle while its
     rate is at least :data:`PAYOFF` times the fine rate; after a visit that did not
@@ -151,8 +159,10 @@ class LevelSchedule:
     """
 
     def __init__(self, build, max_levels: int, fine_cost, cycle: str = "adaptive",
-                 n_inverted: int = 0):
+                 n_inverted: int = 0, energy_tol: float = 0.0):
         self._build = build
+        self._energy_tol = energy_tol  # of the stopping rule; 0: no energy test (no horizon)
+        self._energy = None  # I_h of the last rated record
         self.max_levels = max_levels
         self.cycle = cycle
         self.hier = None
@@ -194,16 +204,34 @@ class LevelSchedule:
             self._full_next = False
             return tuple(range(self._ensure() - 1, -1, -1))
         g = self.fine_gains
-        slow = len(g) >= 2 and g[-1] > PROBE_RATIO * g[-2]
+        slow = len(g) >= 2 and g[-1] > PROBE_RATIO * g[-2] and self.sweeps_left() >= PROBE_HORIZON
         if self.hier is None and not slow:
             return ()
         return tuple(i for i in range(self._ensure() - 1, -1, -1)
                      if self.active[i] or (slow and k >= self.next_probe[i]))
 
+    def sweeps_left(self) -> float:
+        """Fine sweeps until one gains less than ``energy_tol * I_h`` (the stopping rule's
+        energy test), if every sweep gains ``r`` times what the previous one gained, with
+        ``r`` the ratio of the last two rated gains: ``log(energy_tol I_h / g) / log(r)``;
+        infinite if the gains do not decay, if there is no energy test or no rated energy."""
+        g = self.fine_gains
+        if len(g) < 2 or self._energy is None or not self._energy_tol > 0.0:
+            return math.inf
+        stop = self._energy_tol * abs(self._energy)
+        r = g[-1] / g[-2] if g[-2] > 0.0 else math.inf
+        if not r < 1.0 or not stop > 0.0:
+            return math.inf
+        if g[-1] <= stop:
+            return 0.0
+        return math.log(stop / g[-1]) / math.log(r)
+
     def update(self, k: int, phase: str, visited, gains, fine_gain: float, n_inverted: int = 0,
-               n_fine: int = 1) -> None:
+               n_fine: int = 1, energy: float | None = None) -> None:
         """Rate the record ``k``: ``gains`` of the coarse levels ``visited``, and
-        ``fine_gain`` of its ``n_fine`` fine sweeps (compared per sweep)."""
+        ``fine_gain`` of its ``n_fine`` fine sweeps (compared per sweep); ``energy`` is
+        the record's ``I_h`` (for :meth:`sweeps_left`)."""
+        self._energy = energy
         switched, self._phase = self._phase != phase, phase
         if phase != "smooth":
             self.fine_gains = []
@@ -748,8 +776,10 @@ class Smoother:
             coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
             x_start = trial = free_moving = None  # the extrapolation's arrays, made at its first cycle
             spare = np.empty_like(monitor)
+            # the stopping rule's energy test, which the probe's horizon is measured against
+            e_tol = float(energy_tol) if criterion != "qmin" and tol != 0 else 0.0
             schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, cycle,
-                                     before.n_inverted_points) if ml else None
+                                     before.n_inverted_points, e_tol) if ml else None
 
             def one_sweep(k, eps, phase):
                 nonlocal coarse, x_start, trial, free_moving
@@ -793,7 +823,7 @@ class Smoother:
                 if schedule is not None:
                     # the extrapolation's decrease is left out of the fine sweeps' gain
                     schedule.update(k, phase, visited, gains, history[-1].energy - sum(gains) - e_cycle,
-                                    rec.n_inverted, n_fine)
+                                    rec.n_inverted, n_fine, rec.energy)
                 history.append(rec)
                 if snapshot is not None:
                     xs = x[self._node_rank]
