@@ -43,14 +43,15 @@ def main():
     ap.add_argument("--out", default=OUT, help="output path without the .md suffix")
     out = ap.parse_args().out
     rows = []
-    # compile every kernel the timed runs use. The multilevel cycle's kernels (hierarchy,
-    # coarse sweeps) compile on the first cycle that visits coarse levels, which smaller
-    # blocks never start (a 12-cube twisted block did not: the 40-cube corner row then took
-    # 90 s instead of about 3 on a cold cache), so the largest block is run once first, with
-    # the cheaper rule (the kernels are the same for both rules)
+    # compile every kernel the timed runs may use. The multilevel cycle's kernels (hierarchy,
+    # coarse sweeps, extrapolation) compile on the first cycle that visits coarse levels,
+    # which the default schedule may never start on a small block (a 12-cube twisted block
+    # did not, and the 40-cube corner row then took 90 s instead of about 3 on a cold
+    # cache): cycle='full' visits every level at once (the kernels are the same for both
+    # rules)
     for rule in ("corner", "bound"):
         ls.smooth(*block(3, 0.0), max_sweeps=2, hex_rule=rule)
-    ls.smooth(*block(40, 0.8), max_sweeps=200, hex_rule="corner", theta=0.5)
+    ls.smooth(*block(12, 0.8), max_sweeps=3, theta=0.5, cycle="full")
     for n, twist in ((20, 0.0), (20, 0.8), (40, 0.8)):
         pts, cells = block(n, twist)
         q0c = ls.quality(pts, cells, hex_rule="corner").q_theta_min
