@@ -402,7 +402,7 @@ class Smoother:
         ``'corner'`` (default: the 8 corner matrices) or ``'bound'`` (the 64
         combinational matrices, whose extremes bound the metric inside a trilinear cell)
         quadrature for hexahedra; the corner rule reaches the same guaranteed interior
-        quality on the benchmark's blocks in about a tenth of the time (README, "Cells
+        quality on the benchmark's blocks in a tenth of the time or less (README, "Cells
         and quadrature").
     fix_lower_dim
         Hold the nodes of pass-through cells (lines and vertices of a 2D mesh,
