@@ -162,7 +162,7 @@ def test_ctrl_c_stops_after_the_current_sweep(tmp_path, monkeypatch):
     # the CLI still writes the mesh of the last complete sweep, and says so
     import localsmooth.cli as cli
 
-    monkeypatch.setattr(cli, "_progress", lambda err: interrupt)
+    monkeypatch.setattr(cli, "_progress", lambda err, started=None: interrupt)
     src = tmp_path / "in.vtu"
     ls.write(src, meshio.Mesh(pts, list(cells.items())))
     err = io.StringIO()
