@@ -65,9 +65,9 @@ N_TERMS = 14
 # the hexahedron corner rule's vector path (node_terms_hex8): a node with HEX_LANES
 # hexahedra has its cells' vertices copied to a staging block of HEX_LANES columns
 # (_STAGE_ROWS rows: the six vertices other than the node that its four corner points
-# use, then per cell the corner sign and the coefficients), from which its 4 HEX_LANES
-# points are computed a whole row of cells at a time, into a term block with a fixed
-# row length HEX_COLS. Both blocks lie in the flat memory of one term buffer
+# use, then per cell the corner sign and the coefficients), from which its 4 * HEX_LANES
+# corner points are computed in one loop over the cells, into a term block with the
+# fixed row length HEX_COLS. Both blocks lie in the flat memory of one term buffer
 # (term_buffers makes every buffer large enough): at fixed offsets from one base,
 # the compiler can prove the loads and stores of the computation independent and use
 # vector instructions.
