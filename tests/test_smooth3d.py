@@ -84,7 +84,7 @@ def test_hex_rules_both_smooth_a_twisted_block():
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 threads")
-@pytest.mark.parametrize("kind", ["tet", "hybrid"])
+@pytest.mark.parametrize("kind", ["tet", "hex", "hybrid"])
 def test_thread_count_independence_3d(kind):
     pts, cells, _ = perturbed_box(kind, 5, 0.3, 4)
     sm = ls.Smoother(pts, cells)
