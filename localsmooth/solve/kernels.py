@@ -358,18 +358,6 @@ def _cross(u0, u1, u2, w0, w1, w2):
 
 
 @njit_inline
-def _hex_axis_edges(x, conn, c, adj, k, x0, y0, z0):
-    """The neighbours ``p_a`` of corner ``k`` of hexahedron ``c`` along the reference axes
-    (:func:`localsmooth.metric.cells.hex_corner_table`) and the edges ``e_a = p_a - x_k``
-    to them from ``x_k = (x0, y0, z0)``: ``p_0, p_1, p_2, e_0, e_1, e_2``, 18 values."""
-    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
-    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
-    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
-    return (p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z,
-            p0x - x0, p0y - y0, p0z - z0, p1x - x0, p1y - y0, p1z - z0, p2x - x0, p2y - y0, p2z - z0)
-
-
-@njit_inline
 def _hex_corner_tr_det(x, conn, c, adj, k):
     """``(tr(S^T S), det S)`` of the corner-rule point at corner ``k`` of hexahedron
     ``c``, from ``k`` and its three neighbours along the reference axes
@@ -377,8 +365,12 @@ def _hex_corner_tr_det(x, conn, c, adj, k):
     from ``k`` to them as columns (``W = I``), up to the corner's sign, so
     ``tr = sum_a |e_a|^2`` and ``det S = sign e_0 . (e_1 x e_2)``."""
     x0, y0, z0 = _vertex(x, conn, c, k)
-    _, _, _, _, _, _, _, _, _, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _hex_axis_edges(x, conn, c, adj, k,
-                                                                                            x0, y0, z0)
+    p0x, p0y, p0z = _vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = _vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = _vertex(x, conn, c, adj[k, 2])
+    e0x, e0y, e0z = p0x - x0, p0y - y0, p0z - z0
+    e1x, e1y, e1z = p1x - x0, p1y - y0, p1z - z0
+    e2x, e2y, e2z = p2x - x0, p2y - y0, p2z - z0
     q0, q1, q2 = _cross(e1x, e1y, e1z, e2x, e2y, e2z)
     tr = (e0x * e0x + e0y * e0y + e0z * e0z) + (e1x * e1x + e1y * e1y + e1z * e1z) + (e2x * e2x + e2y * e2y + e2z * e2z)
     return tr, float(adj[k, 6]) * (e0x * q0 + e0y * q1 + e0z * q2)
