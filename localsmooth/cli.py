@@ -178,7 +178,7 @@ class _SlowStart:
         self._timer.start()
         return self
 
-    def cancel(self, *_):
+    def cancel(self):
         self._timer.cancel()
 
 

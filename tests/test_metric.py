@@ -242,6 +242,14 @@ def _mesh_case(name):
     if name == "pyramid":
         p, c = pyramid_mesh(2, 1, 1)
         return perturbed_3d(p, 0.06, 7), c, "corner", 1.0
+    if name in ("hex3", "hex_wedge"):  # eight nodes in eight cells; in hex_wedge the middle cube is two wedges
+        p, c = hex_mesh(3, 3, 3)
+        if name == "hex_wedge":
+            h = c["hexahedron"]
+            mid = h[13]
+            assert np.allclose(p[mid].mean(axis=0), 0.5 * p.max(axis=0))
+            c = {"hexahedron": np.delete(h, 13, axis=0), "wedge": mid[[[0, 1, 2, 4, 5, 6], [0, 2, 3, 4, 6, 7]]]}
+        return perturbed_3d(p, 0.15, 9), c, "corner", 1.0
     if name in ("mixed3d", "mixed3d_bound"):
         p, c = mixed_mesh_3d()
         return perturbed_3d(p, 0.08, 8), c, ("bound" if name == "mixed3d_bound" else "corner"), 1.0
@@ -823,26 +831,15 @@ _HEX_ROWS = [kernels._D, kernels._C0, kernels._C1, kernels._C2, kernels._CL, ker
 
 
 @pytest.mark.parametrize("mirror", (False, True))
-@pytest.mark.parametrize("name", ("hex", "hex_wedge"))
+@pytest.mark.parametrize("name", ("hex3", "hex_wedge"))
 def test_hex_vector_path_gives_the_node_terms(name, mirror):
     """The vector path of nodes in eight hexahedra (``node_terms_hex8``, used by the
     sweep) against ``node_terms_3d``: the same points (columns of the term buffer, in
     another order), value, gradient and Hessian, in the barrier and the penalised form,
     with the coefficients per cell and per type; ``-1`` for an inverted patch; and ``-2``
     (not taken) where a node's eight cells are not all hexahedra of the corner rule."""
-    p, c = hex_mesh(3, 3, 3)
-    if name == "hex_wedge":  # the middle cube as two wedges: four interior nodes in 7 hexahedra and a wedge
-        h = c["hexahedron"]
-        mid = h[13]
-        assert np.allclose(p[mid].mean(axis=0), 0.5 * p.max(axis=0))
-        c = {"hexahedron": np.delete(h, 13, axis=0), "wedge": mid[[[0, 1, 2, 4, 5, 6], [0, 2, 3, 4, 6, 7]]]}
-    sm = localsmooth.Smoother(perturbed_3d(p, 0.15, 9) * np.r_[-1.0 if mirror else 1.0, 1.0, 1.0], c)
-    x = np.ascontiguousarray(sm.model.points[getattr(sm, "node_order", np.arange(sm.model.n_points))])
-    topo = sm.topology
-    rng = np.random.default_rng(3)
-    theta, v = rng.uniform(0.0, 0.9, len(topo.ctype)), rng.uniform(0.5, 2.0, len(topo.ctype))
-    max_pts = sm._max_pts
-    assert np.all(all_dets(x, topo.conn, topo.ctype) > 0)
+    case = smoother_case(name, mirror=mirror)
+    x, topo, theta, v, max_pts = case.x, case.sm.topology, case.theta, case.v, case.sm._max_pts
     n = len(topo.ctype)
     sig = TABLES.sigma[topo.ctype]
     params = [kernels.cell_params(theta, v, sig),
@@ -878,7 +875,7 @@ def test_hex_vector_path_gives_the_node_terms(name, mirror):
                 y[i] += 3.0
                 if eps == 0.0:
                     assert kernels.node_terms_hex8(i, y, topo, TABLES, cp, flat, hb, eps)[0] == -1
-    assert (taken, refused) == ((32, 0) if name == "hex" else (0, 16))  # 8 or 4 nodes, 4 cases each
+    assert (taken, refused) == ((32, 0) if name == "hex3" else (0, 16))  # 8 or 4 nodes, 4 cases each
 
 
 @pytest.mark.parametrize("name", ("quad", "hex"))
