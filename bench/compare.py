@@ -15,7 +15,7 @@ What each time includes (mesh construction and Python start-up never):
   ``smooth()`` alone;
 * ``localsmooth-ml-*``: the same with the multilevel option, enabled as soon as
   ``Smoother.smooth`` accepts ``levels`` (value :data:`MULTILEVEL_LEVELS`);
-* ``newton``: ``localsmooth.reference.newton`` (the paper's global damped Newton,
+* ``newton``: ``localsmooth.global_newton.newton`` (the paper's global damped Newton,
   sparse direct solve), the ``Smoother`` it needs included;
 * ``tmop``: TMOP's Newton solve (``TMOPNewtonSolver.Mult``) with localsmooth's
   functional (bench/peers/tmop.py); ``tmop-shape``: TMOP's plain shape metric;
@@ -64,7 +64,7 @@ MULTILEVEL_LEVELS = "auto"
 #: Q_min below 1e-6 and the relative change of I_h below 1e-9 per record (the library's
 #: default rule, 1e-4 and 1e-6, stops earlier: on the random structured cases Q_min is
 #: then a little below the minimum's, 0.9257 against 0.9282 on 10^5 triangles)
-LOCALSMOOTH_OPTIONS = dict(max_sweeps=1000, tol=1e-6, energy_tol=1e-9)
+LOCALSMOOTH_OPTIONS = dict(max_iterations=1000, tol=1e-6, energy_tol=1e-9)
 GMSH_NITER = 10
 TMOP_OPTIONS = dict(max_iter=200, rel_tol=1e-10)
 
@@ -161,7 +161,7 @@ def real_mesh(name: str, n_nodes: float):
 def make_case(spec: dict):
     """``(points, cells dict, fixed mask, h)`` of a case spec (deterministic)."""
     from localsmooth import generate
-    from localsmooth.solve.driver import Smoother
+    from localsmooth.driver import Smoother
 
     if spec["kind"] in REAL:
         p, cells, h = real_mesh(spec["kind"], spec["nodes"])
@@ -195,14 +195,14 @@ def make_case(spec: dict):
 
 
 def _has_levels() -> bool:
-    from localsmooth.solve.driver import Smoother
+    from localsmooth.driver import Smoother
 
     return "levels" in inspect.signature(Smoother.smooth).parameters
 
 
 def _has_reference() -> bool:
     try:
-        import localsmooth.reference  # noqa: F401
+        import localsmooth.global_newton  # noqa: F401
     except ImportError:
         return False
     return True
@@ -215,7 +215,7 @@ def _ctype(cells):
 
 def _run_localsmooth(threads, levels=None):
     def run(p, cells, fixed, target):
-        from localsmooth.solve.driver import Smoother
+        from localsmooth.driver import Smoother
 
         t0 = time.perf_counter()
         sm = Smoother(p, cells, fixed=fixed)
@@ -233,8 +233,8 @@ def _run_localsmooth(threads, levels=None):
 
 
 def _run_newton(p, cells, fixed, target):
-    from localsmooth import reference
-    from localsmooth.solve.driver import Smoother
+    from localsmooth import global_newton as reference
+    from localsmooth.driver import Smoother
 
     t0 = time.perf_counter()
     sm = Smoother(p, cells, fixed=fixed)
@@ -314,23 +314,23 @@ NOT_APPLICABLE = {
 
 def _warm_up(cells):
     """Compile / load localsmooth's kernels on a tiny mesh of the same type."""
-    from localsmooth.solve.driver import Smoother
+    from localsmooth.driver import Smoother
 
     ct = _ctype(cells)
     p, c, h = structured(ct, 30 if ct in ("triangle", "quad") else 27)
     sm = Smoother(p, c)
     rng = np.random.default_rng(0)
     q = p + rng.uniform(-0.1 * h, 0.1 * h, p.shape) * sm.free[:, None]
-    sm.smooth(q, max_sweeps=3, threads=1)
-    sm.smooth(q, max_sweeps=3, threads=2)
-    sm.smooth(q + 0.0, max_sweeps=3, untangle="always")
+    sm.smooth(q, max_iterations=3, threads=1)
+    sm.smooth(q, max_iterations=3, threads=2)
+    sm.smooth(q + 0.0, max_iterations=3, untangle="always")
     # the coarse-level kernels too (levels='auto' keeps a mesh this small single-level)
     for threads in (1, 2):
-        sm.smooth(q, max_sweeps=2, threads=threads, levels=3, cycle="full")
+        sm.smooth(q, max_iterations=2, threads=threads, levels=3, cycle="full")
 
 
 def worker(spec: dict) -> dict:
-    from localsmooth.solve.driver import Smoother
+    from localsmooth.driver import Smoother
 
     p, cells, fixed, h = make_case(spec)
     ct = _ctype(cells)

@@ -22,9 +22,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import localsmooth as ls  # noqa: E402
-from localsmooth import generate as g  # noqa: E402
 from bench.sweep_rate import machine  # noqa: E402
-
+from localsmooth import generate as g  # noqa: E402
 
 OUT = os.path.join(HERE, "results", "hex_rules")
 
@@ -50,15 +49,15 @@ def main():
     # cache): cycle='full' visits every level at once (the kernels are the same for both
     # rules)
     for rule in ("corner", "bound"):
-        ls.smooth(*block(3, 0.0), max_sweeps=2, hex_rule=rule)
-    ls.smooth(*block(12, 0.8), max_sweeps=3, theta=0.5, cycle="full")
+        ls.smooth(*block(3, 0.0), max_iterations=2, hex_rule=rule)
+    ls.smooth(*block(12, 0.8), max_iterations=3, theta=0.5, cycle="full")
     for n, twist in ((20, 0.0), (20, 0.8), (40, 0.8)):
         pts, cells = block(n, twist)
         q0c = ls.quality(pts, cells, hex_rule="corner").q_theta_min
         q0b = ls.quality(pts, cells, hex_rule="bound").q_theta_min
         for rule in ("corner", "bound"):
             t0 = time.perf_counter()
-            res = ls.smooth(pts, cells, hex_rule=rule, theta=0.5, max_sweeps=200)
+            res = ls.smooth(pts, cells, hex_rule=rule, theta=0.5, max_iterations=200)
             dt = time.perf_counter() - t0
             qc = ls.quality(res.points, cells, hex_rule="corner").q_theta_min
             qb = ls.quality(res.points, cells, hex_rule="bound").q_theta_min

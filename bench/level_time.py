@@ -21,10 +21,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
-import localsmooth as ls  # noqa: E402
-from localsmooth.solve import driver, multilevel as ml  # noqa: E402
-
 from multilevel import mesh  # noqa: E402
+
+import localsmooth as ls  # noqa: E402
+from localsmooth.solve import iteration
+from localsmooth.solve.multilevel import coarse
 
 
 def main(argv=None):
@@ -35,11 +36,11 @@ def main(argv=None):
     ap.add_argument("--cycles", type=int, default=3)
     args = ap.parse_args(argv)
     if args.buffer:
-        ml.COARSE_BUFFER = args.buffer
+        coarse.COARSE_BUFFER = args.buffer
     pts, cells = mesh(args.kind, args.nodes, "smooth")
     sm = ls.Smoother(pts, cells)
     times = {}
-    orig = driver.coarse_sweep
+    orig = iteration.coarse_sweep
 
     def timed(x, topo, tab, dim, lev, *rest):
         t0 = time.perf_counter()
@@ -47,10 +48,10 @@ def main(argv=None):
         times.setdefault(id(lev), []).append(time.perf_counter() - t0)
         return out
 
-    driver.coarse_sweep = timed
-    r = sm.smooth(levels=30, cycle="full", max_sweeps=args.cycles, tol=0)
+    iteration.coarse_sweep = timed
+    r = sm.smooth(levels=30, cycle="full", max_iterations=args.cycles, tol=0)
     h = sm.hierarchy()
-    print(f"{args.kind}, {len(pts)} nodes, buffer {ml.COARSE_BUFFER}; hierarchy set-up {h.setup_time:.2f} s")
+    print(f"{args.kind}, {len(pts)} nodes, buffer {coarse.COARSE_BUFFER}; hierarchy set-up {h.setup_time:.2f} s")
     for lev in h.levels:
         print(f"dofs {lev.dof_ptr.size - 1:8d}  entries {lev.dof_w.size:9d}  largest support "
               f"{int(lev.dof_points.max()):8d}  colours {lev.colour_ptr.size - 1:3d}  seconds "

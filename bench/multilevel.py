@@ -43,10 +43,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from sweep_rate import machine  # noqa: E402
+
 import localsmooth as ls  # noqa: E402
 from localsmooth import generate as g  # noqa: E402
-
-from sweep_rate import machine  # noqa: E402
 
 
 def bulge(p):
@@ -98,7 +98,7 @@ def first_time(hist, cond):
     for r in hist:
         t += r.seconds
         if cond(r):
-            return round(t, 3), r.sweep
+            return round(t, 3), r.iteration
     return None, None
 
 
@@ -107,7 +107,7 @@ def run_case(kind, nodes, case, cycles, cap):
     sm = ls.Smoother(pts, cells)
     out = {"kind": kind, "case": case, "nodes": int(len(pts)), "moving": int(sm.colour_nodes.size)}
     t = time.perf_counter()
-    ref = sm.smooth(levels=30, cycle="full", max_sweeps=cycles, tol=0, callback=Cap(4 * cap))
+    ref = sm.smooth(levels=30, cycle="full", max_iterations=cycles, tol=0, callback=Cap(4 * cap))
     out["reference_seconds"] = round(time.perf_counter() - t, 2)
     h = sm.hierarchy()
     out["levels"] = h.n_levels
@@ -116,14 +116,14 @@ def run_case(kind, nodes, case, cycles, cap):
     out["hierarchy_bytes_per_node"] = round(h.nbytes() / len(pts), 1)
     e_ref, q_ref = ref.history[-1].energy, ref.history[-1].q_min
     out["I_ref"], out["q_ref"], out["reference_cycles"] = e_ref, q_ref, ref.sweeps
-    out["cycles_to_1e-6"] = next((r.sweep for r in ref.history if r.energy <= e_ref * (1 + 1e-6)), None)
+    out["cycles_to_1e-6"] = next((r.iteration for r in ref.history if r.energy <= e_ref * (1 + 1e-6)), None)
     full_cycle = float(np.median([r.seconds for r in ref.history[1:]]))
     rows = {}
     for name, opts in (("single", dict(levels=1)), ("auto", dict(levels="auto")),
                        ("full", dict(levels=30, cycle="full"))):
         sm._hierarchy = None  # every row pays for its own hierarchy
         t = time.perf_counter()
-        r = sm.smooth(max_sweeps=100000, callback=Cap(cap), **opts)
+        r = sm.smooth(max_iterations=100000, callback=Cap(cap), **opts)
         total = time.perf_counter() - t
         tq, kq = first_time(r.history, lambda rec: rec.q_min >= 0.99 * q_ref)
         te, ke = first_time(r.history, lambda rec: rec.energy <= e_ref * (1 + 1e-6))
@@ -198,7 +198,7 @@ def main(argv=None):
     # compile on a small mesh first
     for kind in ("tri", "quad", "tet", "hex"):
         p, c = mesh(kind, 300 if kind in ("tri", "quad") else 200, "smooth")
-        ls.Smoother(p, c).smooth(levels=30, cycle="full", max_sweeps=2, tol=0)
+        ls.Smoother(p, c).smooth(levels=30, cycle="full", max_iterations=2, tol=0)
     results = []
     plan = [(k, s) for s in args.sizes_2d for k in args.kinds_2d] + [(k, s) for s in args.sizes_3d for k in args.kinds_3d]
     info = {"machine": machine(), "threads": numba.get_num_threads(),

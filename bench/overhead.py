@@ -2,7 +2,7 @@
 relaxation step): the time of ``Smoother.smooth`` beyond its sweeps.
 
 On a perturbed 1,000-node triangle mesh, a ``Smoother`` is built once; then
-``smooth(points, max_sweeps=k, tol=0)`` is timed for k = 0 and k = 5 (median of
+``smooth(points, max_iterations=k, tol=0)`` is timed for k = 0 and k = 5 (median of
 many calls), and the sweep kernel alone for 5 sweeps. Overhead = call time minus
 the kernel time of its sweeps (the per-sweep monitor is counted as overhead).
 Results go to ``bench/results/overhead.md``.
@@ -21,11 +21,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import localsmooth as ls  # noqa: E402
-from localsmooth import generate as g  # noqa: E402
-from localsmooth.metric.cells import TABLES  # noqa: E402
-from localsmooth.solve import kernels  # noqa: E402
-from localsmooth.solve.sweep import sweep  # noqa: E402
 from bench.sweep_rate import machine  # noqa: E402
+from localsmooth import generate as g  # noqa: E402
+from localsmooth.cells import TABLES  # noqa: E402
+from localsmooth.metric import evaluate as evaluate_mod
+from localsmooth.solve import newton, terms
+from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
 def median_time(fn, repeats=50):
@@ -48,14 +49,14 @@ def main():
     t0 = time.perf_counter()
     sm = ls.Smoother(pts, c)
     setup = time.perf_counter() - t0
-    call0 = median_time(lambda: sm.smooth(pts, max_sweeps=0))
-    call5 = median_time(lambda: sm.smooth(pts, max_sweeps=5, tol=0))
+    call0 = median_time(lambda: sm.smooth(pts, max_iterations=0))
+    call5 = median_time(lambda: sm.smooth(pts, max_iterations=5, tol=0))
     x = sm._points(pts)
     m = sm.model
-    cp = kernels.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype], ctype=sm.topology.ctype)
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    cp = evaluate_mod.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype], ctype=sm.topology.ctype)
+    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
     n_chunks = max(8, 4 * numba.get_num_threads())
-    scratch = kernels.term_buffers(sm._max_pts, n_chunks)
+    scratch = terms.term_buffers(sm._max_pts, n_chunks)
     moved = np.zeros(n_chunks, np.int64)
 
     def five():
@@ -72,8 +73,8 @@ def main():
         f"Mesh: {m.n_points} nodes, {m.n_cells} triangles, perturbed; medians of 50 calls.", "",
         "| what | ms |", "|---|---:|",
         f"| building the Smoother (adjacency, boundary, colouring), warm kernels | {setup * 1e3:.2f} |",
-        f"| smooth(points, max_sweeps=0): validation, targets, quality before and after | {call0 * 1e3:.3f} |",
-        f"| smooth(points, max_sweeps=5, tol=0) | {call5 * 1e3:.3f} |",
+        f"| smooth(points, max_iterations=0): validation, targets, quality before and after | {call0 * 1e3:.3f} |",
+        f"| smooth(points, max_iterations=5, tol=0) | {call5 * 1e3:.3f} |",
         f"| the sweep kernel alone, 5 sweeps | {kern5 * 1e3:.3f} |",
         f"| overhead beyond the sweeps (call with 5 sweeps minus 5 kernel sweeps) | {(call5 - kern5) * 1e3:.3f} |",
     ]

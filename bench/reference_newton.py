@@ -1,4 +1,4 @@
-"""The reference global Newton method (:func:`localsmooth.reference.newton`), the
+"""The reference global Newton method (:func:`localsmooth.global_newton.newton`), the
 paper's own algorithm, as a baseline: time per Newton iteration and iterations to
 converge on perturbed triangle and quadrilateral meshes of about 10^4 and 10^5
 nodes, with the direct (SuperLU) and the CG solver, next to the node-local smoother.
@@ -32,9 +32,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import localsmooth as ls  # noqa: E402
-from localsmooth import generate as g  # noqa: E402
-from localsmooth import reference as R  # noqa: E402
 from bench.sweep_rate import machine  # noqa: E402
+from localsmooth import generate as g  # noqa: E402
+from localsmooth import global_newton as R  # noqa: E402
 
 OUT = os.path.join(HERE, "results", "reference_newton.md")
 # plain node-local sweeps (no coarse levels, where the driver offers them)
@@ -91,7 +91,7 @@ def main(argv=None):
         sm = ls.Smoother(p, c)
         for solver in R.SOLVERS:
             R.newton(sm, p, max_iter=2, solver=solver)
-        sm.smooth(p, max_sweeps=2)
+        sm.smooth(p, max_iterations=2)
     rows = []
     for n in args.sizes:
         for kind in args.kinds:
@@ -101,7 +101,7 @@ def main(argv=None):
             R._System(sm)
             t_pattern = time.perf_counter() - t0
             loc_t0 = time.perf_counter()
-            loc = sm.smooth(p, max_sweeps=2000, **LOCAL)
+            loc = sm.smooth(p, max_iterations=2000, **LOCAL)
             t_loc = time.perf_counter() - loc_t0
             out = {}
             for solver in R.SOLVERS:

@@ -4,7 +4,7 @@ For a perturbed structured triangle or quad mesh of about ``--nodes`` nodes, mea
 (numba kernels compiled and cached on a small mesh first):
 
 * ``Smoother(...)``: validation, ordering, adjacency, boundary, constraints, colouring;
-* ``smooth(max_sweeps=1)`` minus its one sweep: target sizes, the reports before and
+* ``smooth(max_iterations=1)`` minus its one sweep: target sizes, the reports before and
   after, the monitor;
 * ``Smoother.hierarchy()``: the multilevel hierarchy (built when a cycle first needs it).
 
@@ -36,17 +36,19 @@ def main(argv=None):
     from localsmooth import generate as g
 
     sys.path.insert(1, HERE)
-    from sweep_rate import build  # the perturbed structured meshes of the sweep-rate bench
+    from sweep_rate import (
+        build,  # the perturbed structured meshes of the sweep-rate bench
+    )
 
     w = ls.Smoother(*g.rectangle_quads(5, 5))
-    w.smooth(max_sweeps=1)
+    w.smooth(max_iterations=1)
     w.hierarchy()
     for kind in args.kinds:
         q, cells, _ = build(kind, args.nodes)
         t0 = time.perf_counter()
         sm = ls.Smoother(q, cells)
         t1 = time.perf_counter()
-        r = sm.smooth(max_sweeps=1, tol=0)
+        r = sm.smooth(max_iterations=1, tol=0)
         t2 = time.perf_counter()
         sm.hierarchy()
         t3 = time.perf_counter()

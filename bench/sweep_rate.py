@@ -8,7 +8,7 @@ and 2 threads, measures
   mesh first);
 * the same for a Laplacian (neighbour-average) sweep over the same adjacency and
   colouring, the floor no node-local method can beat, and the ratio of the two;
-* the global monitor (``kernels.monitor_cells``, run after every sweep by the driver;
+* the global monitor (``evaluate_mod.monitor_cells``, run after every sweep by the driver;
   results recorded before it existed timed the per-cell ``evaluate`` instead);
 * peak resident memory per node of a whole smoothing run (separate process);
 * the time from ``import localsmooth`` to the first smoothed mesh with a warm
@@ -36,10 +36,13 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from laplacian import laplacian_sweep  # noqa: E402
+
 import localsmooth as ls  # noqa: E402
 from localsmooth import generate as g  # noqa: E402
-from localsmooth.metric.cells import TABLES  # noqa: E402
-from localsmooth.solve import kernels
+from localsmooth.cells import TABLES  # noqa: E402
+from localsmooth.metric import evaluate as evaluate_mod
+from localsmooth.solve import newton, terms
 from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
@@ -97,14 +100,14 @@ def time_kernels(kind, n_nodes, threads, repeats):
     x0 = sm._points(None)
     th = np.full(m.n_cells, 0.5)
     v = sm._target(x0, "mean")
-    cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    cp = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
+    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
     out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
            "colours": sm.n_colours, "setup_s": setup, "threads": {}}
     for nt in threads:
         numba.set_num_threads(nt)
         n_chunks = max(8, 4 * nt)
-        scratch = kernels.term_buffers(sm._max_pts, n_chunks)
+        scratch = terms.term_buffers(sm._max_pts, n_chunks)
         moved = np.zeros(n_chunks, np.int64)
         x = x0.copy()
         ts = []
@@ -116,18 +119,18 @@ def time_kernels(kind, n_nodes, threads, repeats):
         tl = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            kernels.laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, n_chunks)
+            laplacian_sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, n_chunks)
             tl.append(time.perf_counter() - t0)
         te = []
         mon = np.empty((64, 5))
         for _ in range(repeats):
             t0 = time.perf_counter()
-            kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, m.dim, cp, 0.0, mon)
+            evaluate_mod.monitor_cells(x, tp.conn, tp.ctype, TABLES, m.dim, cp, 0.0, mon)
             te.append(time.perf_counter() - t0)
         # the same mesh with sliding boundary nodes (curves in 2D, surfaces and ridges in 3D)
         sms = ls.Smoother(pts, cells, hex_rule=rule, boundary="slide")
         xs = sms._points(None)
-        cps = kernels.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype], ctype=sms.topology.ctype)
+        cps = evaluate_mod.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype], ctype=sms.topology.ctype)
         tsl = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -167,12 +170,12 @@ def status(key):
 
 kind, n = {kind!r}, {n}
 pts, cells, rule = build(kind, n)
-ls.Smoother(*build(kind, 200)[:2]).smooth(max_sweeps=1)  # kernels loaded
+ls.Smoother(*build(kind, 200)[:2]).smooth(max_iterations=1)  # kernels loaded
 base = status("VmRSS:")
 with open("/proc/self/clear_refs", "w") as fh:  # reset the peak (VmHWM) to the current RSS
     fh.write("5")
 sm = ls.Smoother(pts, cells, hex_rule=rule)
-res = sm.smooth(max_sweeps=3, tol=0)
+res = sm.smooth(max_iterations=3, tol=0)
 print(base, status("VmHWM:"), sm.model.n_points)
 """
 
@@ -186,7 +189,7 @@ from localsmooth import generate as g
 p, c = g.rectangle_triangles(30, 30)
 p = g.perturb(p, 0.01, g.boundary_mask_rectangle(p), seed=0)
 t1 = time.perf_counter()
-res = ls.smooth(p, c, max_sweeps=20)
+res = ls.smooth(p, c, max_iterations=20)
 t2 = time.perf_counter()
 print(t1 - t0, t2 - t0, res.sweeps)
 """

@@ -22,11 +22,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import localsmooth as ls  # noqa: E402
-from localsmooth import generate as g  # noqa: E402
-from localsmooth.metric.cells import TABLES  # noqa: E402
-from localsmooth.solve import kernels
-from localsmooth.solve.sweep import sweep  # noqa: E402
 from bench.sweep_rate import build, machine  # noqa: E402
+from localsmooth import generate as g  # noqa: E402
+from localsmooth.cells import TABLES  # noqa: E402
+from localsmooth.metric import evaluate as evaluate_mod
+from localsmooth.solve import newton, terms
+from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
 def tangled(kind, n_nodes):
@@ -42,13 +43,13 @@ def phase_rates(sm, x, repeats=3):
     tp = sm.topology
     xi = np.ascontiguousarray(x[sm.node_order, : m.dim])
     v = sm._target(xi, "mean")
-    cp = kernels.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
+    cp = evaluate_mod.cell_params(np.full(m.n_cells, 0.5), v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     n_chunks = max(8, 4 * numba.get_num_threads())
-    scratch = kernels.term_buffers(sm._max_pts, n_chunks)
+    scratch = terms.term_buffers(sm._max_pts, n_chunks)
     moved = np.zeros(n_chunks, np.int64)
     out = {}
     for name, eps in (("barrier", 0.0), ("penalty", 1e-3 * float(v.mean()))):
-        prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+        prm = newton.SweepParams(0.9, 1e-4, 30, eps)
         y = xi.copy()
         ts = []
         for _ in range(repeats):
@@ -62,21 +63,21 @@ def phase_rates(sm, x, repeats=3):
 def main():
     cases = [("tri", 1e5), ("quad", 1e5), ("tri", 1e6), ("quad", 1e6), ("tet", 1e5), ("hex", 1e5)]
     sm, bad = tangled("tri", 400)
-    sm.smooth(bad, max_sweeps=2)
-    phase_rates(sm, sm.smooth(bad, max_sweeps=1).points)
+    sm.smooth(bad, max_iterations=2)
+    phase_rates(sm, sm.smooth(bad, max_iterations=1).points)
     sm, bad = tangled("tet", 400)
-    phase_rates(sm, sm.smooth(bad, max_sweeps=1).points)
+    phase_rates(sm, sm.smooth(bad, max_iterations=1).points)
     rows = []
     for kind, n in cases:
         sm, bad = tangled(kind, int(n))
         t0 = time.perf_counter()
-        res = sm.smooth(bad, max_sweeps=5, tol=0)
+        res = sm.smooth(bad, max_iterations=5, tol=0)
         wall = time.perf_counter() - t0
         unt = [r for r in res.history if r.phase == "untangle"]
-        first_valid = next((r.sweep for r in res.history if r.n_inverted == 0), None)
+        first_valid = next((r.iteration for r in res.history if r.n_inverted == 0), None)
         rates = phase_rates(sm, res.points)
         row = dict(kind=kind, nodes=sm.model.n_points, inverted_before=res.before.n_inverted_cells,
-                   untangle_sweeps=res.untangle_sweeps, first_valid=first_valid,
+                   untangle_iterations=res.untangle_iterations, first_valid=first_valid,
                    untangle_s=sum(r.seconds for r in unt), total_s=wall, valid=res.valid,
                    barrier_sweep_s=rates["barrier"], penalty_sweep_s=rates["penalty"])
         rows.append(row)
@@ -96,7 +97,7 @@ def main():
     ]
     for r in rows:
         lines.append(
-            f"| {r['kind']} | {r['nodes']} | {r['inverted_before']} | {r['untangle_sweeps']} | {r['first_valid']} | "
+            f"| {r['kind']} | {r['nodes']} | {r['inverted_before']} | {r['untangle_iterations']} | {r['first_valid']} | "
             f"{r['untangle_s']:.2f} | {r['total_s']:.2f} | {r['valid']} | {r['barrier_sweep_s']*1e3:.1f} | "
             f"{r['penalty_sweep_s']*1e3:.1f} | {r['penalty_sweep_s'] / r['barrier_sweep_s']:.2f} |")
     with open(os.path.join(HERE, "results", "untangle.md"), "w") as fh:

@@ -20,7 +20,7 @@ def theta_case():
     """Half-disk with valence-3 nodes, outer arc fixed, diameter sliding: theta 0.2 vs 0.8."""
     p, q, arc, _ = g.half_disk()
     sm = ls.Smoother(p, q, fixed=arc, boundary="slide")
-    return sm, {theta: sm.smooth(theta=theta, max_sweeps=300) for theta in (0.2, 0.8)}
+    return sm, {theta: sm.smooth(theta=theta, max_iterations=300) for theta in (0.2, 0.8)}
 
 
 def target_case():
@@ -29,7 +29,7 @@ def target_case():
     fixed = g.boundary_mask_rectangle(p)
     p2 = g.perturb(p, 0.2 * w.min(), fixed, seed=5)
     sm = ls.Smoother(p2, q)
-    return sm, {t: sm.smooth(theta=0.8, target=t, max_sweeps=200) for t in ("mean", "initial")}
+    return sm, {t: sm.smooth(theta=0.8, target=t, max_iterations=200) for t in ("mean", "initial")}
 
 
 def area_spread(res, q):

@@ -30,7 +30,7 @@ def run(n=40, steps=10):
     for k in range(1, steps + 1):
         moved = swirl(base, 0.1 * k)  # what the generator would do without relaxation
         q_raw.append(ls.quality(moved, tris).q_theta_min)
-        res = sm.smooth(moved, max_sweeps=10)
+        res = sm.smooth(moved, max_iterations=10)
         q_smooth.append(res.after.q_theta_min)
     return q_raw, q_smooth
 

@@ -52,11 +52,11 @@ def repair(mesh, theta, rings: int = 2):
     near[mesh.folded] = True
     for _ in range(rings):
         near[mesh.quads[near[mesh.quads].any(axis=1)].ravel()] = True
-    res = ls.Smoother(mesh.points, mesh.quads, fixed=~near).smooth(theta=theta, max_sweeps=0)
+    res = ls.Smoother(mesh.points, mesh.quads, fixed=~near).smooth(theta=theta, max_iterations=0)
     return res, near
 
 
-def compute(m: int = 8, n_layers: int = 10, first: float = 2e-3, thetas=(0.2, 0.8), max_sweeps: int = 1000):
+def compute(m: int = 8, n_layers: int = 10, first: float = 2e-3, thetas=(0.2, 0.8), max_iterations: int = 1000):
     mesh = g.airfoil_blocks(m=m, n_layers=n_layers, first=first)
     sm = ls.Smoother(mesh.points, mesh.quads)
     t0 = first_layer_thickness(mesh.unfolded_points, mesh)
@@ -66,7 +66,7 @@ def compute(m: int = 8, n_layers: int = 10, first: float = 2e-3, thetas=(0.2, 0.
     for th in thetas:
         fixed_up, _ = repair(mesh, th)
         for name, target in (("mean", "mean"), ("per-cell", per_cell)):
-            res = sm.smooth(fixed_up.points, theta=th, target=target, max_sweeps=max_sweeps)
+            res = sm.smooth(fixed_up.points, theta=th, target=target, max_iterations=max_iterations)
             t1 = first_layer_thickness(res.points, mesh)
             runs[th, name] = {"result": res, "valid": res.valid, "repaired": fixed_up.valid,
                               "ratio": float(np.median(t1 / t0)), "q_min": res.after.q_theta_min}

@@ -21,10 +21,10 @@ from paper_common import log_spread, out_dir_from_argv, save, write_vtu
 import localsmooth as ls
 from localsmooth import generate as g
 from localsmooth.plot import plot_cutaway
-from localsmooth.quality import cell_measures
+from localsmooth.metric.evaluate import cell_measures
 
 
-def compute(n: int = 4, n_shell: int = 4, thetas=(0.2, 0.8), max_sweeps: int = 500):
+def compute(n: int = 4, n_shell: int = 4, thetas=(0.2, 0.8), max_iterations: int = 500):
     p, h, sphere = g.hex_ball(n, n_shell)
     sm = ls.Smoother(p, h)
     m = sm.model
@@ -35,7 +35,7 @@ def compute(n: int = 4, n_shell: int = 4, thetas=(0.2, 0.8), max_sweeps: int = 5
     v0 = volumes(p)
     runs = {}
     for th in thetas:
-        res = sm.smooth(theta=th, max_sweeps=max_sweeps)
+        res = sm.smooth(theta=th, max_iterations=max_iterations)
         vol = volumes(res.points)
         runs[th] = {"result": res, "valid": res.valid, "q_min": res.after.q_theta_min,
                     "spread": float(vol.max() / vol.min()), "log_spread": log_spread(vol), "volumes": vol}

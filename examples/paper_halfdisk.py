@@ -26,7 +26,7 @@ from localsmooth.plot import plot_mesh, plot_minima
 SHAPE = dict(n=8, m=4, n_radial=6, a=0.45, b=0.4, h=0.45)
 
 
-def compute(thetas=(0.8, 0.2), max_sweeps: int = 300, snapshots=(1, 2, 3)):
+def compute(thetas=(0.8, 0.2), max_iterations: int = 300, snapshots=(1, 2, 3)):
     p, q, arc, _ = g.half_disk(**SHAPE)
     valence = np.bincount(q.ravel(), minlength=len(p))
     v3 = np.flatnonzero(valence == 3)
@@ -40,7 +40,7 @@ def compute(thetas=(0.8, 0.2), max_sweeps: int = 300, snapshots=(1, 2, 3)):
             if k in snapshots:
                 snaps[k] = x.copy()
 
-        res = sm.smooth(theta=th, max_sweeps=max_sweeps, snapshot=keep)
+        res = sm.smooth(theta=th, max_iterations=max_iterations, snapshot=keep)
         h = res.history
         worst_q = int(np.argmin(res.after.cell_q_theta))
         worst_j = int(np.argmin(res.after.cell_det_min))

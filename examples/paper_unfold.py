@@ -23,7 +23,7 @@ from localsmooth import generate as g
 from localsmooth.plot import plot_mesh, plot_minima
 
 
-def compute(n_radial: int = 8, n_around: int = 24, thetas=(0.2, 0.8), max_sweeps: int = 300):
+def compute(n_radial: int = 8, n_around: int = 24, thetas=(0.2, 0.8), max_iterations: int = 300):
     p, q, boundary = g.annulus(n_radial, n_around)
     p0 = p.copy()
     p0[~boundary] = 0.0
@@ -31,8 +31,8 @@ def compute(n_radial: int = 8, n_around: int = 24, thetas=(0.2, 0.8), max_sweeps
     v = float(sm.target_sizes(p, "mean")[0])
     runs = {}
     for th in thetas:
-        res = sm.smooth(p0, theta=th, target=v, max_sweeps=max_sweeps)
-        runs[th] = {"result": res, "valid": res.valid, "untangle_sweeps": res.untangle_sweeps,
+        res = sm.smooth(p0, theta=th, target=v, max_iterations=max_iterations)
+        runs[th] = {"result": res, "valid": res.valid, "untangle_iterations": res.untangle_iterations,
                     "sweeps": res.sweeps, "inverted_before": res.before.n_inverted_points,
                     "q_min": res.after.q_theta_min, "j_min": res.after.det_min / v}
     return {"points": p0, "cells": q, "model": sm.model, "v": v, "runs": runs}
@@ -47,7 +47,7 @@ def main(out_dir=None):
     for ax, (th, run) in zip(axes[1:], r["runs"].items()):
         res = run["result"]
         plot_mesh(r["model"], res.points, res.after.cell_q_theta, ax=ax, colorbar=ax is axes[-1])
-        ax.set_title(f"theta = {th}: unfolded in {run['untangle_sweeps']} sweeps, {res.sweeps} in all")
+        ax.set_title(f"theta = {th}: unfolded in {run['untangle_iterations']} sweeps, {res.sweeps} in all")
         write_vtu(out_dir, f"fig08_theta{th}", res.points, "quad", r["cells"], quality=res.after.cell_q_theta)
     write_vtu(out_dir, "fig08_input", r["points"], "quad", r["cells"])
     fig.suptitle("Fig. 8: unfolding")

@@ -36,7 +36,7 @@ def compute(grids=None, thetas=(0.2, 0.8)):
         sm = ls.Smoother(p, t)
         runs = {}
         for th in thetas:
-            res = sm.smooth(theta=th, max_sweeps=1000)
+            res = sm.smooth(theta=th, max_iterations=1000)
             a = signed_areas(res.points, t)
             runs[th] = {"result": res, "valid": res.valid, "q_min": res.after.q_theta_min,
                         "spread": float(a[near].max() / a[near].min()), "log_spread": log_spread(a[near])}

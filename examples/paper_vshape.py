@@ -23,7 +23,7 @@ from localsmooth.plot import plot_mesh
 def compute(n: int = 8, m: int = 4, theta: float = 0.8, jitter: float = 0.3):
     p, t, boundary, tip, reentrant = g.v_domain_triangles(n, m)
     p0 = g.perturb_valid(p, {"triangle": t}, jitter, fixed=boundary, seed=3, h=1.0 / n)
-    res = ls.smooth(p0, t, theta=theta, max_sweeps=500)
+    res = ls.smooth(p0, t, theta=theta, max_iterations=500)
     a0, a1 = signed_areas(p0, t), signed_areas(res.points, t)
     at_tip = np.isin(t, [tip]).any(axis=1)
     at_re = np.isin(t, [reentrant]).any(axis=1)

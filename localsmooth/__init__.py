@@ -2,7 +2,9 @@
 
 Public surface:
 
-* :func:`smooth` and :class:`Smoother` (numpy arrays or meshio meshes in, out);
+* :func:`smooth`, :func:`smooth_points` and :class:`Smoother` (numpy arrays or meshio
+  meshes in, out), with :class:`SmoothResult` and its :class:`IterationRecord` history;
+* :class:`Options`, every option and its default;
 * :func:`quality` and :class:`QualityReport`;
 * :func:`read` and :func:`write` (meshio, any format it knows);
 * the exceptions of :mod:`localsmooth.errors`.
@@ -10,6 +12,7 @@ Public surface:
 
 from __future__ import annotations
 
+from .driver import Smoother, quality, smooth, smooth_points
 from .errors import (
     InvalidMeshError,
     InvertedCellsError,
@@ -19,19 +22,14 @@ from .errors import (
     UnsupportedCellTypeError,
 )
 from .io import read, write
-from .quality import QualityReport
-from .solve.driver import SmoothResult, Smoother, SweepRecord, smooth, smooth_points
+from .metric.quality import QualityReport
+from .options import Options
+from .result import IterationRecord, SmoothResult
 
 __version__ = "0.1.0"
 
-
-def quality(mesh_or_points, cells=None, *, theta=0.5, target="mean", hex_rule="corner") -> QualityReport:
-    """Quality report of a mesh (see :class:`QualityReport`)."""
-    return Smoother(mesh_or_points, cells, hex_rule=hex_rule).quality(theta=theta, target=target)
-
-
 __all__ = [
-    "InvalidMeshError", "InvertedCellsError", "LocalsmoothError", "MeshReadError", "MeshWriteError",
-    "QualityReport", "SmoothResult", "Smoother", "SweepRecord", "UnsupportedCellTypeError",
+    "InvalidMeshError", "InvertedCellsError", "IterationRecord", "LocalsmoothError", "MeshReadError",
+    "MeshWriteError", "Options", "QualityReport", "SmoothResult", "Smoother", "UnsupportedCellTypeError",
     "quality", "read", "smooth", "smooth_points", "write", "__version__",
 ]

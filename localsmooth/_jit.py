@@ -25,7 +25,7 @@ def njit_parallel(fn):
 njit_inline = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", inline="always")
 
 
-#: decorator for sums over the points of a patch (``kernels.patch_derivs_3d``): called, not
+#: decorator for sums over the points of a patch (``solve.terms.patch_derivs_3d``): called, not
 #: inlined, and compiled with reassociation too, so that the compiler may sum several
 #: points at once (vector instructions); the order of the sum is then fixed by the
 #: compiled code, the same on every call, so results still do not depend on threads

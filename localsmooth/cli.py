@@ -1,6 +1,6 @@
 """Command-line interface: ``localsmooth smooth|quality|demo``.
 
-Exit codes: 0 success (also when ``--max-sweeps`` is reached: that is reported), 1
+Exit codes: 0 success (also when ``--max-iterations`` is reached: that is reported), 1
 unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid input
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
@@ -10,9 +10,13 @@ be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
+
+from .options import BOUNDARY, CRITERIA, CYCLES, FIELDS, HEX_RULES, UNTANGLE, Options
+from .options import DEFAULTS as D
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -62,8 +66,18 @@ def _target(text):
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError("target must be 'mean', 'initial' or a positive number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError("a target size must be positive")
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError("a target size must be positive and finite")
+    return v
+
+
+def _tolerance(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError("a tolerance must be a finite number >= 0")
     return v
 
 
@@ -84,10 +98,10 @@ def _angle(text):
 
 
 def _add_boundary_options(p):
-    p.add_argument("--boundary", choices=("fixed", "slide"), default="fixed",
-                   help="boundary nodes stay (fixed, default) or slide along the original boundary")
-    p.add_argument("--feature-angle", type=_angle, default=30.0,
-                   help="degrees above which the boundary has a corner (2D) or a ridge (3D); default 30")
+    p.add_argument("--boundary", choices=BOUNDARY, default=D.boundary,
+                   help=f"boundary nodes stay (fixed) or slide along the original boundary (default {D.boundary})")
+    p.add_argument("--feature-angle", type=_angle, default=D.feature_angle,
+                   help=f"degrees above which the boundary has a corner (2D) or a ridge (3D); default {D.feature_angle:g}")
     p.add_argument("--geometry", type=_geometry, action="append", default=[], metavar="SHAPE",
                    help="analytic shape that the boundary nodes lying on it slide on exactly, e.g. "
                         "circle:0,0,1 | line:px,py,dx,dy | plane:px,py,pz,nx,ny,nz | sphere:cx,cy,cz,r | "
@@ -95,11 +109,13 @@ def _add_boundary_options(p):
 
 
 def _add_metric_options(p):
-    p.add_argument("--theta", type=_theta, default=0.5, help="weight of the dilation (size) term, in [0, 1) (default 0.5)")
-    p.add_argument("--target", type=_target, default="mean",
-                   help="target cell size: 'mean' (global mean, default), 'initial' (each cell's own, keeps grading) or a number")
-    p.add_argument("--hex-rule", choices=("corner", "bound"), default="corner",
-                   help="hexahedron quadrature: 8 corners (default) or the 64-matrix bound rule")
+    p.add_argument("--theta", type=_theta, default=D.theta,
+                   help=f"weight of the dilation (size) term, in [0, 1) (default {D.theta})")
+    p.add_argument("--target", type=_target, default=D.target,
+                   help="target cell size: 'mean' (global mean), 'initial' (each cell's own, keeps grading) or a "
+                        f"number (default {D.target})")
+    p.add_argument("--hex-rule", choices=HEX_RULES, default=D.hex_rule,
+                   help=f"hexahedron quadrature: 8 corners or the 64-matrix bound rule (default {D.hex_rule})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,32 +130,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="input mesh (any format meshio reads)")
     p.add_argument("output", help="output mesh (format from the extension)")
     _add_metric_options(p)
-    p.add_argument("--max-sweeps", type=_positive_int, default=100, help="maximum number of sweeps (default 100)")
-    p.add_argument("--tol", type=float, default=1e-4,
-                   help="stop when Q_min changes less than this between sweeps (default 1e-4; 0 runs --max-sweeps sweeps)")
-    p.add_argument("--energy-tol", type=float, default=1e-6, help="relative I_h decrease below which the energy rule holds (default 1e-6)")
-    p.add_argument("--criterion", choices=("both", "qmin", "energy"), default="both",
-                   help="stopping rule: Q_min change (paper), relative I_h change, or both (default)")
-    p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
-    p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
+    p.add_argument("--max-iterations", "--max-sweeps", dest="max_iterations", type=_positive_int,
+                   default=D.max_iterations,
+                   help="maximum number of iterations, each one fine sweep or one multilevel cycle "
+                        f"(default {D.max_iterations}; --max-sweeps is its old name)")
+    p.add_argument("--tol", type=_tolerance, default=D.tol,
+                   help="stop when Q_min changes less than this between iterations "
+                        f"(default {D.tol:g}; 0 runs --max-iterations iterations)")
+    p.add_argument("--energy-tol", type=_tolerance, default=D.energy_tol,
+                   help=f"relative I_h decrease below which the energy rule holds (default {D.energy_tol:g})")
+    p.add_argument("--criterion", choices=CRITERIA, default=D.criterion,
+                   help=f"stopping rule: Q_min change (paper), relative I_h change, or both (default {D.criterion})")
+    p.add_argument("--threads", type=_positive_int, default=D.threads, help="number of threads (default: all cores)")
+    p.add_argument("--history", metavar="FILE.csv", help="write the monitor's history as CSV, one row per iteration")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
     p.add_argument("--steps", metavar="PATTERN",
-                   help="write the mesh after every sweep, e.g. out_{:03d}.vtu (any meshio format)")
+                   help="write the mesh after every iteration, e.g. out_{:03d}.vtu (any meshio format)")
     _add_boundary_options(p)
-    p.add_argument("--untangle", choices=("auto", "always", "never"), default="auto",
-                   help="untangle folded input first (auto, default), always start with the penalised "
-                        "functional, or refuse folded input (never)")
-    p.add_argument("--max-untangle-sweeps", type=_positive_int, default=200,
-                   help="maximum sweeps of the untangle phase (default 200)")
+    p.add_argument("--untangle", choices=UNTANGLE, default=D.untangle,
+                   help="untangle folded input first (auto), always start with the penalised "
+                        f"functional, or refuse folded input (never); default {D.untangle}")
+    p.add_argument("--max-untangle-iterations", "--max-untangle-sweeps", dest="max_untangle_iterations",
+                   type=_positive_int, default=D.max_untangle_iterations,
+                   help=f"maximum iterations of the untangle phase (default {D.max_untangle_iterations}; "
+                        "--max-untangle-sweeps is its old name)")
     p.add_argument("--allow-invalid", action="store_true",
                    help="exit 0 even if inverted cells remain (the best iterate is written either way)")
-    p.add_argument("--levels", type=_levels, default="auto",
-                   help="levels of the multilevel cycle: 'auto' (default: coarse levels join when the fine "
-                        "sweeps stall or the mesh is folded), 1 (single-level sweeps) or at most N levels")
-    p.add_argument("--cycle", choices=("adaptive", "full"), default="adaptive",
-                   help="visit the coarse levels that pay (default) or every level in every cycle")
+    p.add_argument("--levels", type=_levels, default=D.levels,
+                   help="levels of the multilevel cycle: 'auto' (coarse levels join when the fine "
+                        "sweeps stall or the mesh is folded), 1 (single-level sweeps) or at most N levels "
+                        f"(default {D.levels})")
+    p.add_argument("--cycle", choices=CYCLES, default=D.cycle,
+                   help=f"visit the coarse levels that pay (adaptive) or every level in every cycle (default {D.cycle})")
     p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
-    p.add_argument("-q", "--quiet", action="store_true", help="no per-sweep progress lines")
+    p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress lines")
 
     q = sub.add_parser("quality", help="print the quality report of a mesh file")
     q.add_argument("input")
@@ -192,7 +216,7 @@ def _progress(out, started=None):
         if rec.extrapolation:
             extra += f"  extrapolated x{rec.extrapolation:.3g}"
         print(
-            f"sweep {rec.sweep:4d} {rec.phase:8s}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  "
+            f"iteration {rec.iteration:4d} {rec.phase:8s}  Q_min {rec.q_min:.6f}  Q0_min {rec.q0_min:.6f}  "
             f"det_min {rec.det_min:.4g}  inverted {rec.n_inverted}  I_h {rec.energy:.10g}  "
             f"moved {rec.moved}{extra}  {rec.seconds:.3f} s",
             file=out, flush=True,
@@ -203,8 +227,8 @@ def _progress(out, started=None):
 def _report_result(res, out):
     status = "converged" if res.converged else "not converged"
     untangled = ""
-    if res.untangle_sweeps:
-        untangled = f", {res.untangle_sweeps} of them untangling"
+    if res.untangle_iterations:
+        untangled = f", {res.untangle_iterations} of them untangling"
     print(f"{status} after {res.sweeps} sweep(s){untangled} (stop: {res.reason})", file=out)
     print(res.before.table(res.after), file=out)
     if res.inverted:
@@ -251,21 +275,18 @@ def _smooth_file(args, out, err) -> int:
 
 def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
     from . import io
+    from .driver import Smoother
     from .plot import before_after
-    from .solve.driver import Smoother
 
-    sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
-                  feature_angle=args.feature_angle, geometry=args.geometry)
+    opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
+    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts)
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
-          f"{sm.n_colours} colours; theta={args.theta} target={args.target} max_sweeps={args.max_sweeps} "
-          f"tol={args.tol} criterion={args.criterion} boundary={args.boundary}", file=out)
+          f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
+          f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
+          f"boundary={opts.boundary}", file=out)
     snapshot = _steps_writer(mesh, args.steps) if getattr(args, "steps", None) else None
-    res = sm.smooth(theta=args.theta, target=args.target, max_sweeps=args.max_sweeps, tol=args.tol,
-                    energy_tol=args.energy_tol, criterion=args.criterion, threads=args.threads,
-                    untangle=args.untangle, max_untangle_sweeps=args.max_untangle_sweeps,
-                    levels=getattr(args, "levels", "auto"), cycle=getattr(args, "cycle", "adaptive"),
-                    callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
+    res = sm.smooth(callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
@@ -288,7 +309,8 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
 
 def _quality_file(args, out, err) -> int:
     from . import io
-    from .solve.driver import Smoother, cell_data_arrays
+    from .driver import Smoother
+    from .mesh import cell_data_arrays
 
     mesh = io.read(args.input)
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
@@ -326,14 +348,9 @@ def demo_path() -> str:
 
 def _demo(args, out, err) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
-    ns = argparse.Namespace(
-        input=demo_path(), output=os.path.join(args.out_dir, "demo_smoothed.vtu"), theta=0.5, target="mean",
-        hex_rule="corner", max_sweeps=100, tol=1e-4, energy_tol=1e-6, criterion="both", threads=None,
-        untangle="auto", max_untangle_sweeps=200, allow_invalid=False, boundary="fixed",
-        feature_angle=30.0, geometry=[],
-        history=os.path.join(args.out_dir, "demo_history.csv"), plot=os.path.join(args.out_dir, "demo.png"),
-        overwrite=False, quiet=args.quiet,
-    )
+    ns = build_parser().parse_args(["smooth", demo_path(), os.path.join(args.out_dir, "demo_smoothed.vtu"),
+                                    "--history", os.path.join(args.out_dir, "demo_history.csv"),
+                                    "--plot", os.path.join(args.out_dir, "demo.png")] + (["-q"] if args.quiet else []))
     return _smooth_file(ns, out, err)
 
 

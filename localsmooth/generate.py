@@ -251,9 +251,9 @@ def _assemble(points, cell_list):
 
 def orient_positive(points, cells: dict) -> dict:
     """Copy of ``cells`` with every cell of negative signed measure reversed."""
-    from .mesh import _FLIP
-    from .metric import cells as ct
-    from .quality import cell_measures
+    from .cells import FLIP
+    from . import cells as ct
+    from .metric.evaluate import cell_measures
 
     out = {}
     for t, arr in cells.items():
@@ -262,7 +262,7 @@ def orient_positive(points, cells: dict) -> dict:
         signed = cell_measures(np.ascontiguousarray(points, dtype=float), arr, np.full(len(arr), code), points.shape[1])
         arr = arr.copy()
         neg = signed < 0
-        arr[neg] = arr[neg][:, _FLIP[code][:nv]]
+        arr[neg] = arr[neg][:, FLIP[code][:nv]]
         out[t] = arr
     return out
 
@@ -311,7 +311,7 @@ def perturb_valid(points, cells, amplitude: float, fixed=None, seed: int = 0, h:
     """Random displacement of free nodes by up to ``amplitude * h`` per coordinate,
     halved for the nodes of any cell it would invert, until every cell is valid."""
     from .mesh import build_model
-    from .quality import evaluate
+    from .metric.evaluate import evaluate
 
     rng = np.random.default_rng(seed)
     pts = np.array(points, dtype=float, copy=True)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import UnsupportedCellTypeError
-from .solve.driver import SmoothResult, Smoother
+from .driver import SmoothResult, Smoother
 
 #: Gmsh element type codes of the linear cells that are smoothed
 GMSH_TYPES = {2: ("triangle", 3), 3: ("quad", 4), 4: ("tetra", 4), 5: ("hexahedron", 8),
@@ -85,8 +85,9 @@ def smooth_model(*, dim: int | None = None, snap: bool = True, **options) -> Smo
     """Smooth the mesh of the current Gmsh model and write the coordinates back.
 
     ``dim``: the dimension of the cells to smooth (default: the model's). Other
-    options as in :meth:`localsmooth.Smoother.smooth` (``theta``, ``target``,
-    ``max_sweeps``, ...). Returns the :class:`~localsmooth.SmoothResult` (before the
+    options: any :class:`~localsmooth.Options` by name (``theta``, ``target``,
+    ``max_iterations``, ...) and ``callback`` / ``snapshot`` as in
+    :meth:`localsmooth.Smoother.smooth`. Returns the :class:`~localsmooth.SmoothResult` (before the
     final snap onto the geometry, which the Gmsh model then holds).
     """
     import gmsh
@@ -95,8 +96,9 @@ def smooth_model(*, dim: int | None = None, snap: bool = True, **options) -> Smo
         dim = gmsh.model.getDimension()
     tags, xyz, cells, entities, node_entity = _model_arrays(gmsh, dim)
     pts = xyz if dim == 3 else xyz  # planar models keep their z
-    sm = Smoother(pts, cells, entities=entities, detect_boundary=False)
-    res = sm.smooth(**options)
+    run = {k: options.pop(k) for k in ("callback", "snapshot") if k in options}
+    sm = Smoother(pts, cells, entities=entities, **{"detect_boundary": False, **options})
+    res = sm.smooth(**run)
     new = np.array(res.points, dtype=float)
     if new.shape[1] == 2:
         new = np.column_stack([new, xyz[:, 2]])

@@ -24,29 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from . import cells as ct
+from .cells import BY_VERTEX_COUNT, FLIP, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, UnsupportedCellTypeError
-from .metric import cells as ct
-
-#: vertex permutations that reverse the orientation of each cell type
-_FLIP = {
-    ct.TRIANGLE: [0, 2, 1],
-    ct.QUAD: [0, 3, 2, 1],
-    ct.TETRA: [0, 2, 1, 3],
-    ct.HEX: [0, 3, 2, 1, 4, 7, 6, 5],
-    ct.HEX_BOUND: [0, 3, 2, 1, 4, 7, 6, 5],
-    ct.WEDGE: [0, 2, 1, 3, 5, 4],
-    ct.PYRAMID: [0, 3, 2, 1, 4],
-}
-
-_HIGHER_ORDER = {
-    "triangle6", "triangle7", "quad8", "quad9", "tetra10", "hexahedron20", "hexahedron24",
-    "hexahedron27", "wedge15", "wedge18", "pyramid13", "pyramid14",
-}
-
-_BY_NV_2D = {3: "triangle", 4: "quad"}
-_BY_NV_3D = {3: "triangle", 4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
-
-HEX_RULES = ("corner", "bound")
 
 
 @dataclass(frozen=True)
@@ -121,7 +101,7 @@ def _as_blocks(cells, dim_hint):
             "cells must be a 2D integer array of one cell type, a dict {cell_type: array} or a "
             f"list of (cell_type, array) blocks; got an array of shape {arr.shape}"
         )
-    table = _BY_NV_2D if dim_hint == 2 else _BY_NV_3D
+    table = BY_VERTEX_COUNT[2 if dim_hint == 2 else 3]
     if arr.shape[1] not in table:
         raise UnsupportedCellTypeError(
             f"cannot infer the cell type of {arr.shape[1]}-vertex cells in {dim_hint}D; "
@@ -160,7 +140,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         raise InvalidMeshError(f"{where}the mesh is empty: it has no cells")
     types_present = [t for t, _ in blocks]
     for t in types_present:
-        if t in _HIGHER_ORDER:
+        if t in HIGHER_ORDER:
             raise UnsupportedCellTypeError(
                 f"{where}cell type {t!r} is higher order; only linear cells are smoothed "
                 f"({', '.join(ct.MESHIO_TYPES)})"
@@ -283,7 +263,7 @@ def _planar(pts) -> bool:
 
 def _orient(xy, conn, ctype, dim):
     """Reverse the vertex order of each cell type whose signed measures sum below zero."""
-    from .quality import cell_measures
+    from .metric.evaluate import cell_measures
 
     flipped = []
     signed = cell_measures(xy, conn, ctype, dim)
@@ -291,7 +271,7 @@ def _orient(xy, conn, ctype, dim):
     for t in np.unique(ctype):
         sel = ctype == t
         if signed[sel].sum() < 0:
-            perm = _FLIP[int(t)]
+            perm = FLIP[int(t)]
             sub = conn[sel]
             sub[:, : len(perm)] = sub[:, perm]
             conn[sel] = sub
@@ -302,3 +282,46 @@ def _orient(xy, conn, ctype, dim):
 def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None) -> MeshModel:
     """Build a :class:`MeshModel` from a :class:`meshio.Mesh`."""
     return build_model(mesh.points, mesh.cells, hex_rule=hex_rule, source=mesh, name=name)
+
+
+def restore_layout(points, x):
+    """A copy of ``points`` (the caller's array) with its first columns replaced by ``x``."""
+    arr = np.asarray(points, dtype=np.float64)
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out[:, : x.shape[1]] = x
+    return out
+
+
+def cell_data_arrays(model: MeshModel, values: np.ndarray, fill=np.nan) -> list:
+    """Per-block list of arrays (meshio ``cell_data`` layout) from internal per-cell values."""
+    src = model.source
+    out = []
+    by_index = {b.index: b for b in model.blocks}
+    for i, blk in enumerate(src.cells):
+        b = by_index.get(i)
+        if b is None:
+            out.append(np.full(len(blk.data), fill, dtype=np.asarray(values).dtype if fill is not np.nan else float))
+        else:
+            out.append(np.asarray(values[b.start:b.stop]))
+    return out
+
+
+def result_mesh(model: MeshModel, points, report):
+    """The input's meshio mesh with new ``points`` and the quality cell data of ``report``
+    (everything else kept: cells, point, cell and field data, point and cell sets)."""
+    import meshio
+
+    src = model.source
+    cell_data = {k: list(v) for k, v in src.cell_data.items()}
+    cell_data["quality"] = cell_data_arrays(model, report.cell_q_theta)
+    cell_data["quality_shape"] = cell_data_arrays(model, report.cell_q0)
+    cell_data["det_min"] = cell_data_arrays(model, report.cell_det_min)
+    return meshio.Mesh(
+        points,
+        [meshio.CellBlock(b.type, b.data.copy()) for b in src.cells],
+        point_data={k: np.array(v, copy=True) for k, v in src.point_data.items()},
+        cell_data=cell_data,
+        field_data=dict(src.field_data),
+        point_sets={k: np.array(v, copy=True) for k, v in getattr(src, "point_sets", {}).items()},
+        cell_sets={k: [np.array(a, copy=True) for a in v] for k, v in getattr(src, "cell_sets", {}).items()},
+    )

@@ -39,7 +39,7 @@ def plot_mesh(model, points=None, values=None, *, ax=None, cmap="viridis", vmin=
     """
     from matplotlib.collections import PolyCollection
 
-    from .metric.cells import TABLES
+    from .cells import TABLES
     from .topology.boundary import boundary_facets
 
     ax = _ax(ax)
@@ -84,7 +84,7 @@ def plot_history(history, *, ax=None, energy=True):
     """``Q_min``, ``Q_0`` min, ``J_min`` (min det S) and, on a second axis, ``I_h``
     (relative to its first finite value) against sweeps, from a result's history."""
     ax = _ax(ax)
-    k = np.array([r.sweep for r in history])
+    k = np.array([r.iteration for r in history])
     ax.plot(k, [r.q_min for r in history], "o-", ms=3, label="Q_min")
     ax.plot(k, [r.q0_min for r in history], "s--", ms=3, label="Q_0 min")
     det = np.array([r.det_min for r in history])
@@ -138,8 +138,8 @@ def vertex_quality_map(vertices, moving: int, xs, ys, *, theta: float = 0.0, tar
     0 where the cell is degenerate or inverted. Not plotted; see
     :func:`plot_vertex_quality`.
     """
-    from .metric.cells import MESHIO_TYPES, TABLES
-    from .quality import evaluate
+    from .cells import MESHIO_TYPES, TABLES
+    from .metric.evaluate import evaluate
 
     verts = np.asarray(vertices, dtype=float)
     if verts.ndim != 2 or verts.shape[1] != 2 or verts.shape[0] not in (3, 4):
@@ -209,7 +209,7 @@ def plot_minima(histories, labels=None, *, targets=1.0, axes=None, marker="o"):
     labels = labels or [f"run {i}" for i in range(len(histories))]
     targets = np.broadcast_to(np.asarray(targets, float), (len(histories),))
     for h, lab, v in zip(histories, labels, targets):
-        k = np.array([r.sweep for r in h])
+        k = np.array([r.iteration for r in h])
         axes[0].plot(k, [r.q_min for r in h], marker + "-", ms=3, label=lab)
         axes[1].plot(k, np.array([r.det_min for r in h]) / v, marker + "-", ms=3, label=lab)
     axes[0].set_ylabel("Q_min")

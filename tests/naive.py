@@ -1,7 +1,7 @@
 """A slow, obvious NumPy oracle of the Branets & Carey metric, for the tests.
 
-Written from the paper (eqs. 5-10, sections 3.1-3.2) and DESIGN.md section 1, not
-from the package's kernels. From :mod:`localsmooth.metric.cells` it takes only the
+Written from the paper (eqs. 5-10, sections 3.1-3.2) and docs/design.md section 1, not
+from the package's kernels. From :mod:`localsmooth.cells` it takes only the
 cell codes, the reference-vertex coordinates and :func:`quadrature_columns` (which
 vertex pairs form the columns of each quadrature point); everything else, including
 ``S = J W^{-1}``, the determinant, the reference measures and the weights, is
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from localsmooth.metric.cells import (
+from localsmooth.cells import (
     HEX,
     HEX_BOUND,
     PYRAMID,

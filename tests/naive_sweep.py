@@ -1,4 +1,4 @@
-"""A slow, obvious Gauss-Seidel sweep: the oracle of ``kernels.sweep``.
+"""A slow, obvious Gauss-Seidel sweep: the oracle of ``localsmooth.solve.sweep.sweep``.
 
 Everything is recomputed from the coordinates with plain NumPy: the patch energy of
 a node at a trial position is the sum over its cells' quadrature points of
@@ -10,7 +10,7 @@ Armijo backtracking as the kernel's.
 
 import numpy as np
 
-from localsmooth.metric.cells import REFERENCE_VERTICES, TABLES, quadrature_columns
+from localsmooth.cells import REFERENCE_VERTICES, TABLES, quadrature_columns
 
 
 def point_matrices(x, cell, code):

@@ -5,14 +5,14 @@ import io
 import meshio
 import numpy as np
 import pytest
+from meshes import perturbed
 
 import localsmooth as ls
+from localsmooth import driver
 from localsmooth import generate as g
 from localsmooth.cli import EXIT_OK, main
-from localsmooth.solve import driver, kernels
+from localsmooth.metric import evaluate as evaluate_mod
 from localsmooth.solve import sweep as sweep_module
-
-from meshes import perturbed
 
 
 @pytest.mark.parametrize("dtype", [np.int8, np.int16, np.int32, np.uint32, np.int64])
@@ -79,12 +79,12 @@ def test_repeated_calls_reuse_topology_and_compiled_kernels(monkeypatch):
     real = driver.node_adjacency
     monkeypatch.setattr(driver, "node_adjacency", lambda *a: built.append(1) or real(*a))
     sm = ls.Smoother(pts, cells)
-    sm.smooth(max_sweeps=2)
-    kernels_used = (sweep_module.sweep, kernels.evaluate_cells)
+    sm.smooth(max_iterations=2)
+    kernels_used = (sweep_module.sweep, evaluate_mod.evaluate_cells)
     compiled = [len(k.signatures) for k in kernels_used]
     for seed in range(3):
         p2, _, _ = perturbed("mixed", 10, 0.2, 10 + seed)
-        r = sm.smooth(p2, max_sweeps=2)
+        r = sm.smooth(p2, max_iterations=2)
         assert r.after.n_inverted_points == 0
     assert built == [1]  # the adjacency was built once
     assert [len(k.signatures) for k in kernels_used] == compiled  # and nothing was compiled again
@@ -116,7 +116,7 @@ def test_gmsh_model_in_place():
             return min(np.min(gmsh.model.mesh.getElementQualities(e, "minSICN")) for e in etags)
 
         before = min_sicn()
-        res = gmsh_model.smooth_model(max_sweeps=100)
+        res = gmsh_model.smooth_model(max_iterations=100)
         after = min_sicn()
         assert res.valid and after > before + 0.2
         assert np.array_equal(np.sort(gmsh.model.mesh.getNodes()[0]), all_tags_before)
@@ -152,12 +152,12 @@ def test_ctrl_c_stops_after_the_current_sweep(tmp_path, monkeypatch):
     pts, cells, _ = perturbed("tri", 8, 0.2, 7)
 
     def interrupt(rec):
-        if rec.sweep == 2:
+        if rec.iteration == 2:
             raise KeyboardInterrupt
 
-    res = ls.smooth(pts, cells, max_sweeps=50, tol=0, callback=interrupt)
+    res = ls.smooth(pts, cells, max_iterations=50, tol=0, callback=interrupt)
     assert res.reason == "interrupted" and res.sweeps == 2 and res.valid
-    two = ls.smooth(pts, cells, max_sweeps=2, tol=0)
+    two = ls.smooth(pts, cells, max_iterations=2, tol=0)
     assert np.array_equal(res.points, two.points)
     # the CLI still writes the mesh of the last complete sweep, and says so
     import localsmooth.cli as cli
@@ -169,3 +169,38 @@ def test_ctrl_c_stops_after_the_current_sweep(tmp_path, monkeypatch):
     code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "--tol", "0"], out=io.StringIO(), err=err)
     assert code == 130 and "interrupted" in err.getvalue()
     np.testing.assert_array_equal(ls.read(tmp_path / "o.vtu").points[:, :2], two.points)
+
+
+def test_quality_evaluates_without_building_a_smoother(monkeypatch):
+    """``ls.quality`` evaluates the mesh directly: no ordering, colouring or constraints."""
+    pts, cells, _ = perturbed("mixed", 6, 0.2, 3)
+    expected = ls.Smoother(pts, cells).quality(theta=0.3, target="initial")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("quality() built smoother set-up")
+
+    for name in ("locality_orders", "block_colouring", "build_constraints", "node_adjacency"):
+        monkeypatch.setattr(driver, name, refuse)
+    rep = ls.quality(pts, cells, theta=0.3, target="initial")
+    assert rep.n_cells == expected.n_cells
+    np.testing.assert_allclose(rep.cell_q_theta, expected.cell_q_theta, rtol=1e-12)
+    np.testing.assert_array_equal(rep.cell_inverted, expected.cell_inverted)
+    assert rep.energy == pytest.approx(expected.energy, rel=1e-12)
+    assert rep.q_theta_min == pytest.approx(expected.q_theta_min, rel=1e-12)
+
+
+def test_free_nodes_and_unconstrained_nodes_are_named_apart():
+    """``Smoother.free`` is every node that moves (interior and sliding); the sweep's
+    constraint kind of a node that moves in every direction is ``UNCONSTRAINED``."""
+    from localsmooth.topology import constraints
+
+    assert not hasattr(constraints, "FREE")
+    pts, cells, _ = perturbed("tri", 6, 0.2, 2)
+    sm = ls.Smoother(pts, cells, boundary="slide")
+    moving = np.isin(sm.node_class, driver.MOVING)
+    np.testing.assert_array_equal(sm.free, moving)
+    assert (sm.node_class[sm.free] == "curve").any()
+    kind = np.empty_like(sm.constraints.kind)
+    kind[sm.node_order] = sm.constraints.kind  # caller's numbering
+    interior = sm.node_class[sm.free] == "interior"
+    assert np.all((kind[sm.free] == constraints.UNCONSTRAINED) == interior)

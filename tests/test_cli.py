@@ -6,11 +6,17 @@ import io
 import meshio
 import numpy as np
 import pytest
+from meshes import perturbed
 
 import localsmooth as ls
-from localsmooth.cli import EXIT_INVALID, EXIT_OK, EXIT_READ, EXIT_USAGE, EXIT_WRITE, main
-
-from meshes import perturbed
+from localsmooth.cli import (
+    EXIT_INVALID,
+    EXIT_OK,
+    EXIT_READ,
+    EXIT_USAGE,
+    EXIT_WRITE,
+    main,
+)
 
 
 def run(*argv):
@@ -38,11 +44,11 @@ def test_smooth_writes_output_history_and_plot(tmp_path, mesh_file):
     rep = ls.quality(res, theta=0.3)
     assert rep.n_inverted_points == 0
     assert "before" in out and "after" in out and "Q_theta min (theta=0.3)" in out
-    assert "theta=0.3" in out and "max_sweeps=40" in out
-    lines = [ln for ln in err.splitlines() if ln.startswith("sweep")]
+    assert "theta=0.3" in out and "max_iterations=40" in out
+    lines = [ln for ln in err.splitlines() if ln.startswith("iteration")]
     rows = list(csv.DictReader(hist.open()))
-    assert len(rows) == len(lines) + 1  # sweep 0 is the input mesh
-    assert int(rows[-1]["sweep"]) == len(lines)
+    assert len(rows) == len(lines) + 1  # iteration 0 is the input mesh
+    assert int(rows[-1]["iteration"]) == len(lines)
     assert float(rows[-1]["q_min"]) == pytest.approx(rep.q_theta_min, rel=1e-12)
     energies = [float(r["energy"]) for r in rows]
     assert all(b <= a * (1 + 1e-13) for a, b in zip(energies, energies[1:]))
@@ -52,8 +58,8 @@ def test_smooth_writes_output_history_and_plot(tmp_path, mesh_file):
 def test_max_sweeps_is_reported_not_an_error(tmp_path, mesh_file):
     code, out, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-sweeps", "2", "-q")
     assert code == EXIT_OK
-    assert "not converged after 2 sweep(s) (stop: max_sweeps)" in out
-    assert "sweep " not in err
+    assert "not converged after 2 sweep(s) (stop: max_iterations)" in out
+    assert "iteration " not in err
 
 
 def test_input_is_not_overwritten_unless_asked(mesh_file):
@@ -128,11 +134,11 @@ def test_a_slow_start_is_explained(tmp_path, mesh_file, monkeypatch, delay):
     lines = err.splitlines()
     if delay == 0.0:
         assert lines.count(f"({ls.cli.SLOW_START_TEXT})") == 1
-        assert lines.index(f"({ls.cli.SLOW_START_TEXT})") < [ln.startswith("sweep") for ln in lines].index(True)
+        assert lines.index(f"({ls.cli.SLOW_START_TEXT})") < [ln.startswith("iteration") for ln in lines].index(True)
         code, _, err = run("smooth", mesh_file, tmp_path / "o2.vtu", "--max-sweeps", "3", "-q")
         assert code == EXIT_OK and err == ""
     else:
-        assert ls.cli.SLOW_START_TEXT not in err and any(ln.startswith("sweep") for ln in lines)
+        assert ls.cli.SLOW_START_TEXT not in err and any(ln.startswith("iteration") for ln in lines)
 
 
 def test_demo(tmp_path):
@@ -154,7 +160,7 @@ def test_levels_option(tmp_path, mesh_file):
     code, out, err = run("smooth", big, tmp_path / "a.vtu", "--levels", "3", "--cycle", "full",
                          "--max-sweeps", "3", "--tol", "0")
     assert code == EXIT_OK, err
-    lines = [ln for ln in err.splitlines() if ln.startswith("sweep")]
+    lines = [ln for ln in err.splitlines() if ln.startswith("iteration")]
     assert len(lines) == 3 and all("levels 3" in ln for ln in lines)
     code, out, err = run("smooth", mesh_file, tmp_path / "b.vtu", "--levels", "1", "--max-sweeps", "3")
     assert code == EXIT_OK and "levels" not in err

@@ -3,11 +3,10 @@
 import meshio
 import numpy as np
 import pytest
+from meshes import perturbed
 
 import localsmooth as ls
 from localsmooth import generate as g
-
-from meshes import perturbed
 
 FORMATS = ["vtu", "vtk", "msh", "mesh"]
 
@@ -34,7 +33,7 @@ def mesh_2d(kind, z=None):
 @pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
 def test_result_mesh_keeps_everything(kind):
     m = mesh_2d(kind, z=1.25)
-    res = ls.smooth(m, max_sweeps=5, tol=0)
+    res = ls.smooth(m, max_iterations=5, tol=0)
     out = res.mesh
     assert out.points.shape == m.points.shape
     assert np.all(out.points[:, 2] == 1.25)
@@ -72,7 +71,7 @@ def test_round_trip_through_files(tmp_path, fmt, kind):
     src = tmp_path / f"in.{fmt}"
     ls.write(src, m)
     back = ls.read(src)
-    res = ls.smooth(back, max_sweeps=3, tol=0)
+    res = ls.smooth(back, max_iterations=3, tol=0)
     dst = tmp_path / f"out.{fmt}"
     out = res.mesh
     if fmt == "msh":
@@ -92,7 +91,7 @@ def test_round_trip_through_files(tmp_path, fmt, kind):
 
 def test_data_survive_a_vtu_file(tmp_path):
     m = mesh_2d("mixed", z=0.5)
-    res = ls.smooth(m, max_sweeps=3, tol=0)
+    res = ls.smooth(m, max_iterations=3, tol=0)
     ls.write(tmp_path / "o.vtu", res.mesh)
     back = ls.read(tmp_path / "o.vtu")
     assert np.array_equal(back.points, res.mesh.points)

@@ -2,12 +2,17 @@
 
 import numpy as np
 import pytest
+from meshes import perturbed
 
-from localsmooth import InvalidMeshError, InvertedCellsError, Smoother, UnsupportedCellTypeError, quality
+from localsmooth import (
+    InvalidMeshError,
+    InvertedCellsError,
+    Smoother,
+    UnsupportedCellTypeError,
+    quality,
+)
 from localsmooth import generate as g
 from localsmooth.mesh import build_model
-
-from meshes import perturbed
 
 
 def tri_mesh():

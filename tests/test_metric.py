@@ -1,4 +1,4 @@
-"""The metric (paper eqs. 5-10, sections 3.1-3.2; DESIGN.md sections 1, 2 and 6).
+"""The metric (paper eqs. 5-10, sections 3.1-3.2; docs/design.md sections 1, 2 and 6).
 
 Everything is checked against the slow oracle in ``tests/naive.py`` (written from
 the paper's formulas, not from the kernels) and against closed forms:
@@ -24,19 +24,20 @@ import itertools
 import math
 from typing import NamedTuple
 
+import naive
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import localsmooth
-import naive
+from localsmooth import cells as ct
 from localsmooth import generate
-from localsmooth.metric import cells as ct
+from localsmooth.cells import TABLES
+from localsmooth.metric import evaluate as evaluate_mod
 from localsmooth.metric import local
-from localsmooth.metric.cells import TABLES
-from localsmooth.quality import evaluate
-from localsmooth.solve import kernels
+from localsmooth.metric.evaluate import evaluate
+from localsmooth.solve import newton, terms
 
 ALL_CODES = (ct.TRIANGLE, ct.QUAD, ct.TETRA, ct.HEX, ct.HEX_BOUND, ct.WEDGE, ct.PYRAMID)
 DIM = {ct.TRIANGLE: 2, ct.QUAD: 2, ct.TETRA: 3, ct.HEX: 3, ct.HEX_BOUND: 3, ct.WEDGE: 3, ct.PYRAMID: 3}
@@ -616,7 +617,7 @@ def test_weighted_derivs_taylor(n, theta, seed):
     def E(delta):
         return sigma * naive.e_theta(S + np.outer(delta, h), theta, v)
 
-    # the rank-one structure the kernels rely on (DESIGN.md section 2)
+    # the rank-one structure the kernels rely on (docs/design.md section 2)
     delta = rng.normal(size=n) * 0.1
     Sd = S + np.outer(delta, h)
     assert naive.det(Sd) == pytest.approx(d + c @ delta, rel=1e-12, abs=1e-14)
@@ -664,15 +665,15 @@ def test_weighted_derivs_taylor(n, theta, seed):
 def _node_terms(case, x, i, cp, buf):
     topo = case.sm.topology
     if case.dim == 2:
-        m, e, g0, g1, h00, h01, h11 = kernels.node_terms_2d(i, x, topo, TABLES, cp, buf, 0.0)
+        m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, x, topo, TABLES, cp, buf, 0.0)
         return m, e, np.array([g0, g1]), np.array([[h00, h01], [h01, h11]])
-    m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = kernels.node_terms_3d(i, x, topo, TABLES, cp, buf, 0.0)
+    m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, x, topo, TABLES, cp, buf, 0.0)
     return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
 
 
 def _kernel_inputs(case):
-    cp = kernels.cell_params(case.theta, case.v, TABLES.sigma[case.ctype])
-    return cp, kernels.term_buffers(case.sm._max_pts)
+    cp = evaluate_mod.cell_params(case.theta, case.v, TABLES.sigma[case.ctype])
+    return cp, terms.term_buffers(case.sm._max_pts)
 
 
 def _test_nodes(case):
@@ -715,15 +716,15 @@ def test_node_terms_match_the_oracle(name, mirror):
         assert E1 - E == pytest.approx(dE, rel=1e-8, abs=1e-12 * E_all)
         p = np.zeros(3)
         p[:dim] = delta
-        pv = kernels.patch_value(buf, m, dim, p[0], p[1], p[2], 0.0)
+        pv = newton.patch_value(buf, m, dim, p[0], p[1], p[2], 0.0)
         assert pv == pytest.approx(naive.node_energy(y, conn, ctype, i, theta, v, involving_only=True), rel=1e-11)
         # the line search's first trial: the cap of first_step and the energy there in one
         # pass, for a step the cap leaves whole and one it cuts (a move of 2 patch sizes)
-        prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+        prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
         for q in (p, p * (2.0 * L / np.linalg.norm(p))):
-            t, et = kernels.first_trial(buf, m, dim, q[0], q[1], q[2], prm)
-            assert t == kernels.first_step(buf, m, dim, q[0], q[1], q[2], prm)
-            assert et == pytest.approx(kernels.patch_value(buf, m, dim, *(t * q), 0.0), rel=1e-13)
+            t, et = newton.first_trial(buf, m, dim, q[0], q[1], q[2], prm)
+            assert t == newton.first_step(buf, m, dim, q[0], q[1], q[2], prm)
+            assert et == pytest.approx(newton.patch_value(buf, m, dim, *(t * q), 0.0), rel=1e-13)
             yt = x.copy()
             yt[i] += q[:dim]
             if np.any(all_dets(yt, conn, ctype) <= 0):
@@ -744,21 +745,21 @@ def test_node_terms_with_coefficients_per_type(name):
     n = len(case.ctype)
     theta, v = np.full(n, 0.3), np.full(n, float(np.mean(case.v)))
     sig = TABLES.sigma[case.ctype]
-    per_cell = kernels.cell_params(theta, v, sig)
-    per_type = kernels.cell_params(theta, v, sig, ctype=case.ctype)
+    per_cell = evaluate_mod.cell_params(theta, v, sig)
+    per_type = evaluate_mod.cell_params(theta, v, sig, ctype=case.ctype)
     assert per_cell.one_type < 0
     assert per_type.one_type == (case.ctype[0] if len(set(case.ctype)) == 1 else -1)
     for i in _test_nodes(case):
-        buf1, buf2 = kernels.term_buffers(case.sm._max_pts), kernels.term_buffers(case.sm._max_pts)
+        buf1, buf2 = terms.term_buffers(case.sm._max_pts), terms.term_buffers(case.sm._max_pts)
         m1, e1, g1, H1 = _node_terms(case, case.x, i, per_cell, buf1)
         m2, e2, g2, H2 = _node_terms(case, case.x, i, per_type, buf2)
         assert m1 == m2 == naive.node_point_count(case.conn, case.ctype, i)
         assert e2 == pytest.approx(e1, rel=1e-14)
         np.testing.assert_allclose(g2, g1, rtol=1e-13, atol=1e-13 * np.abs(g1).max())
         np.testing.assert_allclose(H2, H1, rtol=1e-13, atol=1e-13 * np.abs(H1).max())
-        rows = [kernels._D, kernels._C0, kernels._C1, kernels._CL]
-        rows += [kernels._C2, kernels._A, kernels._B0, kernels._B1, kernels._B2, kernels._GAM, kernels._CA3,
-                 kernels._CK, kernels._CA] if case.dim == 3 else [kernels._N0, kernels._NB0, kernels._NB1, kernels._NG]
+        rows = [terms.ROW_D, terms.ROW_C0, terms.ROW_C1, terms.ROW_CL]
+        rows += [terms.ROW_C2, terms.ROW_A, terms.ROW_B0, terms.ROW_B1, terms.ROW_B2, terms.ROW_GAM, terms.ROW_CA3,
+                 terms.ROW_CK, terms.ROW_CA] if case.dim == 3 else [terms.ROW_N0, terms.ROW_NB0, terms.ROW_NB1, terms.ROW_NG]
         np.testing.assert_allclose(buf2[rows, :m2], buf1[rows, :m1], rtol=1e-14)
 
 
@@ -769,7 +770,7 @@ def _penalised_node_energy(case, x, i, cp, eps):
     for c in np.flatnonzero(np.any(case.conn == i, axis=1)):
         code = int(case.ctype[c])
         cell = [int(k) for k in case.conn[c, :TABLES.n_verts[code]]]
-        ca, ck, cl = kernels.coef(cp, c, code)
+        ca, ck, cl = evaluate_mod.coef(cp, c, code)
         Ss = naive.S_matrices(x, cell, code)
         for q in naive._points_involving(cell, code, i):
             total += local.penalised_energy(np.sum(Ss[q] ** 2), np.linalg.det(Ss[q]), case.dim, ca, ck, cl,
@@ -792,14 +793,14 @@ def test_penalised_node_terms_match_the_oracle(name):
     eps = 0.05 * float(np.mean(case.v))
     topo, dim, L = case.sm.topology, case.dim, case.L
 
-    def terms(y):
+    def node_terms(y):
         if dim == 2:
-            m, e, g0, g1, h00, h01, h11 = kernels.node_terms_2d(i, y, topo, TABLES, cp, buf, eps)
+            m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, y, topo, TABLES, cp, buf, eps)
             return m, e, np.array([g0, g1]), np.array([[h00, h01], [h01, h11]])
-        m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = kernels.node_terms_3d(i, y, topo, TABLES, cp, buf, eps)
+        m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, y, topo, TABLES, cp, buf, eps)
         return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
 
-    m, E, g, H = terms(x)
+    m, E, g, H = node_terms(x)
     assert m == naive.node_point_count(case.conn, case.ctype, i)
     assert E == pytest.approx(_penalised_node_energy(case, x, i, cp, eps), rel=1e-12)
     h = 1e-5 * L
@@ -809,15 +810,15 @@ def test_penalised_node_terms_match_the_oracle(name):
         yp[i, j] += h
         ym[i, j] -= h
         g_fd[j] = (_penalised_node_energy(case, yp, i, cp, eps) - _penalised_node_energy(case, ym, i, cp, eps)) / (2 * h)
-        H_fd[:, j] = (terms(yp)[2] - terms(ym)[2]) / (2 * h)
+        H_fd[:, j] = (node_terms(yp)[2] - node_terms(ym)[2]) / (2 * h)
     assert np.linalg.norm(g - g_fd) <= 1e-6 * np.linalg.norm(g), (g, g_fd)
     assert np.linalg.norm(H - H_fd) <= 1e-5 * np.linalg.norm(H), (H, H_fd)
-    terms(x)  # the buffer holds x's terms again
+    node_terms(x)  # the buffer holds x's terms again
     delta = np.zeros(3)
     delta[:dim] = 0.1 * L * np.array([-0.3, 0.5, 0.2][:dim])
     y = x.copy()
     y[i] += delta[:dim]
-    assert kernels.patch_value(buf, m, dim, *delta, eps) == pytest.approx(
+    assert newton.patch_value(buf, m, dim, *delta, eps) == pytest.approx(
         _penalised_node_energy(case, y, i, cp, eps), rel=1e-11)
 
 
@@ -826,8 +827,8 @@ def _terms_3d(fn, *args):
     return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
 
 
-_HEX_ROWS = [kernels._D, kernels._C0, kernels._C1, kernels._C2, kernels._CL, kernels._A, kernels._B0, kernels._B1,
-             kernels._B2, kernels._GAM, kernels._CA3, kernels._CK, kernels._CA]
+_HEX_ROWS = [terms.ROW_D, terms.ROW_C0, terms.ROW_C1, terms.ROW_C2, terms.ROW_CL, terms.ROW_A, terms.ROW_B0, terms.ROW_B1,
+             terms.ROW_B2, terms.ROW_GAM, terms.ROW_CA3, terms.ROW_CK, terms.ROW_CA]
 
 
 @pytest.mark.parametrize("mirror", (False, True))
@@ -842,28 +843,28 @@ def test_hex_vector_path_gives_the_node_terms(name, mirror):
     x, topo, theta, v, max_pts = case.x, case.sm.topology, case.theta, case.v, case.sm._max_pts
     n = len(topo.ctype)
     sig = TABLES.sigma[topo.ctype]
-    params = [kernels.cell_params(theta, v, sig),
-              kernels.cell_params(np.full(n, 0.3), np.full(n, float(np.mean(v))), sig, ctype=topo.ctype)]
-    eight = np.flatnonzero(np.diff(topo.node_ptr) == kernels.HEX_LANES)
+    params = [evaluate_mod.cell_params(theta, v, sig),
+              evaluate_mod.cell_params(np.full(n, 0.3), np.full(n, float(np.mean(v))), sig, ctype=topo.ctype)]
+    eight = np.flatnonzero(np.diff(topo.node_ptr) == terms.HEX_LANES)
     taken = refused = 0
     for i in eight:
         all_hex = bool(np.all(topo.ctype[topo.node_cell[topo.node_ptr[i]:topo.node_ptr[i + 1]]] == ct.HEX))
         for cp in params:
             for eps in (0.0, 0.05 * float(np.mean(v))):
-                buf1, buf2 = kernels.term_buffers(max_pts), kernels.term_buffers(max_pts)
-                flat, hb = kernels.hex8_view(buf2)
-                assert hb.shape == (kernels.N_TERMS, kernels.HEX_COLS)
-                m2, e2, g2, H2 = _terms_3d(kernels.node_terms_hex8, i, x, topo, TABLES, cp, flat, hb, eps)
+                buf1, buf2 = terms.term_buffers(max_pts), terms.term_buffers(max_pts)
+                flat, hb = terms.hex8_view(buf2)
+                assert hb.shape == (terms.N_TERMS, terms.HEX_COLS)
+                m2, e2, g2, H2 = _terms_3d(terms.node_terms_hex8, i, x, topo, TABLES, cp, flat, hb, eps)
                 if not all_hex:
                     assert m2 == -2
                     refused += 1
                     continue
-                m1, e1, g1, H1 = _terms_3d(kernels.node_terms_3d, i, x, topo, TABLES, cp, buf1, eps)
+                m1, e1, g1, H1 = _terms_3d(terms.node_terms_3d, i, x, topo, TABLES, cp, buf1, eps)
                 assert m1 == m2 == 32
                 assert e2 == pytest.approx(e1, rel=1e-13)
                 np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-13 * np.abs(g1).max())
                 np.testing.assert_allclose(H2, H1, rtol=0, atol=1e-13 * np.abs(H1).max())
-                rows = _HEX_ROWS + ([kernels._EPS] if eps > 0 else [])
+                rows = _HEX_ROWS + ([terms.ROW_EPS] if eps > 0 else [])
                 a1 = buf1[rows, :m1].T
                 a2 = hb[rows, :m2].T
                 a1 = a1[np.lexsort(a1.T[::-1])]
@@ -874,7 +875,7 @@ def test_hex_vector_path_gives_the_node_terms(name, mirror):
                 y = x.copy()
                 y[i] += 3.0
                 if eps == 0.0:
-                    assert kernels.node_terms_hex8(i, y, topo, TABLES, cp, flat, hb, eps)[0] == -1
+                    assert terms.node_terms_hex8(i, y, topo, TABLES, cp, flat, hb, eps)[0] == -1
     assert (taken, refused) == ((32, 0) if name == "hex3" else (0, 16))  # 8 or 4 nodes, 4 cases each
 
 
@@ -949,8 +950,8 @@ def test_corner_points_are_the_multilinear_jacobians_at_the_vertices(code):
 
 
 def _expected_vertex_sets(code):
-    """Vertices each quadrature point should use, from the rules of DESIGN.md section 1 and
-    the module docstring of :mod:`localsmooth.metric.cells` (one multiset entry per point)."""
+    """Vertices each quadrature point should use, from the rules of docs/design.md section 1 and
+    the module docstring of :mod:`localsmooth.cells` (one multiset entry per point)."""
     if code in (ct.TRIANGLE, ct.TETRA):
         return [frozenset(range(naive.N_VERTICES[code]))]
     if code == ct.WEDGE:  # corner k: its two triangle neighbours and the vertex above/below
@@ -996,8 +997,8 @@ def test_column_layout_the_node_kernels_gather_directly():
 
 
 def test_hexahedron_rows_are_unit():
-    """The hexahedron kernels (``kernels._hex_terms``, both rules, and the corner rule's
-    ``kernels.hex_corner_points``) rely on the reference columns being the unit axes:
+    """The hexahedron kernels (``terms._hex_terms``, both rules, and the corner rule's
+    ``terms.hex_corner_points``) rely on the reference columns being the unit axes:
     every incidence row has ``M = I``, ``det W^-1 = 1``, ``u = w = h`` with entries -1, 0
     or 1 and ``gamma`` the number of columns holding the node; 3 of a vertex's 4 corner
     points and 27 of its 37 bound matrices hold it in one column only."""
@@ -1036,7 +1037,7 @@ def test_hex_corner_table_names_the_neighbours_and_signs():
 
 @pytest.mark.parametrize("mirror", (False, True))
 def test_hex_corner_points_are_exact(mirror):
-    """``kernels.hex_corner_points`` gives, for the four corner matrices that hold corner
+    """``terms.hex_corner_points`` gives, for the four corner matrices that hold corner
     k (its own and its three neighbours'), ``tr(S^T S)(delta) = a + 2 b.delta + gamma
     |delta|^2`` and ``det S(delta) = d + c.delta`` exactly, when k moves by delta: checked
     against the oracle's corner matrices at random displacements, for every corner of
@@ -1051,7 +1052,7 @@ def test_hex_corner_points_are_exact(mirror):
         for k in range(8):
             adj = TABLES.hex_adj[k]
             owners = [k, adj[0], adj[1], adj[2]]
-            P = np.array(kernels.hex_corner_points(X, conn, 0, TABLES.hex_adj, k, *X[k])).reshape(4, 9)
+            P = np.array(terms.hex_corner_points(X, conn, 0, TABLES.hex_adj, k, *X[k])).reshape(4, 9)
             for delta in (np.zeros(3), rng.uniform(-0.3, 0.3, 3)):
                 Y = X.copy()
                 Y[k] += delta

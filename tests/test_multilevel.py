@@ -2,21 +2,23 @@
 the NumPy oracle, the barrier and monotone I_h at every level, thread independence,
 mesh-independent cycle counts and agreement with the global Newton reference."""
 
+import naive
 import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from meshes import perturbed
 
 import localsmooth as ls
 from localsmooth import generate as g
-from localsmooth.metric.cells import QUAD, TABLES, TRIANGLE
-from localsmooth.reference import newton
-from localsmooth.solve import driver, kernels, multilevel as ml
-from localsmooth.solve.driver import PROBE_HORIZON, LevelSchedule
-
-from meshes import perturbed
-import naive
+from localsmooth.cells import QUAD, TABLES, TRIANGLE
+from localsmooth.global_newton import newton
+from localsmooth.metric import evaluate as evaluate_mod
+from localsmooth.solve import extrapolation, iteration, terms
+from localsmooth.solve import newton as nwt
+from localsmooth.solve.multilevel import coarse, hierarchy
+from localsmooth.solve.multilevel.schedule import PROBE_HORIZON, LevelSchedule
 
 
 def bulge(points, a=0.12):
@@ -54,15 +56,15 @@ def internal(sm, points=None, per_type=False):
     th, _ = sm._theta(0.5)
     v = sm._target(x, "mean")
     ctype = sm.topology.ctype if per_type else None
-    return x, kernels.cell_params(th, v, TABLES.sigma[sm.topology.ctype], ctype=ctype)
+    return x, evaluate_mod.cell_params(th, v, TABLES.sigma[sm.topology.ctype], ctype=ctype)
 
 
 def energy(sm, x, cp):
     return float(sm._evaluate(x, cp.theta, cp.v).energy.sum())
 
 
-def scratch(n_nodes, n_chunks=8, buffer=ml.COARSE_BUFFER):
-    return ml.coarse_scratch(n_chunks, n_nodes, buffer, buffer)
+def scratch(n_nodes, n_chunks=8, buffer=coarse.COARSE_BUFFER):
+    return coarse.coarse_scratch(n_chunks, n_nodes, buffer, buffer)
 
 
 MESHES = {
@@ -132,13 +134,13 @@ def test_blocks_of_neighbouring_dofs(kind):
     x, cp = internal(sm)
     h = sm.hierarchy()
     sizes = [int(np.diff(lev.block_ptr).max()) for lev in h.levels]
-    assert sizes[0] == ml.block_size(h.dof_counts()[0], sm.colour_nodes.size) > 1
+    assert sizes[0] == hierarchy.block_size(h.dof_counts()[0], sm.colour_nodes.size) > 1
     for lev in h.levels:
         check_blocks(sm, lev)
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
     base = energy(sm, x, cp)
-    dec, n_moved = ml.coarse_sweep(x, sm.topology, TABLES, sm.model.dim, h.levels[0], cp, prm, wk, de, cbuf, dn, gain,
+    dec, n_moved = coarse.coarse_sweep(x, sm.topology, TABLES, sm.model.dim, h.levels[0], cp, prm, wk, de, cbuf, dn, gain,
                                    part)
     assert n_moved > 0 and base - energy(sm, x, cp) == pytest.approx(dec, rel=1e-6)
 
@@ -157,7 +159,7 @@ def test_compose_is_the_sparse_product(drop):
 
     fa, f = csr(300, 80, 0.05)
     pa, p = csr(80, 40, 0.1)
-    ptr, col, val = ml.compose(*f, *p, 40, drop, rows_per_chunk=7)
+    ptr, col, val = hierarchy.compose(*f, *p, 40, drop, rows_per_chunk=7)
     out = np.zeros((300, 40))
     for i in range(300):
         out[i, col[ptr[i]:ptr[i + 1]]] = val[ptr[i]:ptr[i + 1]]
@@ -168,9 +170,9 @@ def test_compose_is_the_sparse_product(drop):
     np.testing.assert_allclose(out, ref, rtol=1e-14, atol=0)
 
 
-@pytest.mark.parametrize("drop", [0.0, ml.DROP])
+@pytest.mark.parametrize("drop", [0.0, hierarchy.DROP])
 def test_partition_of_unity_without_held_nodes(drop, monkeypatch):
-    monkeypatch.setattr(ml, "DROP", drop)
+    monkeypatch.setattr(hierarchy, "DROP", drop)
     p, c = g.rectangle_triangles(10, 10)
     sm = ls.Smoother(p, c, detect_boundary=False)
     for lev in sm.hierarchy().levels:
@@ -188,7 +190,7 @@ def test_hierarchy_built_once_and_only_when_needed():
     assert sm._hierarchy is None
     assert all(rec.levels == 1 for rec in r.history)
     h = sm.hierarchy()
-    sm.smooth(levels=4, cycle="full", max_sweeps=2, tol=0)
+    sm.smooth(levels=4, cycle="full", max_iterations=2, tol=0)
     assert sm.hierarchy() is h
 
 
@@ -208,8 +210,8 @@ def test_coarse_move_derivatives_and_gain(kind):
     nodes, w = lev.dof_node[sl], lev.dof_w[sl].astype(float)
     dense = np.zeros(x.shape[0])
     dense[nodes] = w
-    buf = kernels.term_buffers(ml.COARSE_BUFFER)
-    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = ml._gather(
+    buf = terms.term_buffers(coarse.COARSE_BUFFER)
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = coarse._gather(
         dense, x, sm.topology, TABLES, dim, lev, cp, 0.0, np.empty(8), buf, True, lev.dof_ptr[a], lev.dof_ptr[a + 1])
     assert m > 0
     grad = np.array([g0, g1, g2][:dim])
@@ -235,7 +237,7 @@ def test_coarse_move_derivatives_and_gain(kind):
     assert fd_h == pytest.approx(u @ hess @ u, rel=1e-4)
     # the patch energy stored in the buffer is exact for any displacement
     d = 0.3 * h * 10 * u
-    exact = kernels.patch_value(buf, m, dim, *np.pad(d, (0, 3 - dim)), 0.0)
+    exact = nwt.patch_value(buf, m, dim, *np.pad(d, (0, 3 - dim)), 0.0)
     assert exact - e0 == pytest.approx(I(d) - base, rel=1e-7, abs=1e-12 * abs(base))
     # the NumPy oracle agrees with the kernels' evaluation of I_h along the move
     codes = sm.topology.ctype
@@ -244,9 +246,9 @@ def test_coarse_move_derivatives_and_gain(kind):
     assert naive.mesh_energy(y, conn_list, 0.5, float(cp.v[0])) == pytest.approx(I(d), rel=1e-10)
     # the move as a whole: the reported decrease is the true decrease of I_h
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
     y = x.copy()
-    dec, n_moved = ml.coarse_sweep(y, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain, part)
+    dec, n_moved = coarse.coarse_sweep(y, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain, part)
     assert n_moved > 0 and dec > 0
     assert base - energy(sm, y, cp) == pytest.approx(dec, rel=1e-6)
     assert not dn.any()  # the per-thread scratch is left zeroed
@@ -265,14 +267,14 @@ def test_compact_passes_match_the_general_passes(kind, eps):
     x, cp_cell = internal(sm)
     _, cp_type = internal(sm, per_type=True)
     assert cp_cell.one_type < 0 and cp_type.one_type == (TRIANGLE if kind == "tri" else QUAD)
-    prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+    prm = nwt.SweepParams(0.9, 1e-4, 30, eps)
     for lev in sm.hierarchy().levels[:2]:
         a = int(np.argmax(np.diff(lev.dof_ptr)))
         lo, hi = lev.dof_ptr[a], lev.dof_ptr[a + 1]
         dense = np.zeros(x.shape[0])
         dense[lev.dof_node[lo:hi]] = lev.dof_w[lo:hi]
-        bufs = [np.zeros((kernels.N_TERMS, int(lev.dof_points[a]))) for _ in range(2)]
-        out = [ml._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8), buf, True, lo, hi)
+        bufs = [np.zeros((terms.N_TERMS, int(lev.dof_points[a]))) for _ in range(2)]
+        out = [coarse._gather(dense, x, sm.topology, TABLES, 2, lev, cp, eps, np.empty(8), buf, True, lo, hi)
                for cp, buf in zip((cp_cell, cp_type), bufs)]
         assert out[0][0] == out[1][0] > 0
         np.testing.assert_allclose(out[1][1:], out[0][1:], rtol=1e-12, atol=1e-12 * abs(out[0][1]))
@@ -283,8 +285,8 @@ def test_compact_passes_match_the_general_passes(kind, eps):
             step = -scale * g / np.linalg.norm(g) * np.ptp(x, axis=0).max()
             res = []
             for cp in (cp_cell, cp_type):
-                de = np.zeros(ml.TRIAL_BATCH)
-                s_min = ml._trials(dense, x, sm.topology, TABLES, 2, lev, cp, prm, np.empty(8), de, 0, 0,
+                de = np.zeros(coarse.TRIAL_BATCH)
+                s_min = coarse._trials(dense, x, sm.topology, TABLES, 2, lev, cp, prm, np.empty(8), de, 0, 0,
                                    step[0], step[1], 0.0, lo, hi)
                 res.append((s_min, de))
             assert res[0][0] == res[1][0]
@@ -295,9 +297,9 @@ def test_compact_passes_match_the_general_passes(kind, eps):
                                        atol=1e-12 * abs(out[0][1]))
         # and the exact energy change at a feasible step, from the NumPy evaluation
         if eps == 0.0:
-            de = np.zeros(ml.TRIAL_BATCH)
+            de = np.zeros(coarse.TRIAL_BATCH)
             step = -1e-3 * g / np.linalg.norm(g) * np.ptp(x, axis=0).max()
-            ml._trials(dense, x, sm.topology, TABLES, 2, lev, cp_type, prm, np.empty(8), de, 0, 0,
+            coarse._trials(dense, x, sm.topology, TABLES, 2, lev, cp_type, prm, np.empty(8), de, 0, 0,
                        step[0], step[1], 0.0, lo, hi)
             y = x.copy()
             y[lev.dof_node[lo:hi]] += lev.dof_w[lo:hi, None].astype(float) * step
@@ -311,13 +313,13 @@ def test_trial_step_path_matches_buffered_path(per_type):
     pts, cells = square("tri", 24)
     sm = ls.Smoother(pts, cells)
     x, cp = internal(sm, per_type=per_type)
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
     for lev in sm.hierarchy().levels:
-        for buffer in (ml.COARSE_BUFFER, 1):
+        for buffer in (coarse.COARSE_BUFFER, 1):
             wk, de, cbuf, dn, gain, part = scratch(x.shape[0], buffer=buffer)
             y = x.copy()
             e_before = energy(sm, y, cp)
-            dec, _ = ml.coarse_sweep(y, sm.topology, TABLES, 2, lev, cp, prm, wk, de, cbuf, dn, gain, part)
+            dec, _ = coarse.coarse_sweep(y, sm.topology, TABLES, 2, lev, cp, prm, wk, de, cbuf, dn, gain, part)
             assert e_before - energy(sm, y, cp) == pytest.approx(dec, rel=1e-6, abs=1e-12 * e_before)
             assert dec >= 0 and sm._evaluate(y, cp.theta, cp.v).n_inverted.sum() == 0
 
@@ -330,12 +332,12 @@ def _levels_monotone(pts, cells, eps=0.0):
     sm = ls.Smoother(pts, cells)
     x, cp = internal(sm, pts)
     dim = sm.model.dim
-    prm = kernels.SweepParams(0.9, 1e-4, 30, eps)
+    prm = nwt.SweepParams(0.9, 1e-4, 30, eps)
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
     e = energy(sm, x, cp)
     for _ in range(2):
         for lev in sm.hierarchy().levels[::-1]:
-            ml.coarse_sweep(x, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain, part)
+            coarse.coarse_sweep(x, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain, part)
             vals = sm._evaluate(x, cp.theta, cp.v)
             assert vals.n_inverted.sum() == 0
             e_new = float(vals.energy.sum())
@@ -378,7 +380,7 @@ def test_extrapolated_cycles_keep_the_invariants(kind, amp, bump, seed):
         pts = g.perturb_valid(bulge(np.asarray(pts, float), bump / 2), cells, amp, seed=seed)
     sm = ls.Smoother(pts, cells)
     seen = []
-    res = sm.smooth(levels=10, cycle="full", max_sweeps=4, tol=0, snapshot=lambda k, p: seen.append(p.copy()))
+    res = sm.smooth(levels=10, cycle="full", max_iterations=4, tol=0, snapshot=lambda k, p: seen.append(p.copy()))
     e = [r.energy for r in res.history]
     assert all(b <= a * (1 + 1e-13) for a, b in zip(e, e[1:]))
     v = sm.target_sizes(pts, "mean")  # the run's target: the input's mean size
@@ -392,7 +394,7 @@ def test_extrapolated_cycles_keep_the_invariants(kind, amp, bump, seed):
 
 def test_smooth_history_monotone_and_fixed_nodes_with_levels():
     pts, cells = square("quad", 20)
-    res = ls.smooth(pts, cells, levels=10, cycle="full", max_sweeps=8, tol=0)
+    res = ls.smooth(pts, cells, levels=10, cycle="full", max_iterations=8, tol=0)
     e = [r.energy for r in res.history]
     assert all(b <= a * (1 + 1e-13) for a, b in zip(e, e[1:]))
     assert res.valid and all(r.levels > 1 for r in res.history[1:])
@@ -405,7 +407,7 @@ def test_smooth_history_monotone_and_fixed_nodes_with_levels():
 def test_thread_count_independence(kind):
     pts, cells = square(kind, 16) if kind == "tri" else box(kind, 5)
     sm = ls.Smoother(pts, cells)
-    out = [sm.smooth(levels=20, cycle=cy, threads=t, max_sweeps=5, tol=0).points
+    out = [sm.smooth(levels=20, cycle=cy, threads=t, max_iterations=5, tol=0).points
            for cy in ("full", "adaptive") for t in (1, 2)]
     assert np.array_equal(out[0], out[1]) and np.array_equal(out[2], out[3])
 
@@ -416,7 +418,7 @@ def test_sliding_nodes_take_no_part_in_coarse_moves():
     sliding = sm.constraints.kind[np.arange(sm.model.n_points)] != 0
     for lev in sm.hierarchy().levels:
         assert not np.isin(lev.dof_node, np.flatnonzero(sliding)).any()
-    r = sm.smooth(levels=10, cycle="full", max_sweeps=5, tol=0)
+    r = sm.smooth(levels=10, cycle="full", max_iterations=5, tol=0)
     assert r.valid
 
 
@@ -433,8 +435,8 @@ def test_option_errors():
 def test_levels_one_is_the_single_level_sweep():
     pts, cells = square("tri", 12)
     sm = ls.Smoother(pts, cells)
-    a = sm.smooth(levels=1, max_sweeps=5, tol=0)
-    b = ls.Smoother(pts, cells).smooth(levels=1, max_sweeps=5, tol=0)
+    a = sm.smooth(levels=1, max_iterations=5, tol=0)
+    b = ls.Smoother(pts, cells).smooth(levels=1, max_iterations=5, tol=0)
     assert np.array_equal(a.points, b.points) and sm._hierarchy is None
 
 
@@ -443,7 +445,7 @@ def test_levels_one_is_the_single_level_sweep():
 
 
 def cycles_to(res, e_final, rel=1e-6):
-    return next(r.sweep for r in res.history if r.energy <= e_final * (1 + rel))
+    return next(r.iteration for r in res.history if r.energy <= e_final * (1 + rel))
 
 
 @pytest.mark.parametrize("kind,sizes", [("tri", (16, 32, 64)), ("quad", (16, 32, 64)),
@@ -457,11 +459,11 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
     for n in sizes:
         pts, cells = square(kind, n) if kind in ("tri", "quad") else box(kind, n)
         sm = ls.Smoother(pts, cells)
-        monkeypatch.setattr(driver, "CYCLE_FINE_SWEEPS", 1)
-        ref = sm.smooth(levels=30, cycle="full", max_sweeps=60, tol=0)
+        monkeypatch.setattr(iteration, "CYCLE_FINE_SWEEPS", 1)
+        ref = sm.smooth(levels=30, cycle="full", max_iterations=60, tol=0)
         e_final = ref.history[-1].energy
         counts.append(cycles_to(ref, e_final))
-        one = sm.smooth(levels=1, max_sweeps=counts[-1], tol=0)
+        one = sm.smooth(levels=1, max_iterations=counts[-1], tol=0)
         single.append(one.history[-1].energy / e_final - 1)
     # bounded: never more cycles on the larger mesh (one cycle of slack for rounding)
     assert all(b <= a + 1 for a, b in zip(counts, counts[1:])), counts
@@ -469,18 +471,18 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
     # while as many single-level sweeps leave the larger meshes ever further from the minimum
     assert single[-1] > single[0] and single[-1] > 1e-4, single
     monkeypatch.undo()
-    default = sm.smooth(levels=30, cycle="full", max_sweeps=60, tol=0)
+    default = sm.smooth(levels=30, cycle="full", max_iterations=60, tol=0)
     assert cycles_to(default, min(e_final, default.history[-1].energy)) <= counts[-1]
 
 
 def test_extrapolation_factor_is_the_parabola_minimiser():
     for b, c in [(-2.0, 1.5), (-0.3, 0.1), (-1.0, 0.05)]:
         e = [3.0 + b * s + c * s * s for s in (-1.0, 0.0, 1.0)]
-        assert driver.extrapolation_factor(*e, s_max=100.0) == pytest.approx(-b / (2 * c), rel=1e-12)
-    assert driver.extrapolation_factor(3.5, 3.0, 2.52, s_max=2.0) == 2.0  # capped (minimiser 24.5)
-    assert driver.extrapolation_factor(1.0, 3.0, 2.0) is None  # opens downwards
-    assert driver.extrapolation_factor(1.0, 0.5, 3.0) is None  # minimiser below 0
-    assert driver.extrapolation_factor(np.inf, 1.0, 0.5) is None
+        assert extrapolation.extrapolation_factor(*e, s_max=100.0) == pytest.approx(-b / (2 * c), rel=1e-12)
+    assert extrapolation.extrapolation_factor(3.5, 3.0, 2.52, s_max=2.0) == 2.0  # capped (minimiser 24.5)
+    assert extrapolation.extrapolation_factor(1.0, 3.0, 2.0) is None  # opens downwards
+    assert extrapolation.extrapolation_factor(1.0, 0.5, 3.0) is None  # minimiser below 0
+    assert extrapolation.extrapolation_factor(np.inf, 1.0, 0.5) is None
 
 
 def test_extrapolate_takes_the_lowest_accepted_trial():
@@ -490,14 +492,14 @@ def test_extrapolate_takes_the_lowest_accepted_trial():
         tried.append(s)
         return (s - m) ** 2
 
-    assert driver.extrapolate(bowl, bowl(-1), bowl(0)) == pytest.approx(1.6, rel=1e-12)
+    assert extrapolation.extrapolate(bowl, bowl(-1), bowl(0)) == pytest.approx(1.6, rel=1e-12)
     assert tried[2:] == [1.0, pytest.approx(1.6)]
     # s = 1 refused (an inverted point, or Q_min below its floor): s = 1/2 instead
-    assert driver.extrapolate(lambda s: np.inf if s >= 1 else (s - 0.4) ** 2, 1.96, 0.16) == 0.5
+    assert extrapolation.extrapolate(lambda s: np.inf if s >= 1 else (s - 0.4) ** 2, 1.96, 0.16) == 0.5
     # no trial lowers the energy: the cycle's end is kept
-    assert driver.extrapolate(lambda s: 1.0 + s * s, 2.0, 1.0) == 0.0
+    assert extrapolation.extrapolate(lambda s: 1.0 + s * s, 2.0, 1.0) == 0.0
     # the parabola's minimiser is worse than s = 1: s = 1 is kept
-    assert driver.extrapolate(lambda s: {1.0: 0.5}.get(s, 0.9), 2.0, 1.0) == 1.0
+    assert extrapolation.extrapolate(lambda s: {1.0: 0.5}.get(s, 0.9), 2.0, 1.0) == 1.0
 
 
 def test_cycle_extrapolation_moves_the_free_nodes_along_the_cycle(monkeypatch):
@@ -505,9 +507,9 @@ def test_cycle_extrapolation_moves_the_free_nodes_along_the_cycle(monkeypatch):
     cycle's end, and no lower Q_min than before or after the cycle; the rest is unmoved."""
     pts, cells = square("tri", 64)
     sm = ls.Smoother(pts, cells)
-    ext = sm.smooth(levels=30, cycle="full", max_sweeps=1, tol=0)
-    monkeypatch.setattr(driver, "CYCLE_EXTRAPOLATION", False)
-    plain = sm.smooth(levels=30, cycle="full", max_sweeps=1, tol=0)
+    ext = sm.smooth(levels=30, cycle="full", max_iterations=1, tol=0)
+    monkeypatch.setattr(iteration, "CYCLE_EXTRAPOLATION", False)
+    plain = sm.smooth(levels=30, cycle="full", max_iterations=1, tol=0)
     s = ext.history[1].extrapolation
     assert s > 0 and plain.history[1].extrapolation == 0
     free = sm.free
@@ -525,9 +527,9 @@ def test_cycle_extrapolation_moves_the_free_nodes_along_the_cycle(monkeypatch):
 def test_extrapolation_saves_cycles_on_the_smooth_bulge(kind, monkeypatch):
     pts, cells = square(kind, 64)
     sm = ls.Smoother(pts, cells)
-    ext = sm.smooth(levels=30, cycle="full", max_sweeps=25, tol=0)
-    monkeypatch.setattr(driver, "CYCLE_EXTRAPOLATION", False)
-    plain = sm.smooth(levels=30, cycle="full", max_sweeps=25, tol=0)
+    ext = sm.smooth(levels=30, cycle="full", max_iterations=25, tol=0)
+    monkeypatch.setattr(iteration, "CYCLE_EXTRAPOLATION", False)
+    plain = sm.smooth(levels=30, cycle="full", max_iterations=25, tol=0)
     e_final = min(ext.history[-1].energy, plain.history[-1].energy)
     assert ext.history[-1].energy == pytest.approx(plain.history[-1].energy, rel=1e-9)  # the same minimum
     assert cycles_to(ext, e_final) < cycles_to(plain, e_final)
@@ -538,7 +540,7 @@ def test_extrapolation_saves_cycles_on_the_smooth_bulge(kind, monkeypatch):
 def test_same_minimum_as_global_newton(kind):
     pts, cells = square(kind, 10) if kind in ("tri", "quad") else box(kind, 4)
     sm = ls.Smoother(pts, cells)
-    ml_res = sm.smooth(levels=10, cycle="full", max_sweeps=200, tol=0, energy_tol=1e-13, criterion="energy")
+    ml_res = sm.smooth(levels=10, cycle="full", max_iterations=200, tol=0, energy_tol=1e-13, criterion="energy")
     nw = newton(sm, max_iter=60, tol=0, energy_tol=1e-14, criterion="energy")
     assert ml_res.history[-1].energy == pytest.approx(nw.history[-1].energy, rel=1e-8)
 
@@ -547,7 +549,7 @@ def test_same_minimum_with_per_cell_targets():
     p, c, widths = g.graded_quads(16, 0.85)
     pts = g.perturb(p, 0.2 * widths.min(), g.boundary_mask_rectangle(p), seed=2)
     sm = ls.Smoother(pts, c)
-    a = sm.smooth(levels=10, cycle="full", target="initial", theta=0.3, max_sweeps=300, tol=0,
+    a = sm.smooth(levels=10, cycle="full", target="initial", theta=0.3, max_iterations=300, tol=0,
                   energy_tol=1e-13, criterion="energy")
     nw = newton(sm, target="initial", theta=0.3, max_iter=60, tol=0, energy_tol=1e-14, criterion="energy")
     assert a.history[-1].energy == pytest.approx(nw.history[-1].energy, rel=1e-8)
@@ -560,20 +562,20 @@ def test_coarse_moves_unfold_the_collapsed_annulus_in_few_cycles():
         folded = pts.copy()
         folded[~b] = 0.0
         with pytest.warns(UserWarning, match="shared"):
-            res = ls.smooth(folded, quads, theta=0.2, levels=30, max_sweeps=200)
-        assert res.valid and res.untangle_sweeps > 0
-        counts[nr] = next(r.sweep for r in res.history if r.n_inverted == 0)
+            res = ls.smooth(folded, quads, theta=0.2, levels=30, max_iterations=200)
+        assert res.valid and res.untangle_iterations > 0
+        counts[nr] = next(r.iteration for r in res.history if r.n_inverted == 0)
     # single-level sweeps need 21, 80 and 314 sweeps here (bench/results/untangle.md)
     assert max(counts.values()) <= 5, counts
 
 
 def test_auto_uses_coarse_levels_for_smooth_distortion_only():
     pts, cells = square("tri", 48)
-    res = ls.smooth(pts, cells, max_sweeps=60)
+    res = ls.smooth(pts, cells, max_iterations=60)
     assert any(r.levels > 1 for r in res.history) and res.converged
     # convergence is confirmed by a cycle over every level
     assert res.history[-1].levels == max(r.levels for r in res.history)
-    one = ls.smooth(pts, cells, levels=1, max_sweeps=len(res.history) - 1, tol=0)
+    one = ls.smooth(pts, cells, levels=1, max_iterations=len(res.history) - 1, tol=0)
     assert res.after.q_theta_min > one.after.q_theta_min + 0.1
     rnd, c2, _ = perturbed("tri", 48, 0.2)
     r2 = ls.smooth(rnd, c2)
@@ -651,6 +653,27 @@ def test_auto_keeps_single_level_sweeps_after_untangling_a_local_fold():
     sm = ls.Smoother(pts, cells)
     q, _ = g.tangle(pts, sm.free, fraction=0.004, distance=(1.0, 2.0), h=1 / 40, seed=1)
     r = sm.smooth(q)
-    assert r.untangle_sweeps > 0 and r.valid and r.converged
+    assert r.untangle_iterations > 0 and r.valid and r.converged
     assert all(rec.levels == 1 for rec in r.history)
     assert sm._hierarchy is None
+
+
+def test_iterations_and_sweeps_are_counted_apart(tmp_path):
+    """An iteration with coarse levels is one record but three fine sweeps: ``tol=0`` runs
+    exactly ``max_iterations`` iterations, ``res.sweeps`` counts the fine sweeps, and the
+    history says which iteration ran how many."""
+    pts, cells = square("tri", 24)
+    sm = ls.Smoother(pts, cells)
+    res = sm.smooth(levels=30, cycle="full", max_iterations=2, tol=0)
+    assert res.iterations == 2 and len(res.history) == 3
+    assert [r.iteration for r in res.history] == [0, 1, 2]
+    assert [r.sweeps for r in res.history] == [0, iteration.CYCLE_FINE_SWEEPS, iteration.CYCLE_FINE_SWEEPS]
+    assert res.sweeps == 2 * iteration.CYCLE_FINE_SWEEPS
+    assert all(r.levels > 1 for r in res.history[1:])
+    single = sm.smooth(levels=1, max_iterations=4, tol=0)
+    assert single.iterations == single.sweeps == 4
+    res.write_history(tmp_path / "h.csv")
+    head = (tmp_path / "h.csv").read_text().splitlines()
+    cols = head[0].split(",")
+    assert cols[0] == "iteration" and "sweeps" in cols and "levels" in cols
+    assert [row.split(",")[cols.index("sweeps")] for row in head[1:]] == ["0", "3", "3"]

@@ -90,7 +90,7 @@ def test_fig8_9_unfolding():
         assert run["inverted_before"] > 300 and run["valid"] and run["q_min"] > 0.7
     # measured here: theta = 0.8 unfolds in 14 sweeps, theta = 0.2 in 21 (the paper: 0.2 faster);
     # the ordering is that of this smoother's untangle phase, so ties are allowed
-    assert hi["untangle_sweeps"] <= lo["untangle_sweeps"] <= 40
+    assert hi["untangle_iterations"] <= lo["untangle_iterations"] <= 40
 
 
 def test_fig10_11_boundary_layer():

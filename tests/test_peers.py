@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from localsmooth import generate  # noqa: E402
-from localsmooth.solve.driver import Smoother  # noqa: E402
+from localsmooth.driver import Smoother  # noqa: E402
 
 
 def _perturbed(kind, seed=0):

@@ -1,20 +1,19 @@
-"""The reference global Newton method (localsmooth.reference): cell derivatives, the
+"""The reference global Newton method (localsmooth.global_newton): cell derivatives, the
 assembled system, the barrier step, and agreement with the node-local smoother."""
 
 import math
 
+import naive
 import numpy as np
 import pytest
+from meshes import perturbed
 
 import localsmooth as ls
+from localsmooth import cells as ct
 from localsmooth import generate as g
-from localsmooth import reference as R
+from localsmooth import global_newton as R
 from localsmooth.errors import InvertedCellsError
-from localsmooth.metric import cells as ct
-from localsmooth.quality import evaluate
-
-import naive
-from meshes import perturbed
+from localsmooth.metric.evaluate import evaluate
 
 CODES = {
     "tri": ct.TRIANGLE, "quad": ct.QUAD, "tet": ct.TETRA, "hex corner": ct.HEX, "hex bound": ct.HEX_BOUND,
@@ -238,7 +237,7 @@ def test_newton_and_local_smoother_reach_the_same_minimum(name):
     p, cells, rule = MESHES[name]
     sm = ls.Smoother(p, cells, hex_rule=rule)
     res = R.newton(sm, p, theta=0.3, tol=0, max_iter=60)
-    loc = sm.smooth(p, theta=0.3, max_sweeps=400, tol=1e-15, energy_tol=1e-15, criterion="energy")
+    loc = sm.smooth(p, theta=0.3, max_iterations=400, tol=1e-15, energy_tol=1e-15, criterion="energy")
     check_run(res, p, sm.fixed)
     assert res.reason == "stationary" and res.converged
     e_newton, e_local = res.history[-1].energy, loc.history[-1].energy
@@ -303,7 +302,7 @@ def test_theta_per_cell_and_targets_as_in_smooth(target, rng):
     theta = rng.uniform(0.0, 0.9, sm.model.n_cells)
     tgt = rng.uniform(0.5, 2.0, sm.model.n_cells) / 64 if target == "array" else "initial"
     res = R.newton(sm, p, theta=theta, target=tgt, tol=0, max_iter=60)
-    loc = sm.smooth(p, theta=theta, target=tgt, max_sweeps=600, tol=1e-15, energy_tol=1e-15, criterion="energy")
+    loc = sm.smooth(p, theta=theta, target=tgt, max_iterations=600, tol=1e-15, energy_tol=1e-15, criterion="energy")
     assert res.before.energy == pytest.approx(loc.before.energy, rel=1e-14)
     assert abs(res.history[-1].energy - loc.history[-1].energy) <= SAME_MINIMUM * res.history[-1].energy
     # the targets are taken at the input points: at the result the gradient of that functional vanishes

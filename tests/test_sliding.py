@@ -45,9 +45,9 @@ def test_classification_2d():
 
 def test_sliding_square_keeps_domain_and_improves_quality():
     x, q = square_with_slid_boundary()
-    fixed = ls.smooth(x, q, max_sweeps=200)
+    fixed = ls.smooth(x, q, max_iterations=200)
     slide = ls.Smoother(x, q, boundary="slide")
-    res = slide.smooth(max_sweeps=200)
+    res = slide.smooth(max_iterations=200)
     y = res.points
     on_edge = np.min(np.abs(np.stack([y[:, 0], y[:, 1], 1 - y[:, 0], 1 - y[:, 1]])), axis=0)
     assert on_edge[slide.boundary].max() <= 1e-12 * 0.1
@@ -79,7 +79,7 @@ def test_nodes_never_cross_a_corner():
     p = p + np.where(np.isclose(p % 1, 0), 0, 0.2 * 0.25 * np.sin(7 * p))  # move along the edges
     sm = ls.Smoother(p, q, boundary="slide")
     assert sm.class_counts()["corner"] == 6
-    res = sm.smooth(max_sweeps=100)
+    res = sm.smooth(max_iterations=100)
     assert res.before.n_inverted_points == 0
     y = res.points
     curve = np.flatnonzero(sm.node_class == "curve")
@@ -90,21 +90,21 @@ def test_nodes_never_cross_a_corner():
         assert y[i, axis] == value
         assert lo < y[i, 1 - axis] < hi
     assert area(y, q) == pytest.approx(area(p, q), rel=1e-12)
-    assert res.after.q_theta_min > ls.smooth(p, q, max_sweeps=100).after.q_theta_min
+    assert res.after.q_theta_min > ls.smooth(p, q, max_iterations=100).after.q_theta_min
 
 
 @pytest.mark.parametrize("theta", [0.2, 0.8])
 def test_paper_case_6_2_half_disk(theta):
     p, q, arc, dia = g.half_disk()
     sm = ls.Smoother(p, q, fixed=arc, boundary="slide")
-    res = sm.smooth(theta=theta, max_sweeps=300)
+    res = sm.smooth(theta=theta, max_iterations=300)
     assert res.converged and res.valid
     assert np.all(res.points[dia, 1] == 0.0) or np.abs(res.points[dia, 1]).max() < 1e-15
     assert np.array_equal(res.points[arc], p[arc])
     assert np.abs(res.points[dia, 0] - p[dia, 0]).max() > 0.01  # the diameter nodes did slide
     # the same with the diameter as an analytic line
     sm2 = ls.Smoother(p, q, fixed=arc, geometry=[(dia, Line((0, 0), (1, 0)))])
-    res2 = sm2.smooth(theta=theta, max_sweeps=300)
+    res2 = sm2.smooth(theta=theta, max_iterations=300)
     np.testing.assert_allclose(res2.points, res.points, rtol=0, atol=1e-12)
     assert res.after.q_theta_min > res.before.q_theta_min
 
@@ -118,11 +118,11 @@ def test_analytic_circle_keeps_nodes_on_it():
     circle = Circle((0.0, 0.0), 0.3)
     sm = ls.Smoother(pts, cells, geometry=[circle])  # attached to the boundary nodes on it
     assert sm.class_counts()["analytic"] == hole.size
-    res = sm.smooth(max_sweeps=100)
+    res = sm.smooth(max_iterations=100)
     r = np.linalg.norm(res.points[hole], axis=1)
     assert np.abs(r - 0.3).max() < 4e-16
     assert not np.allclose(res.points[hole], pts[hole])
-    fixed = ls.smooth(pts, cells, max_sweeps=100)
+    fixed = ls.smooth(pts, cells, max_iterations=100)
     assert res.after.q_theta_min >= fixed.after.q_theta_min
 
 
@@ -149,14 +149,14 @@ def test_3d_surface_and_ridge_sliding(kind):
     sm = ls.Smoother(x, c, boundary="slide")
     counts = sm.class_counts()
     assert counts["corner"] == 8 and counts["ridge"] == 12 * 4 and counts["surface"] == 6 * 16
-    res = sm.smooth(max_sweeps=100)
+    res = sm.smooth(max_iterations=100)
     y = res.points
     assert res.before.n_inverted_points == 0
     assert res.valid and all(r.n_inverted == 0 for r in res.history)
     assert np.array_equal(np.where(pinned, y, 0.0), np.where(pinned, x, 0.0))  # faces, ridges kept exactly
     corners = sm.node_class == "corner"
     assert np.array_equal(y[corners], x[corners])
-    fixed = ls.smooth(x, c, max_sweeps=100)
+    fixed = ls.smooth(x, c, max_iterations=100)
     assert res.after.q_theta_min > fixed.after.q_theta_min + 0.3
 
 
@@ -170,15 +170,15 @@ def test_3d_analytic_sphere_and_plane():
     ball = x * scale[:, None]
     sm = ls.Smoother(ball, c, geometry=[Sphere((0, 0, 0), 0.5)])
     assert sm.class_counts()["analytic"] == bnd.sum()
-    res = sm.smooth(max_sweeps=60)
+    res = sm.smooth(max_iterations=60)
     assert res.valid
     assert np.abs(np.linalg.norm(res.points[bnd], axis=1) - 0.5).max() < 1e-15
-    assert res.after.q_theta_min >= ls.smooth(ball, c, max_sweeps=60).after.q_theta_min - 1e-12
+    assert res.after.q_theta_min >= ls.smooth(ball, c, max_iterations=60).after.q_theta_min - 1e-12
     # a plane given with an index array
     y, c2, _ = box_with_slid_surface("hex", 4)
     face = np.flatnonzero(np.isclose(y[:, 2], 0.0) & ~np.isclose(y[:, 0], 0) & ~np.isclose(y[:, 0], 1)
                           & ~np.isclose(y[:, 1], 0) & ~np.isclose(y[:, 1], 1))
-    res = ls.Smoother(y, c2, geometry=[(face, Plane((0, 0, 0), (0, 0, 1)))]).smooth(max_sweeps=30)
+    res = ls.Smoother(y, c2, geometry=[(face, Plane((0, 0, 0), (0, 0, 1)))]).smooth(max_iterations=30)
     assert np.all(res.points[face, 2] == 0.0) and not np.array_equal(res.points[face], y[face])
 
 
@@ -186,8 +186,8 @@ def test_3d_analytic_sphere_and_plane():
 def test_sliding_is_thread_count_independent():
     x, c, _ = box_with_slid_surface("hybrid", 5, 3)
     sm = ls.Smoother(x, c, boundary="slide")
-    a = sm.smooth(max_sweeps=6, tol=0, threads=1)
-    b = sm.smooth(max_sweeps=6, tol=0, threads=2)
+    a = sm.smooth(max_iterations=6, tol=0, threads=1)
+    b = sm.smooth(max_iterations=6, tol=0, threads=2)
     assert np.array_equal(a.points, b.points)
 
 
@@ -196,7 +196,7 @@ def test_material_interfaces_are_kept():
     centre = x[q].mean(axis=1)
     regions = (centre[:, 0] > 0.5).astype(int)
     sm = ls.Smoother(x, q, boundary="slide", regions=regions)
-    res = sm.smooth(max_sweeps=100)
+    res = sm.smooth(max_iterations=100)
     # the interface x = 0.5 is a boundary: its nodes stay on the initial polyline
     interface = np.flatnonzero(np.isin(np.arange(len(x)), q[regions == 0]) & np.isin(np.arange(len(x)), q[regions == 1]))
     assert interface.size == 11
@@ -211,7 +211,7 @@ def test_material_interfaces_are_kept():
     for yv in res.points[interface]:
         assert min(dist(yv, poly[k], poly[k + 1]) for k in range(len(poly) - 1)) < 1e-12
     # with a fixed boundary the interface is fixed too
-    res_f = ls.Smoother(x, q, regions=regions).smooth(max_sweeps=20)
+    res_f = ls.Smoother(x, q, regions=regions).smooth(max_iterations=20)
     assert np.array_equal(res_f.points[interface], x[interface])
 
 
@@ -247,10 +247,10 @@ def test_python_projector():
 
     sm = ls.Smoother(pts, cells, geometry=[onto_circle])
     assert sm.class_counts()["analytic"] == hole.size
-    res = sm.smooth(max_sweeps=100)
+    res = sm.smooth(max_iterations=100)
     assert calls and res.valid
     assert np.abs(np.linalg.norm(res.points[hole], axis=1) - 0.3).max() < 1e-15
-    exact = ls.Smoother(pts, cells, geometry=[Circle((0, 0), 0.3)]).smooth(max_sweeps=100)
+    exact = ls.Smoother(pts, cells, geometry=[Circle((0, 0), 0.3)]).smooth(max_iterations=100)
     assert res.after.q_theta_min == pytest.approx(exact.after.q_theta_min, rel=1e-3)
     with pytest.raises(TypeError, match="geometry entries"):
         ls.Smoother(pts, cells, geometry=[42])
@@ -258,7 +258,7 @@ def test_python_projector():
 
 def test_tet_box_volume_is_kept():
     x, c, _ = box_with_slid_surface("tet", 5, 4)
-    res = ls.Smoother(x, c, boundary="slide").smooth(max_sweeps=60)
+    res = ls.Smoother(x, c, boundary="slide").smooth(max_iterations=60)
     t = c["tetra"]
     vol = lambda y: np.abs(np.einsum("ij,ij->i", np.cross(y[t[:, 1]] - y[t[:, 0]], y[t[:, 2]] - y[t[:, 0]]),  # noqa: E731
                                      y[t[:, 3]] - y[t[:, 0]])).sum() / 6
@@ -274,7 +274,7 @@ def test_hex_ball_slides_on_its_triangulated_surface():
     sm = ls.Smoother(ball, c, boundary="slide", feature_angle=60.0)
     counts = sm.class_counts()
     assert counts.get("surface", 0) > 0
-    res = sm.smooth(max_sweeps=60)
+    res = sm.smooth(max_iterations=60)
     assert res.valid and all(r.n_inverted == 0 for r in res.history)
     # every sliding node is on the original boundary triangulation (quads split in two)
     from localsmooth.topology.boundary import boundary_facets

@@ -42,7 +42,7 @@ def test_box_meshes_are_valid_conforming_and_ideal_where_expected():
        target=st.sampled_from(["mean", "initial"]), rule=st.sampled_from(["corner", "bound"]))
 def test_smoothing_invariants_3d(kind, seed, theta, target, rule):
     pts, cells, fixed = perturbed_box(kind, 3, 0.3, seed)
-    res = ls.smooth(pts, cells, theta=theta, target=target, hex_rule=rule, max_sweeps=6, tol=0)
+    res = ls.smooth(pts, cells, theta=theta, target=target, hex_rule=rule, max_iterations=6, tol=0)
     e = np.array([r.energy for r in res.history])
     assert all(r.n_inverted == 0 and r.det_min > 0 for r in res.history)
     assert np.all(e[1:] <= e[:-1] * (1 + ROUNDOFF))
@@ -54,7 +54,7 @@ def test_smoothing_invariants_3d(kind, seed, theta, target, rule):
 def test_smoothing_recovers_quality(kind):
     pts, cells, _ = perturbed_box(kind, 4, 0.3, 3)
     ideal = ls.quality(*g.box_mesh(4, kind), theta=0.5)
-    res = ls.smooth(pts, cells, theta=0.5, max_sweeps=60)
+    res = ls.smooth(pts, cells, theta=0.5, max_iterations=60)
     assert res.converged
     assert res.after.q_theta_min > res.before.q_theta_min + 0.3
     # a perturbed structured mesh returns close to the structured one
@@ -74,7 +74,7 @@ def test_hex_rules_both_smooth_a_twisted_block():
     sm = ls.Smoother(pts, cells)
     p2 = g.perturb_valid(pts, cells, 0.25, fixed=sm.boundary, seed=8, h=0.25)
     for rule in ("corner", "bound"):
-        res = ls.smooth(p2, cells, hex_rule=rule, max_sweeps=80)
+        res = ls.smooth(p2, cells, hex_rule=rule, max_iterations=80)
         assert res.converged and res.after.n_inverted_points == 0
         q_corner = ls.quality(res.points, cells, hex_rule="corner")
         q_bound = ls.quality(res.points, cells, hex_rule="bound")
@@ -88,8 +88,8 @@ def test_hex_rules_both_smooth_a_twisted_block():
 def test_thread_count_independence_3d(kind):
     pts, cells, _ = perturbed_box(kind, 5, 0.3, 4)
     sm = ls.Smoother(pts, cells)
-    r1 = sm.smooth(max_sweeps=4, tol=0, threads=1)
-    r2 = sm.smooth(max_sweeps=4, tol=0, threads=2)
+    r1 = sm.smooth(max_iterations=4, tol=0, threads=1)
+    r2 = sm.smooth(max_iterations=4, tol=0, threads=2)
     assert np.array_equal(r1.points, r2.points)
 
 

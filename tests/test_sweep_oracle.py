@@ -1,17 +1,17 @@
 """The sweep kernel against the slow oracle of ``naive_sweep``."""
 
+import naive_sweep
 import numba
 import numpy as np
 import pytest
+from meshes import perturbed
 
 from localsmooth import Smoother
 from localsmooth import generate as g
-from localsmooth.metric.cells import TABLES
-from localsmooth.solve import kernels
+from localsmooth.cells import TABLES
+from localsmooth.metric import evaluate as evaluate_mod
+from localsmooth.solve import newton, terms
 from localsmooth.solve.sweep import sweep
-
-import naive_sweep
-from meshes import perturbed
 
 
 def kernel_and_oracle(sm, theta, n_sweeps):
@@ -19,9 +19,9 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     x0 = sm._points(None)
     th = np.full(sm.model.n_cells, theta)
     v = sm._target(x0, "mean")
-    cp = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
-    scratch = kernels.term_buffers(sm._max_pts, 4)
+    cp = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype])
+    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    scratch = terms.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     xk = x0.copy()
     xo = x0.copy()
@@ -57,8 +57,8 @@ def test_sweep_matches_oracle_3d(kind):
 
 
 def _sweeps(sm, cp, n_sweeps):
-    prm = kernels.SweepParams(0.9, 1e-4, 30, 0.0)
-    scratch = kernels.term_buffers(sm._max_pts, 4)
+    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    scratch = terms.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     x = sm._points(None)
     for _ in range(n_sweeps):
@@ -82,33 +82,33 @@ def test_coefficients_per_type_give_the_same_sweep(kind):
     tp = sm.topology
     th = np.full(sm.model.n_cells, 0.3)
     v = sm._target(sm._points(None), "mean")
-    per_cell = kernels.cell_params(th, v, TABLES.sigma[tp.ctype])
-    per_type = kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
+    per_cell = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype])
+    per_type = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
     assert per_cell.by_cell and per_cell.one_type == -1
     assert not per_type.by_cell and per_type.ca.shape[0] == max(2, tp.ctype.max() + 1)
     # one numba type for every layout and mesh: the kernels are compiled once
     assert numba.typeof(per_type) == numba.typeof(per_cell)
-    one_cell = kernels.cell_params(th[:1], v[:1], TABLES.sigma[tp.ctype[:1]], ctype=tp.ctype[:1])
+    one_cell = evaluate_mod.cell_params(th[:1], v[:1], TABLES.sigma[tp.ctype[:1]], ctype=tp.ctype[:1])
     assert numba.typeof(one_cell) == numba.typeof(per_cell)
     single = np.all(tp.ctype == tp.ctype[0])
     assert per_type.one_type == (tp.ctype[0] if single else -1)
     for c in range(0, sm.model.n_cells, 7):
         t = tp.ctype[c]
-        assert kernels.coef(per_type, c, t) == kernels.coef(per_cell, c, t)
+        assert evaluate_mod.coef(per_type, c, t) == evaluate_mod.coef(per_cell, c, t)
     xa = _sweeps(sm, per_cell, 2)
     xb = _sweeps(sm, per_type, 2)
     assert np.abs(xa - sm._points(None)).max() > 1e-3 / 5  # it did move
     assert np.array_equal(xa, xb)
     # a per-cell theta or v keeps the coefficients per cell
     th[0] = 0.4
-    assert kernels.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype).by_cell
+    assert evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype).by_cell
 
 
 def _direction(n, g, H):
     u = H[np.triu_indices(n)]
     if n == 2:
-        return np.array(kernels.newton_direction_2d(g[0], g[1], u[0], u[1], u[2]))
-    return np.array(kernels.newton_direction_3d(g[0], g[1], g[2], *u))
+        return np.array(newton.newton_direction_2d(g[0], g[1], u[0], u[1], u[2]))
+    return np.array(newton.newton_direction_3d(g[0], g[1], g[2], *u))
 
 
 def _shifted_oracle(g, H):
@@ -153,12 +153,15 @@ def test_newton_direction_solves_the_shifted_system(n):
 
 
 def test_laplacian_sweep_matches_definition():
+    """The benchmarks' floor (bench/laplacian.py) moves each node to the mean of its patch."""
+    from bench.laplacian import laplacian_sweep
+
     pts, cells, _ = perturbed("mixed", 5, 0.24, 1)
     sm = Smoother(pts, cells)
     tp = sm.topology
     x = sm._points(None)
     y = x.copy()
-    kernels.laplacian_sweep(y, tp, TABLES, 2, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, 3)
+    laplacian_sweep(y, tp, TABLES, 2, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, 3)
     z = x.copy()
     for c in range(sm.n_colours):
         for i in sm.colour_nodes[sm.block_ptr[sm.colour_ptr[c]]:sm.block_ptr[sm.colour_ptr[c + 1]]]:
@@ -170,7 +173,7 @@ def test_laplacian_sweep_matches_definition():
 @pytest.mark.parametrize("eps", [0.0, 0.05])
 @pytest.mark.parametrize("kind", ["mixed", "hybrid"])
 def test_monitor_matches_the_per_cell_evaluation(kind, eps):
-    from localsmooth.quality import evaluate
+    from localsmooth.metric.evaluate import evaluate
 
     if kind == "mixed":
         pts, cells, fixed = perturbed("mixed", 9, 0.24, 4)
@@ -185,8 +188,8 @@ def test_monitor_matches_the_per_cell_evaluation(kind, eps):
     v = sm._target(x, "initial")
     vals = evaluate(x, tp.conn, tp.ctype, sm.model.dim, th, v, eps)
     out = np.empty((7, 6))
-    kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, sm.model.dim,
-                          kernels.cell_params(th, v, TABLES.sigma[tp.ctype]), eps, out)
+    evaluate_mod.monitor_cells(x, tp.conn, tp.ctype, TABLES, sm.model.dim,
+                          evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype]), eps, out)
     assert out[:, 5].min() == np.min(vals.det_min / v) < 0  # the optional column: min det S / v
     assert out[:, 0].min() == vals.q_theta.min() or out[:, 0].min() == pytest.approx(vals.q_theta.min(), rel=1e-14)
     assert out[:, 1].min() == pytest.approx(vals.q_0.min(), rel=1e-14)
@@ -204,7 +207,7 @@ def ls_boundary(pts, cells):
 
 
 def test_monitor_energy_on_a_valid_mesh():
-    from localsmooth.quality import evaluate
+    from localsmooth.metric.evaluate import evaluate
 
     pts, cells, _ = perturbed("mixed", 9, 0.24, 5)
     sm = Smoother(pts, cells)
@@ -214,10 +217,10 @@ def test_monitor_energy_on_a_valid_mesh():
     v = sm._target(x, "mean")
     vals = evaluate(x, tp.conn, tp.ctype, 2, th, v)
     out = np.empty((5, 5))
-    kernels.monitor_cells(x, tp.conn, tp.ctype, TABLES, 2, kernels.cell_params(th, v, TABLES.sigma[tp.ctype]), 0.0, out)
+    evaluate_mod.monitor_cells(x, tp.conn, tp.ctype, TABLES, 2, evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype]), 0.0, out)
     assert out[:, 3].sum() == 0
     assert out[:, 4].sum() == pytest.approx(vals.energy.sum(), rel=1e-12)
     assert out[:, 0].min() == pytest.approx(vals.q_theta.min(), rel=1e-14)
-    res = sm.smooth(max_sweeps=3, tol=0)
+    res = sm.smooth(max_iterations=3, tol=0)
     assert res.history[-1].energy == pytest.approx(res.after.energy, rel=1e-12)
     assert res.history[-1].q_min == pytest.approx(res.after.q_theta_min, rel=1e-14)

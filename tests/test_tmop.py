@@ -19,9 +19,8 @@ pytest.importorskip("mfem")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.peers import tmop  # noqa: E402
-
 from localsmooth import generate  # noqa: E402
-from localsmooth.solve.driver import Smoother  # noqa: E402
+from localsmooth.driver import Smoother  # noqa: E402
 
 NV = {"triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
 
@@ -118,7 +117,7 @@ def test_same_minimum(kind, theta):
     res_t = prob.optimize(rel_tol=1e-12)
     assert res_t.converged
     assert res_t.energy_after < res_t.energy_before
-    res_l = sm.smooth(q, theta=theta, target=v, tol=1e-10, energy_tol=1e-13, max_sweeps=4000)
+    res_l = sm.smooth(q, theta=theta, target=v, tol=1e-10, energy_tol=1e-13, max_iterations=4000)
     assert res_l.converged
     I_t = sm.quality(res_t.points, theta=theta, target=v).energy
     I_l = res_l.after.energy

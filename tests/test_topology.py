@@ -1,14 +1,17 @@
 import numpy as np
 import pytest
+from meshes import perturbed
 
 from localsmooth import Smoother
 from localsmooth import generate as g
-from localsmooth.metric.cells import TABLES
+from localsmooth.cells import TABLES
 from localsmooth.topology.adjacency import node_adjacency
 from localsmooth.topology.boundary import boundary_facets, boundary_nodes
-from localsmooth.topology.colouring import block_colouring, check_block_colouring, check_colouring
-
-from meshes import perturbed
+from localsmooth.topology.colouring import (
+    block_colouring,
+    check_block_colouring,
+    check_colouring,
+)
 
 
 @pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
@@ -114,7 +117,7 @@ def test_boundary_of_hex_block():
                 hexes.append([idx(i, j, k), idx(i + 1, j, k), idx(i + 1, j + 1, k), idx(i, j + 1, k),
                               idx(i, j, k + 1), idx(i + 1, j, k + 1), idx(i + 1, j + 1, k + 1), idx(i, j + 1, k + 1)])
     hexes = np.array(hexes)
-    from localsmooth.metric.cells import HEX
+    from localsmooth.cells import HEX
 
     mask = boundary_nodes(hexes, np.full(len(hexes), HEX), (n + 1) ** 3)
     g3 = np.array([[i, j, k] for k in range(n + 1) for j in range(n + 1) for i in range(n + 1)])

@@ -221,7 +221,7 @@ class TmopProblem:
         if mesh_volume is None:
             mesh_volume = sum(self.mesh.GetElementVolume(e) for e in range(self.mesh.GetNE()))
             self._volume = mesh_volume
-        from localsmooth.metric import cells as ct
+        from localsmooth import cells as ct
 
         code = {"triangle": ct.TRIANGLE, "quad": ct.QUAD, "tetra": ct.TETRA, "hexahedron": ct.HEX}[self.ctype]
         return mesh_volume / self.mesh.GetNE() / ct.REFERENCE_MEASURE[code]

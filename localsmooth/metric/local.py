@@ -2,7 +2,7 @@ r"""The metric of one quadrature point as a function of one node's displacement.
 
 Hold every node but one fixed and move it by ``delta``. At a quadrature point whose
 columns involve that node, ``S = S_cur + delta h^T`` with ``h = W^{-T} g``
-(DESIGN.md section 2), hence exactly
+(docs/design.md section 2), hence exactly
 
 .. math::
 
@@ -31,7 +31,7 @@ per-point coefficients ``ca = sigma (1 - theta)``, ``ck = sigma theta v / 2`` an
 ``cl = sigma theta / (2 v)``, whose dilation part has gradient ``(cl - ck/d^2) c``
 and Hessian ``(2 ck / d^3) c c^T``. These are plain scalar functions returning
 tuples, so that numba keeps everything in registers; the kernels in
-:mod:`localsmooth.solve.kernels` sum them over a node's patch.
+:mod:`localsmooth.solve.terms` and :mod:`localsmooth.metric.evaluate` sum them over a node's patch.
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ def weighted_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl):
 
 
 # ----------------------------------------------------------------------------
-# penalised form for untangling (paper section 5, DESIGN.md section 4)
+# penalised form for untangling (paper section 5, docs/design.md section 4)
 #
 # det S is replaced by chi = (d + sqrt(d^2 + eps^2)) / 2 > 0 wherever it divides:
 #     sigma E = N / chi + cl d,    N = ca f^(n/2) + ck.

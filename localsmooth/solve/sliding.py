@@ -1,5 +1,5 @@
 """Boundary nodes that slide: tangent-space Newton steps projected onto the
-ORIGINAL boundary geometry (DESIGN.md section 5).
+ORIGINAL boundary geometry (docs/design.md section 5).
 
 A sliding node takes the same patch energy, gradient and Hessian as a free node,
 restricted to the tangent space of its constraint (a 1D curve or a 2D surface):
@@ -28,31 +28,20 @@ Constraints, per node (``Constraints.kind``):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
 from .._jit import njit, njit_inline
-from .kernels import _D, first_step, node_terms_2d, node_terms_3d, patch_value
-
-FREE, POLYLINE, SURFACE, ANALYTIC, CALLABLE = 0, 1, 2, 3, 4
-
-
-class Constraints(NamedTuple):
-    kind: np.ndarray  # (n,) int64 constraint class of each (internal) node
-    loc: np.ndarray  # (n,) int64 current segment / triangle / shape of the node (updated)
-    gx: np.ndarray  # (n, 3) original coordinates, the geometry sliding nodes stay on
-    seg: np.ndarray  # (ns, 2) polyline segments (node ids)
-    node_seg_ptr: np.ndarray  # CSR node -> segments
-    node_seg: np.ndarray
-    corner: np.ndarray  # (n,) bool: a polyline walk never passes these nodes
-    tri: np.ndarray  # (nt, 3) boundary triangles (node ids)
-    tri_patch: np.ndarray  # (nt,) surface patch of each triangle
-    node_tri_ptr: np.ndarray  # CSR node -> triangles
-    node_tri: np.ndarray
-    shape_kind: np.ndarray  # (nsh,) geometry codes
-    shape_par: np.ndarray  # (nsh, 10) parameters
-
+from ..topology.constraints import (  # noqa: F401
+    ANALYTIC,
+    CALLABLE,
+    POLYLINE,
+    SURFACE,
+    UNCONSTRAINED,
+    Constraints,
+)
+from .newton import first_step, patch_value
+from .terms import ROW_D, node_terms_2d, node_terms_3d
 
 # ----------------------------------------------------------------------------
 # small vector helpers (3-tuples; 2D points have a zero third coordinate)
@@ -393,7 +382,7 @@ def callable_sweep(x, nodes, projector, topo, tab, cp, prm, buf, dim):
         H = np.array([[hv[0], hv[1]], [hv[1], hv[2]]]) if dim == 2 else np.array(
             [[hv[0], hv[1], hv[2]], [hv[1], hv[3], hv[4]], [hv[2], hv[4], hv[5]]])
         xi = x[i, :dim].copy()
-        scale = max(1e-300, float(np.abs(buf[_D, :m]).max()) ** (1.0 / dim) * 1e-6)  # ~1e-6 of the patch size
+        scale = max(1e-300, float(np.abs(buf[ROW_D, :m]).max()) ** (1.0 / dim) * 1e-6)  # ~1e-6 of the patch size
         eye = np.eye(dim)
         plus = projector(xi[None, :] + scale * eye)
         minus = projector(xi[None, :] - scale * eye)

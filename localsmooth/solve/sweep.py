@@ -5,19 +5,18 @@ from __future__ import annotations
 from numba import prange
 
 from .._jit import njit_parallel
-from ..metric.cells import HEX
-from .kernels import (
+from ..cells import HEX
+from ..topology.constraints import CALLABLE, UNCONSTRAINED
+from .newton import line_search, newton_direction_2d, newton_direction_3d
+from .sliding import slide_step
+from .terms import (
     HEX_LANES,
     HEX_SCRATCH,
     hex8_view,
-    line_search,
-    newton_direction_2d,
-    newton_direction_3d,
     node_terms_2d,
     node_terms_3d,
     node_terms_hex8,
 )
-from .sliding import CALLABLE, FREE, slide_step
 
 
 @njit_parallel
@@ -27,18 +26,18 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
     The blocks of one colour (``colour_ptr``) share no cell, so they run in
     parallel; the nodes of a block (``nodes[block_ptr[b]:block_ptr[b+1]]``) are
     updated one after another, in index order. ``scratch`` has shape
-    ``(n_chunks, N_TERMS, max_patch_points)`` (``kernels.term_buffers``): each colour is split into
-    ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``FREE``
+    ``(n_chunks, N_TERMS, max_patch_points)`` (:func:`terms.term_buffers`): each colour is split into
+    ``n_chunks`` contiguous runs of blocks. Nodes whose ``con.kind`` is not ``UNCONSTRAINED``
     slide on their constraint. Every node's terms are gathered here, in the ``prange``
     body, whose arrays numba marks as not aliasing each other where its alias analysis
     finds no aliases (a separately compiled function gathered them about half as fast); a
     free node's Newton step follows in line, a sliding node's in :func:`sliding.slide_step`.
     A node in ``HEX_LANES`` hexahedra of the corner rule has its terms computed by the
-    vector path (:func:`kernels.node_terms_hex8`) into its own block of the same buffer.
+    vector path (:func:`terms.node_terms_hex8`) into its own block of the same buffer.
     """
     n_chunks = scratch.shape[0]
     # hexahedra of the corner rule may be in the mesh: nodes with HEX_LANES cells take
-    # the vector path (kernels.node_terms_hex8), if the buffers are large enough
+    # the vector path (terms.node_terms_hex8), if the buffers are large enough
     hex8 = dim == 3 and (cp.one_type == HEX or cp.one_type < 0) and scratch.shape[1] * scratch.shape[2] >= HEX_SCRATCH
     for ch in range(n_chunks):
         moved[ch] = 0
@@ -73,7 +72,7 @@ def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch
                                                                                          prm.eps)
                 if m <= 0:
                     continue
-                if kind != FREE:
+                if kind != UNCONSTRAINED:
                     k += slide_step(i, x, b, m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22, prm, con, dim)
                     continue
                 if dim == 2:

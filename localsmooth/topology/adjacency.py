@@ -1,10 +1,22 @@
-"""Node-to-(cell, corner) adjacency in CSR form."""
+"""Node-to-(cell, corner) adjacency in CSR form, and the :class:`Topology` the kernels take."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-from ..metric.cells import TABLES
+from ..cells import TABLES
+
+
+class Topology(NamedTuple):
+    """Connectivity and node-to-cell adjacency (CSR), as plain arrays."""
+
+    conn: np.ndarray  # (n_cells, max_v) int64, internal orientation
+    ctype: np.ndarray  # (n_cells,) int64 cell codes
+    node_ptr: np.ndarray  # (n_nodes + 1,) int64
+    node_cell: np.ndarray  # (nnz,) int64 cell of each (node, cell) incidence
+    node_corner: np.ndarray  # (nnz,) int64 local vertex of the node in that cell
 
 
 def node_adjacency(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):

@@ -4,18 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..metric import cells as ct
-
-# facets of each cell type as local vertex lists (edges in 2D, faces in 3D)
-FACETS = {
-    ct.TRIANGLE: [(0, 1), (1, 2), (2, 0)],
-    ct.QUAD: [(0, 1), (1, 2), (2, 3), (3, 0)],
-    ct.TETRA: [(0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)],
-    ct.HEX: [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)],
-    ct.WEDGE: [(0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)],
-    ct.PYRAMID: [(0, 3, 2, 1), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)],
-}
-FACETS[ct.HEX_BOUND] = FACETS[ct.HEX]
+from ..cells import FACETS
 
 
 def facets(conn: np.ndarray, ctype: np.ndarray):

@@ -1,5 +1,7 @@
-"""Greedy colouring of blocks of nodes (two blocks conflict if a cell has nodes of both).
+"""Greedy colourings: of blocks of nodes for the sweep, of blocks of coarse dofs for the
+multilevel levels.
 
+Two blocks of nodes conflict if a cell has nodes of both.
 The blocks of one colour can be updated in parallel without races; the nodes inside
 a block are updated one after another. Each block is processed by one thread from
 start to end and reads nothing that another block of its colour writes, so the
@@ -23,6 +25,16 @@ def check_colouring(conn, n_verts_of_cell, colour) -> bool:
         if np.unique(cols).size != cols.size:
             return False
     return True
+
+
+@njit
+def _smallest_free(forbidden, stamp):
+    """The smallest colour not marked ``stamp`` in ``forbidden`` (greedy colouring: the
+    colours of the already coloured neighbours are marked with the block's own id)."""
+    col = 0
+    while forbidden[col] == stamp:
+        col += 1
+    return col
 
 
 @njit
@@ -54,10 +66,7 @@ def _block_adjacency_colour(conn, n_verts_of_cell, block_of, n_blocks, max_colou
                 o = block_of[conn[c, k]]
                 if o >= 0 and o != b and colour[o] >= 0:
                     forbidden[colour[o]] = b
-        col = 0
-        while forbidden[col] == b:
-            col += 1
-        colour[b] = col
+        colour[b] = _smallest_free(forbidden, b)
     return colour
 
 
@@ -107,3 +116,18 @@ def check_block_colouring(conn, n_verts_of_cell, nodes, block_ptr, colour_ptr) -
             if np.unique(block[v[colour[v] == col]]).size > 1:
                 return False
     return True
+
+
+@njit
+def greedy_colours_dense(conflict):
+    """Greedy colouring in block order of a dense conflict matrix (a block may conflict
+    with itself): the coarse levels' blocks of dofs, which are few."""
+    n = conflict.shape[0]
+    colour = np.full(n, -1, np.int64)
+    forbidden = np.full(n + 1, -1, np.int64)
+    for bk in range(n):
+        for o in range(n):
+            if conflict[bk, o] and colour[o] >= 0:
+                forbidden[colour[o]] = bk
+        colour[bk] = _smallest_free(forbidden, bk)
+    return colour

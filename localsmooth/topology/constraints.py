@@ -18,10 +18,33 @@ regions keep their shapes.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-from ..solve.sliding import ANALYTIC, CALLABLE, POLYLINE, SURFACE, Constraints
 from .boundary import boundary_facets, facet_nodes, facets
+
+#: constraint kind of a moving node in the sweep (``Constraints.kind``): unconstrained (an
+#: interior node, moving in every direction), or sliding on a
+#: polyline, a surface triangulation, an analytic shape or a Python projector
+UNCONSTRAINED, POLYLINE, SURFACE, ANALYTIC, CALLABLE = 0, 1, 2, 3, 4
+
+
+class Constraints(NamedTuple):
+    kind: np.ndarray  # (n,) int64 constraint class of each (internal) node
+    loc: np.ndarray  # (n,) int64 current segment / triangle / shape of the node (updated)
+    gx: np.ndarray  # (n, 3) original coordinates, the geometry sliding nodes stay on
+    seg: np.ndarray  # (ns, 2) polyline segments (node ids)
+    node_seg_ptr: np.ndarray  # CSR node -> segments
+    node_seg: np.ndarray
+    corner: np.ndarray  # (n,) bool: a polyline walk never passes these nodes
+    tri: np.ndarray  # (nt, 3) boundary triangles (node ids)
+    tri_patch: np.ndarray  # (nt,) surface patch of each triangle
+    node_tri_ptr: np.ndarray  # CSR node -> triangles
+    node_tri: np.ndarray
+    shape_kind: np.ndarray  # (nsh,) geometry codes
+    shape_par: np.ndarray  # (nsh, 10) parameters
+
 
 CLASS_NAMES = ("interior", "curve", "surface", "ridge", "corner", "analytic", "fixed")
 DEFAULT_FEATURE_ANGLE = 30.0

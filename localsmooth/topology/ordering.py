@@ -2,8 +2,8 @@
 
 A sweep visits the nodes of one colour in index order and reads the cells and nodes
 around each; when neighbouring nodes have distant indices every visit misses the
-cache (a randomly numbered triangle mesh sweeps five times slower than a
-row-by-row one). The smoother therefore works internally on nodes sorted along a
+cache (a randomly numbered mesh sweeps several times slower than a row-by-row
+one). The smoother therefore works internally on nodes sorted along a
 Morton (Z-order) curve of their coordinates and on cells sorted by their first
 node in that order; results are mapped back to the caller's numbering.
 """

@@ -1,57 +1,19 @@
-"""Quality of a mesh under the metric: per cell and for the whole mesh.
+"""The quality report of a mesh state: per-cell values and the mesh's statistics.
 
-``Q_theta = 1 / E_theta`` and ``Q_0 = 1 / beta`` at every quadrature point (0 where
-``det S <= 0``); a cell's quality is its worst point. The mesh statistics (minimum,
-mean and percentiles) are taken over the cells' worst values, so ``Q_min`` equals
-the paper's eq. (17), the minimum over all quadrature points. ``I_h`` is the
-functional of eq. (10), ``sum_c sum_q sigma_q E_theta(S_q)``, infinite while a
-point is inverted.
+Statistics are taken over the cells' worst quadrature points, so ``Q_min`` equals the
+paper's eq. (17), the minimum over all quadrature points.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
-from .metric.cells import TABLES
-from .solve import kernels
+from ..cells import TABLES
+from .evaluate import CellValues
 
 PERCENTILES = (1, 5, 25, 50)
-
-
-class CellValues(NamedTuple):
-    q_theta: np.ndarray
-    q_0: np.ndarray
-    det_min: np.ndarray
-    n_inverted: np.ndarray
-    energy: np.ndarray
-    det_sum: np.ndarray
-
-
-def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0) -> CellValues:
-    """Run the evaluation kernel; arrays are per cell. ``eps > 0`` evaluates the
-    energy of the penalised (untangling) functional."""
-    m = conn.shape[0]
-    out = CellValues(
-        np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
-    )
-    cp = kernels.cell_params(theta_c, v_c, TABLES.sigma[ctype])
-    kernels.evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out)
-    return out
-
-
-def cell_measures(points, conn, ctype, dim) -> np.ndarray:
-    """``sum_q sigma_q det S_q`` of every cell: its signed measure in reference units."""
-    m = conn.shape[0]
-    vals = evaluate(points, conn, ctype, dim, np.zeros(m), np.ones(m))
-    return vals.det_sum
-
-
-def cell_weights(ctype) -> np.ndarray:
-    """``sum_q sigma_q`` of every cell: the measure of its reference cell."""
-    return TABLES.sigma[ctype] * TABLES.n_q[ctype]
 
 
 @dataclass(frozen=True, eq=False)

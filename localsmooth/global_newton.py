@@ -8,7 +8,7 @@ node-local smoother (:class:`localsmooth.Smoother`), so that both methods can be
 compared on the same meshes: they must reach the same minimum. It is a reference
 and a baseline, not the fast path.
 
-Derivatives of one quadrature point (DESIGN.md section 2). With the cell's vertices
+Derivatives of one quadrature point (docs/design.md section 2). With the cell's vertices
 ``x_a``, ``S = sum_a x_a h_a^T`` where ``h_a = W^{-T} g_a`` (``g_a`` the +1/-1
 pattern of vertex ``a`` in the columns), so ``dS/dx_{a,i} = e_i h_a^T``. The
 weighted point energy is a function of ``T = |S|_F^2`` and ``d = det S`` only,
@@ -18,7 +18,7 @@ weighted point energy is a function of ``T = |S|_F^2`` and ``d = det S`` only,
     F = \frac{N(T)}{d} + c_l\,d, \qquad N = c_a\,\varphi(T) + c_k, \qquad
     \varphi = T/2 \ (2D), \quad (T/3)^{3/2} \ (3D),
 
-with ``ca, ck, cl`` those of :class:`~localsmooth.solve.kernels.CellParams`. From
+with ``ca, ck, cl`` those of :class:`~localsmooth.metric.evaluate.CellParams`. From
 ``dT/dS = 2 S`` and ``d(det S)/dS = cof S``:
 
 * ``dT/dx_{a,i} = 2 (S h_a)_i``, ``dd/dx_{a,i} = (cof(S) h_a)_i``;
@@ -74,14 +74,18 @@ import numpy as np
 from numba import prange
 
 from ._jit import njit, njit_inline, njit_parallel
+from .cells import DIM, N_VERTS, TABLES
+from .driver import Smoother
 from .errors import InvalidMeshError
-from .metric.cells import DIM, N_VERTS, TABLES
-from .quality import QualityReport
-from .solve import kernels
-from .solve.driver import CRITERIA, MONITOR_CHUNKS, Smoother, _restore_layout
+from .mesh import restore_layout
+from .metric import evaluate as evaluate_mod
+from .metric.evaluate import MONITOR_CHUNKS
+from .metric.quality import QualityReport
+from .options import CRITERIA, DEFAULTS
+from .solve.newton import MAX_BACKTRACKS
+from .solve.stopping import converged as converged_rule
 
 SOLVERS = ("direct", "cg")
-MAX_BACKTRACKS = 30  # step halvings of the line search, as in the node-local sweep
 N_CHUNKS = 64  # fixed cell chunks of the parallel kernels (results independent of threads)
 
 
@@ -253,7 +257,7 @@ def cell_kernel(x, conn, ctype, tab, dim, cp, goff, hoff, gloc, hloc, energy):
                 gloc[k] = 0.0
             for k in range(hoff[c], hoff[c + 1]):
                 hloc[k] = 0.0
-            ca, ck, cl = kernels.coef(cp, c, t)
+            ca, ck, cl = evaluate_mod.coef(cp, c, t)
             energy[c] = _cell_derivs(x, conn, c, t, tab, dim, ca, ck, cl,
                                      gloc, goff[c], hloc, hoff[c], L, S, C, verts, sv, cv)
 
@@ -395,7 +399,7 @@ def cell_derivatives(vertices, code: int, theta: float = 0.5, v: float = 1.0):
     """Value, gradient and Hessian of ``sum_q sigma_q E_theta`` of one cell.
 
     ``vertices``: ``(n_verts, dim)`` coordinates in meshio order; ``code``: a cell code
-    of :mod:`localsmooth.metric.cells` (``HEX_BOUND`` for the 64-matrix hexahedron
+    of :mod:`localsmooth.cells` (``HEX_BOUND`` for the 64-matrix hexahedron
     rule). Returns ``(energy, gradient (n_verts * dim,), hessian (L, L))`` with the
     coordinates ordered vertex by vertex; the energy is ``inf`` (and the derivatives
     meaningless) if the cell is inverted at a point.
@@ -410,7 +414,7 @@ def cell_derivatives(vertices, code: int, theta: float = 0.5, v: float = 1.0):
     conn = np.full((1, 8), -1, np.int64)
     conn[0, :nv] = np.arange(nv)
     ctype = np.array([code], np.int64)
-    cp = kernels.cell_params(np.array([theta], float), np.array([v], float), TABLES.sigma[ctype])
+    cp = evaluate_mod.cell_params(np.array([theta], float), np.array([v], float), TABLES.sigma[ctype])
     goff, hoff = _offsets(ctype, dim)
     gloc = np.empty(goff[-1])
     hloc = np.empty(hoff[-1])
@@ -424,7 +428,7 @@ def max_step(points, direction, conn, ctype, tcap: float = 1.0) -> float:
     """Largest ``t <= tcap`` such that every ``det S_q`` stays positive on the whole
     segment ``points + s direction``, ``0 <= s <= t`` (exact up to the bisection of the
     first root; see :func:`first_positive_root`). ``conn``/``ctype`` as in
-    :class:`~localsmooth.solve.kernels.Topology`."""
+    :class:`~localsmooth.topology.adjacency.Topology`."""
     x = np.ascontiguousarray(points, dtype=np.float64)
     p = np.ascontiguousarray(direction, dtype=np.float64)
     out = np.empty(N_CHUNKS)
@@ -514,7 +518,8 @@ def _check_smoother(smoother):
             "and no geometry")
 
 
-def energy_derivatives(smoother: Smoother, points=None, *, theta=0.5, target="mean") -> Assembly:
+def energy_derivatives(smoother: Smoother, points=None, *, theta=DEFAULTS.theta,
+                       target=DEFAULTS.target) -> Assembly:
     """``I_h`` with its gradient and sparse Hessian over the free nodes of ``smoother``
     at ``points`` (default: the model's points), with ``theta`` and ``target`` as in
     :meth:`Smoother.smooth` (the target sizes are taken at ``points``)."""
@@ -522,7 +527,7 @@ def energy_derivatives(smoother: Smoother, points=None, *, theta=0.5, target="me
     x = smoother._points(points)
     th, _ = smoother._theta(theta)
     v = smoother._target(x, target)
-    cp = kernels.cell_params(th, v, TABLES.sigma[smoother.topology.ctype], ctype=smoother.topology.ctype)
+    cp = evaluate_mod.cell_params(th, v, TABLES.sigma[smoother.topology.ctype], ctype=smoother.topology.ctype)
     system = _System(smoother)
     e, g, H = system.assemble(x, cp)
     return Assembly(e, g, H, smoother.node_order[system.free_nodes])
@@ -717,15 +722,15 @@ def newton(
     smoother: Smoother,
     points=None,
     *,
-    theta=0.5,
-    target="mean",
-    max_iter: int = 100,
-    tol: float = 1e-4,
-    energy_tol: float = 1e-6,
-    criterion: str = "both",
+    theta=DEFAULTS.theta,
+    target=DEFAULTS.target,
+    max_iter: int = DEFAULTS.max_iterations,
+    tol: float = DEFAULTS.tol,
+    energy_tol: float = DEFAULTS.energy_tol,
+    criterion: str = DEFAULTS.criterion,
     solver: str = "direct",
     callback: Callable[[NewtonRecord], object] | None = None,
-    safety: float = 0.9,
+    safety: float = DEFAULTS.safety,
     cg_maxiter: int | None = None,
 ) -> NewtonResult:
     """Minimise ``I_h`` over the free nodes of ``smoother`` by global damped Newton.
@@ -764,12 +769,12 @@ def newton(
     before = smoother._report(smoother._evaluate(x, th, v), th_scalar)
     if before.n_inverted_points:
         raise smoother.inverted_error(before)
-    cp = kernels.cell_params(th, v, TABLES.sigma[topo.ctype], ctype=topo.ctype)
+    cp = evaluate_mod.cell_params(th, v, TABLES.sigma[topo.ctype], ctype=topo.ctype)
     system = _System(smoother)
     monitor = np.empty((MONITOR_CHUNKS, 5))
 
     def observe(xx):
-        kernels.monitor_cells(xx, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, monitor)
+        evaluate_mod.monitor_cells(xx, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, monitor)
         return (float(monitor[:, 0].min()), float(monitor[:, 1].min()), float(monitor[:, 2].min()),
                 int(monitor[:, 3].sum()), float(monitor[:, 4].sum()))
 
@@ -824,7 +829,7 @@ def newton(
             if callback is not None and callback(rec) is False:
                 reason = "callback"
                 break
-            stop = Smoother._converged(history, criterion, tol, energy_tol)
+            stop = converged_rule(history[-1], history[-2], criterion, tol, energy_tol)
             if stop:
                 reason, converged = stop, True
                 break
@@ -832,7 +837,7 @@ def newton(
         reason = "interrupted"
     after = smoother._report(smoother._evaluate(x, th, v), th_scalar)
     xs = x[smoother._node_rank]
-    out_points = m.full_points(xs) if points is None else _restore_layout(points, xs)
+    out_points = m.full_points(xs) if points is None else restore_layout(points, xs)
     start = m.points if points is None else np.asarray(points)
     if not np.all(np.isfinite(out_points)):
         raise InvalidMeshError("the Newton iteration produced non-finite coordinates")

@@ -1,11 +1,17 @@
-"""Cell types: reference cells and the Jacobians formed at their quadrature points.
+"""Cell types: the one place that knows what each cell type is.
+
+For every type the registry :data:`TYPES` holds its meshio name, the vertices of the
+ideal reference cell (unit edges, meshio's vertex order, which is VTK's), the
+reference measure, the facets (edges in 2D, outward-oriented faces in 3D), the vertex
+permutation that reverses its orientation, and its edges. The quadrature rule of a
+type (:func:`quadrature_columns`) and the flat tables the kernels read
+(:data:`TABLES`) are derived from these facts.
 
 Every quadrature point ``q`` of a cell type is described by ``n`` columns, each the
 difference of two cell vertices (``head - tail``). The physical Jacobian at ``q`` is
 ``J_q = [x[head_j] - x[tail_j]]_j`` and ``W_q`` is the same matrix formed from the
 vertices of the ideal reference cell, so that ``S_q = J_q W_q^{-1}`` is the identity
-on the ideal cell (paper, section 3; DESIGN.md section 1). Nothing else about a cell
-type is needed by the metric or the solver.
+on the ideal cell (paper, section 3; docs/design.md section 1).
 
 Quadrature rules ("combinational matrices", paper section 3.2, Lemma 1):
 
@@ -22,16 +28,15 @@ Quadrature rules ("combinational matrices", paper section 3.2, Lemma 1):
   vertices.
 
 Weights are ``sigma_q = |reference cell| / (number of points)``, so that cell types
-are weighed consistently in mixed meshes.
-
-The vertex numbering is meshio's (that of VTK) for every type. The orientation of
-each cell type in a mesh is normalised when the mesh is read (see
-:mod:`localsmooth.mesh`), so the reference orientation here is the positive one.
+are weighed consistently in mixed meshes. The orientation of each cell type in a mesh
+is normalised when the mesh is read (:mod:`localsmooth.mesh`), so the reference
+orientation here is the positive one.
 """
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -49,67 +54,78 @@ N_TYPES = 7
 MAX_Q = 64
 MAX_V = 8
 
-#: meshio names of the cell types that are smoothed, with their code
-MESHIO_TYPES = {
-    "triangle": TRIANGLE,
-    "quad": QUAD,
-    "tetra": TETRA,
-    "hexahedron": HEX,
-    "wedge": WEDGE,
-    "pyramid": PYRAMID,
-}
-NAMES = {
-    TRIANGLE: "triangle",
-    QUAD: "quad",
-    TETRA: "tetra",
-    HEX: "hexahedron",
-    HEX_BOUND: "hexahedron",
-    WEDGE: "wedge",
-    PYRAMID: "pyramid",
-}
-DIM = np.array([2, 2, 3, 3, 3, 3, 3], dtype=np.int64)
-N_VERTS = np.array([3, 4, 4, 8, 8, 6, 5], dtype=np.int64)
-
 _S3 = np.sqrt(3.0)
 _S2 = np.sqrt(2.0)
 
-#: ideal reference cells with unit edges (vertex coordinates, meshio order)
-REFERENCE_VERTICES = {
-    TRIANGLE: np.array([[0.0, 0.0], [1.0, 0.0], [0.5, _S3 / 2]]),
-    QUAD: np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
-    TETRA: np.array(
-        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, _S3 / 2, 0.0], [0.5, _S3 / 6, np.sqrt(2.0 / 3.0)]]
-    ),
-    HEX: np.array(
-        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
-        dtype=float,
-    ),
-    WEDGE: np.array(
-        [
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [0.5, _S3 / 2, 0.0],
-            [0.0, 0.0, 1.0],
-            [1.0, 0.0, 1.0],
-            [0.5, _S3 / 2, 1.0],
-        ]
-    ),
-    PYRAMID: np.array(
-        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 1 / _S2]]
-    ),
-}
-REFERENCE_VERTICES[HEX_BOUND] = REFERENCE_VERTICES[HEX]
 
+@dataclass(frozen=True, eq=False)
+class CellType:
+    """The facts about one cell type."""
+
+    code: int  # integer code inside the kernels
+    name: str  # meshio name
+    vertices: np.ndarray  # ideal reference cell, (n_verts, dim), meshio order
+    measure: float  # area or volume of the reference cell
+    facets: tuple  # local vertex lists of the facets, oriented outwards in 3D
+    flip: tuple  # vertex permutation that reverses the orientation
+
+    @property
+    def dim(self) -> int:
+        return self.vertices.shape[1]
+
+    @property
+    def n_verts(self) -> int:
+        return self.vertices.shape[0]
+
+
+_HEX_VERTICES = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float)
+_HEX_FACETS = ((0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
+_HEX_FLIP = (0, 3, 2, 1, 4, 7, 6, 5)
+
+#: every cell type, indexed by its code
+TYPES = (
+    CellType(TRIANGLE, "triangle", np.array([[0.0, 0.0], [1.0, 0.0], [0.5, _S3 / 2]]), _S3 / 4,
+             ((0, 1), (1, 2), (2, 0)), (0, 2, 1)),
+    CellType(QUAD, "quad", np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]), 1.0,
+             ((0, 1), (1, 2), (2, 3), (3, 0)), (0, 3, 2, 1)),
+    CellType(TETRA, "tetra",
+             np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, _S3 / 2, 0.0], [0.5, _S3 / 6, np.sqrt(2.0 / 3.0)]]),
+             _S2 / 12, ((0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)), (0, 2, 1, 3)),
+    CellType(HEX, "hexahedron", _HEX_VERTICES, 1.0, _HEX_FACETS, _HEX_FLIP),
+    CellType(HEX_BOUND, "hexahedron", _HEX_VERTICES, 1.0, _HEX_FACETS, _HEX_FLIP),
+    CellType(WEDGE, "wedge",
+             np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, _S3 / 2, 0.0],
+                       [0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.5, _S3 / 2, 1.0]]),
+             _S3 / 4, ((0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)), (0, 2, 1, 3, 5, 4)),
+    CellType(PYRAMID, "pyramid",
+             np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 1 / _S2]]),
+             _S2 / 6, ((0, 3, 2, 1), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)), (0, 3, 2, 1, 4)),
+)
+
+#: meshio names of the cell types that are smoothed, with their code
+MESHIO_TYPES = {t.name: t.code for t in TYPES if t.code != HEX_BOUND}
+#: meshio name of each code
+NAMES = {t.code: t.name for t in TYPES}
+#: the type of a cell given as a bare array, by its number of vertices, in 2D and 3D
+BY_VERTEX_COUNT = {2: {3: "triangle", 4: "quad"},
+                   3: {3: "triangle", 4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}}
+#: meshio names of higher-order cells, which are refused rather than passed through
+HIGHER_ORDER = frozenset({
+    "triangle6", "triangle7", "quad8", "quad9", "tetra10", "hexahedron20", "hexahedron24",
+    "hexahedron27", "wedge15", "wedge18", "pyramid13", "pyramid14",
+})
+HEX_RULES = ("corner", "bound")
+DIM = np.array([t.dim for t in TYPES], dtype=np.int64)
+N_VERTS = np.array([t.n_verts for t in TYPES], dtype=np.int64)
+#: ideal reference cells with unit edges (vertex coordinates, meshio order)
+REFERENCE_VERTICES = {t.code: t.vertices for t in TYPES}
 #: measure of each reference cell
-REFERENCE_MEASURE = {
-    TRIANGLE: _S3 / 4,
-    QUAD: 1.0,
-    TETRA: _S2 / 12,
-    HEX: 1.0,
-    HEX_BOUND: 1.0,
-    WEDGE: _S3 / 4,
-    PYRAMID: _S2 / 6,
-}
+REFERENCE_MEASURE = {t.code: t.measure for t in TYPES}
+#: facets of each cell type as local vertex lists (edges in 2D, faces in 3D)
+FACETS = {t.code: [tuple(f) for f in t.facets] for t in TYPES}
+#: vertex permutations that reverse the orientation of each cell type
+FLIP = {t.code: list(t.flip) for t in TYPES}
 
 # hexahedron edges parallel to each reference axis, as (tail, head)
 _HEX_EDGES = (
@@ -118,9 +134,6 @@ _HEX_EDGES = (
     ((0, 4), (1, 5), (2, 6), (3, 7)),
 )
 
-
-def _corner_columns(nxt, prv):
-    return [((k, nxt[k]), (k, prv[k])) for k in range(len(nxt))]
 
 
 def quadrature_columns(code: int) -> list[list[tuple[int, int]]]:
@@ -135,7 +148,6 @@ def quadrature_columns(code: int) -> list[list[tuple[int, int]]]:
         y_edge = {0: (0, 3), 1: (1, 2), 2: (1, 2), 3: (0, 3)}
         return [[x_edge[k], y_edge[k]] for k in range(4)]
     if code == HEX:
-        ref = REFERENCE_VERTICES[HEX]
         pts = []
         for k in range(8):
             cols = []
@@ -143,7 +155,6 @@ def quadrature_columns(code: int) -> list[list[tuple[int, int]]]:
                 (edge,) = [e for e in _HEX_EDGES[axis] if k in e]
                 cols.append(edge)
             pts.append(cols)
-        del ref
         return pts
     if code == HEX_BOUND:
         return [list(c) for c in itertools.product(*_HEX_EDGES)]
@@ -272,7 +283,7 @@ def hex_corner_table() -> np.ndarray:
     ``prod_a (1 - 2 xi_a(k))`` of its reference coordinates ``xi``, which makes
     ``det J_k = sign e_0 . (e_1 x e_2)`` with ``e_a`` the edge from ``k`` to its
     neighbour along axis ``a``. These seven vertices carry every corner matrix that
-    involves ``k`` under the corner rule (``kernels.hex_corner_points``)."""
+    involves ``k`` under the corner rule (``solve.terms.hex_corner_points``)."""
     ref = REFERENCE_VERTICES[HEX].astype(np.int64)
     index = {tuple(r): j for j, r in enumerate(ref)}
     out = np.zeros((8, 7), np.int64)
@@ -287,22 +298,19 @@ def hex_corner_table() -> np.ndarray:
     return out
 
 
+def _edges(code: int) -> np.ndarray:
+    """Local vertex pairs ``(a, b)``, ``a < b``, of the edges of a cell type: every pair
+    of a simplex, else the pairs that form a column of some quadrature point."""
+    nv = int(N_VERTS[code])
+    if nv == int(DIM[code]) + 1:
+        return np.array([(a, b) for a in range(nv) for b in range(a + 1, nv)], np.int64)
+    pairs = {tuple(sorted(col)) for cols in quadrature_columns(code) for col in cols}
+    return np.array(sorted(pairs), np.int64)
+
+
+#: edges of each cell type, ``(m, 2)`` local vertex pairs
+EDGES = [_edges(t) for t in range(N_TYPES)]
+
+
 #: the tables of all cell types
 TABLES = _build_tables()
-
-
-def jacobians(points: np.ndarray, conn: np.ndarray, code: int) -> np.ndarray:
-    """Matrices ``S_q`` of every cell of one type: shape ``(n_cells, n_q, n, n)``.
-
-    A vectorised NumPy helper for tests, plots and reports on small meshes; the
-    kernels compute the same matrices on the fly.
-    """
-    pts = quadrature_columns(code)
-    n = points.shape[1]
-    ref = REFERENCE_VERTICES[code]
-    out = np.empty((conn.shape[0], len(pts), n, n))
-    for q, cols in enumerate(pts):
-        J = np.stack([points[conn[:, hd]] - points[conn[:, tl]] for tl, hd in cols], axis=2)
-        W = np.stack([ref[hd] - ref[tl] for tl, hd in cols], axis=1)
-        out[:, q] = J @ np.linalg.inv(W)
-    return out

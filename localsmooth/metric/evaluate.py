@@ -1,0 +1,485 @@
+"""Evaluation of the metric over a mesh: per cell, and the global monitor.
+
+The matrices ``S_q = J_q W_q^{-1}`` of every quadrature point are formed on the fly
+from the cell tables (:mod:`localsmooth.cells`); the hexahedron's corner rule uses the
+corner and its three axis neighbours. :func:`evaluate` gives per-cell arrays
+(:class:`CellValues`), :func:`monitor` the mesh's minima and sums over fixed chunks
+of cells, which are combined in order so that the result does not depend on the
+number of threads.
+
+``Q_theta = 1 / E_theta`` and ``Q_0 = 1 / beta`` at every quadrature point (0 where
+``det S <= 0``); a cell's quality is its worst point. ``I_h`` is the functional of the
+paper's eq. (10), ``sum_c sum_q sigma_q E_theta(S_q)``, infinite while a point is
+inverted (barrier form).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import prange
+
+from .._jit import njit_inline, njit_parallel
+from ..cells import HEX, QUAD, TABLES
+from ..errors import InvalidMeshError
+from .local import energy_from_distortion, penalised_energy, point_distortion
+
+#: cell chunks of the monitor: fixed, so that its sums do not depend on the thread count
+MONITOR_CHUNKS = 64
+
+class CellParams(NamedTuple):
+    """Per-cell metric parameters: ``theta``, ``v`` and the coefficients of the
+    weighted point energy ``sigma E = ca beta + ck / det S + cl det S``.
+
+    ``ca, ck, cl`` are indexed by cell if ``by_cell``, else by cell type code (every
+    cell of a type has the same coefficients: one ``theta`` and one ``v`` for the
+    whole mesh, the default); read them with :func:`coef`."""
+
+    theta: np.ndarray  # (n_cells,) weight of the dilation term
+    v: np.ndarray  # (n_cells,) target size
+    ca: np.ndarray  # sigma (1 - theta)
+    ck: np.ndarray  # sigma theta v / 2
+    cl: np.ndarray  # sigma theta / (2 v)
+    es: np.ndarray  # (n_cells,) scale of the untangling penalty in the cell: its eps is ``es * eps``
+    by_cell: bool  # ca, ck, cl per cell (True) or per cell type code (False)
+    one_type: int  # the type code of every cell if the coefficients are per type, else -1
+
+
+def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
+    """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each
+    cell; ``es`` (default 1) scales the penalty parameter per cell (the driver uses
+    ``v / mean(v)``, so that the penalty has the same meaning relative to every cell's
+    own target size).
+
+    Given the cell types ``ctype``, and if ``theta`` and ``v`` are the same in every
+    cell, the coefficients are stored once per type (``by_cell`` false), which the
+    sweep then reads without a per-cell load; the values are the same."""
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(sigma))
+    es = np.array(np.broadcast_to(1.0 if es is None else es, shape), dtype=np.float64)  # writable copy
+    by_cell = not (
+        ctype is not None and shape[0] > 0
+        and np.all(theta == theta.flat[0]) and np.all(v == v.flat[0])
+    )
+    if not by_cell:
+        ctype = np.asarray(ctype)
+        rows = np.zeros(int(ctype.max()) + 1)
+        rows[ctype] = np.broadcast_to(sigma, shape)
+        theta_r = theta.flat[0]
+        v_r = v.flat[0]
+    else:
+        rows = np.broadcast_to(sigma, shape)
+        theta_r = theta
+        v_r = v
+    # the three coefficients a kernel reads per cell share one row (one cache line). At
+    # least two rows, so that the column views are never flagged contiguous: numba would
+    # then type them differently and compile every kernel twice.
+    k = np.zeros((max(2, rows.shape[0]), 3))
+    n = rows.shape[0]
+    k[:n, 0] = rows * (1.0 - theta_r)
+    k[:n, 1] = 0.5 * rows * theta_r * v_r
+    k[:n, 2] = 0.5 * rows * theta_r / v_r
+    one = -1 if by_cell or np.any(ctype != ctype.flat[0]) else int(ctype.flat[0])
+    return CellParams(theta, v, k[:, 0], k[:, 1], k[:, 2], es, by_cell, one)
+
+
+@njit_inline
+def coef(cp, c, t):
+    """``(ca, ck, cl)`` of cell ``c`` of type ``t`` (see :class:`CellParams`)."""
+    r = c if cp.by_cell else t
+    return cp.ca[r], cp.ck[r], cp.cl[r]
+
+
+@njit_inline
+def mesh_coef(cp):
+    """``(ca, ck, cl)`` of every cell if they are the same everywhere
+    (``cp.one_type >= 0``), zeros otherwise: loaded once per node update, where a
+    kernel would otherwise load them per cell (numba cannot hoist those loads past the
+    buffer's stores)."""
+    if cp.one_type < 0:
+        return 0.0, 0.0, 0.0
+    return coef(cp, 0, cp.one_type)
+
+
+# ----------------------------------------------------------------------------
+# matrices S of one quadrature point
+
+
+@njit_inline
+def jacobian_2d(x, conn, c, cols, r):
+    """Physical columns ``J = [x[head_j] - x[tail_j]]`` of cell ``c`` for the point
+    described by row ``r`` of ``cols`` (head, tail, head, tail local vertices)."""
+    a0 = conn[c, cols[r, 0]]
+    z0 = conn[c, cols[r, 1]]
+    a1 = conn[c, cols[r, 2]]
+    z1 = conn[c, cols[r, 3]]
+    return x[a0, 0] - x[z0, 0], x[a0, 1] - x[z0, 1], x[a1, 0] - x[z1, 0], x[a1, 1] - x[z1, 1]
+
+
+@njit_inline
+def jacobian_3d(x, conn, c, cols, r):
+    """3D form of :func:`jacobian_2d`: ``(j00, j10, j20, j01, j11, j21, j02, j12, j22)``."""
+    a0 = conn[c, cols[r, 0]]
+    z0 = conn[c, cols[r, 1]]
+    a1 = conn[c, cols[r, 2]]
+    z1 = conn[c, cols[r, 3]]
+    a2 = conn[c, cols[r, 4]]
+    z2 = conn[c, cols[r, 5]]
+    return (
+        x[a0, 0] - x[z0, 0], x[a0, 1] - x[z0, 1], x[a0, 2] - x[z0, 2],
+        x[a1, 0] - x[z1, 0], x[a1, 1] - x[z1, 1], x[a1, 2] - x[z1, 2],
+        x[a2, 0] - x[z2, 0], x[a2, 1] - x[z2, 1], x[a2, 2] - x[z2, 2],
+    )
+
+
+@njit_inline
+def jacobian_triangle(x, conn, c):
+    """:func:`jacobian_2d` of a triangle, whose one point has the columns ``(x1 - x0, x2 - x0)``
+    (no column table; ``test_column_layout_the_node_kernels_gather_directly``)."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    return x[v1, 0] - x0, x[v1, 1] - y0, x[v2, 0] - x0, x[v2, 1] - y0
+
+
+@njit_inline
+def jacobian_tetra(x, conn, c):
+    """:func:`jacobian_3d` of a tetrahedron: columns ``(x1 - x0, x2 - x0, x3 - x0)``."""
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    v3 = conn[c, 3]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    z0 = x[v0, 2]
+    return (
+        x[v1, 0] - x0, x[v1, 1] - y0, x[v1, 2] - z0,
+        x[v2, 0] - x0, x[v2, 1] - y0, x[v2, 2] - z0,
+        x[v3, 0] - x0, x[v3, 1] - y0, x[v3, 2] - z0,
+    )
+
+
+@njit_inline
+def quad_edges(x, conn, c, t):
+    """The four edges of cell ``c`` if it is a quadrilateral (type ``t``), zeros for any
+    other type: ``x1 - x0, x2 - x1, x2 - x3, x3 - x0`` (x and y of each). Formed once per
+    cell, they give every corner's columns (:func:`quad_corner`)."""
+    if t != QUAD:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    v0 = conn[c, 0]
+    v1 = conn[c, 1]
+    v2 = conn[c, 2]
+    v3 = conn[c, 3]
+    x0 = x[v0, 0]
+    y0 = x[v0, 1]
+    x1 = x[v1, 0]
+    y1 = x[v1, 1]
+    x2 = x[v2, 0]
+    y2 = x[v2, 1]
+    x3 = x[v3, 0]
+    y3 = x[v3, 1]
+    return x1 - x0, y1 - y0, x2 - x1, y2 - y1, x2 - x3, y2 - y3, x3 - x0, y3 - y0
+
+
+@njit_inline
+def quad_corner(qe, first, second):
+    """Columns ``(j00, j10, j01, j11)`` of a quadrilateral corner from the edges ``qe`` of
+    :func:`quad_edges`: the first column is ``x1 - x0`` (``first``) or ``x2 - x3``, the
+    second ``x3 - x0`` (``second``) or ``x2 - x1``. Corners 0 .. 3 are (first, second),
+    (first, not second), (not first, not second), (not first, second)
+    (``test_column_layout_the_node_kernels_gather_directly``)."""
+    if first:
+        j00 = qe[0]
+        j10 = qe[1]
+    else:
+        j00 = qe[4]
+        j10 = qe[5]
+    if second:
+        j01 = qe[6]
+        j11 = qe[7]
+    else:
+        j01 = qe[2]
+        j11 = qe[3]
+    return j00, j10, j01, j11
+
+
+@njit_inline
+def _s_2d(x, conn, c, tab, r):
+    """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
+    j00, j10, j01, j11 = jacobian_2d(x, conn, c, tab.q_cols, r)
+    wd = tab.q_winv
+    w00 = wd[r, 0]
+    w01 = wd[r, 1]
+    w10 = wd[r, 3]
+    w11 = wd[r, 4]
+    return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
+
+
+@njit_inline
+def _s_3d(x, conn, c, tab, r):
+    """3D form of :func:`_s_2d`."""
+    j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_3d(x, conn, c, tab.q_cols, r)
+    wd = tab.q_winv
+    w00 = wd[r, 0]
+    w01 = wd[r, 1]
+    w02 = wd[r, 2]
+    w10 = wd[r, 3]
+    w11 = wd[r, 4]
+    w12 = wd[r, 5]
+    w20 = wd[r, 6]
+    w21 = wd[r, 7]
+    w22 = wd[r, 8]
+    return (
+        j00 * w00 + j01 * w10 + j02 * w20,
+        j00 * w01 + j01 * w11 + j02 * w21,
+        j00 * w02 + j01 * w12 + j02 * w22,
+        j10 * w00 + j11 * w10 + j12 * w20,
+        j10 * w01 + j11 * w11 + j12 * w21,
+        j10 * w02 + j11 * w12 + j12 * w22,
+        j20 * w00 + j21 * w10 + j22 * w20,
+        j20 * w01 + j21 * w11 + j22 * w21,
+        j20 * w02 + j21 * w12 + j22 * w22,
+    )
+
+
+@njit_inline
+def _point_tr_det(x, conn, c, r, tab, dim):
+    if dim == 2:
+        s00, s01, s10, s11 = _s_2d(x, conn, c, tab, r)
+        tr = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
+        d = s00 * s11 - s01 * s10
+    else:
+        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab, r)
+        tr = (
+            s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
+            + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
+        )
+        d = (
+            s00 * (s11 * s22 - s12 * s21)
+            - s01 * (s10 * s22 - s12 * s20)
+            + s02 * (s10 * s21 - s11 * s20)
+        )
+    return tr, d
+
+
+@njit_inline
+def vertex(x, conn, c, lv):
+    """Coordinates of local vertex ``lv`` of cell ``c``."""
+    v = conn[c, lv]
+    return x[v, 0], x[v, 1], x[v, 2]
+
+
+@njit_inline
+def cross(u0, u1, u2, w0, w1, w2):
+    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+
+
+@njit_inline
+def _hex_corner_tr_det(x, conn, c, adj, k):
+    """``(tr(S^T S), det S)`` of the corner-rule point at corner ``k`` of hexahedron
+    ``c``, from ``k`` and its three neighbours along the reference axes
+    (:func:`localsmooth.metric.cells.hex_corner_table`): ``S`` has the edges ``e_a``
+    from ``k`` to them as columns (``W = I``), up to the corner's sign, so
+    ``tr = sum_a |e_a|^2`` and ``det S = sign e_0 . (e_1 x e_2)``."""
+    x0, y0, z0 = vertex(x, conn, c, k)
+    p0x, p0y, p0z = vertex(x, conn, c, adj[k, 0])
+    p1x, p1y, p1z = vertex(x, conn, c, adj[k, 1])
+    p2x, p2y, p2z = vertex(x, conn, c, adj[k, 2])
+    e0x, e0y, e0z = p0x - x0, p0y - y0, p0z - z0
+    e1x, e1y, e1z = p1x - x0, p1y - y0, p1z - z0
+    e2x, e2y, e2z = p2x - x0, p2y - y0, p2z - z0
+    q0, q1, q2 = cross(e1x, e1y, e1z, e2x, e2y, e2z)
+    tr = (e0x * e0x + e0y * e0y + e0z * e0z) + (e1x * e1x + e1y * e1y + e1z * e1z) + (e2x * e2x + e2y * e2y + e2z * e2z)
+    return tr, float(adj[k, 6]) * (e0x * q0 + e0y * q1 + e0z * q2)
+
+
+# ----------------------------------------------------------------------------
+# per-cell values and the monitor
+
+
+@njit_inline
+def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
+    """``(max E_theta, max beta, min det S, inverted points, sum sigma E, sum sigma det S)``
+    over the quadrature points of cell ``c``; the maxima skip inverted points. The
+    energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0`` and the
+    penalised form of the untangling phase for ``eps > 0``."""
+    max_q = tab.col_head.shape[1]
+    t = ctype[c]
+    w = tab.sigma[t]
+    th = cp.theta[c]
+    v = cp.v[c]
+    emax = 0.0
+    bmax = 0.0
+    dmin = np.inf
+    ninv = 0
+    esum = 0.0
+    dsum = 0.0
+    for q in range(tab.n_q[t]):
+        if t == HEX:  # corner q's matrix from q and its three neighbours
+            tr, d = _hex_corner_tr_det(x, conn, c, tab.hex_adj, q)
+        else:
+            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
+        dsum += w * d
+        if d < dmin:
+            dmin = d
+        if eps > 0.0:
+            esum += penalised_energy(tr, d, dim, w * (1.0 - th), 0.5 * w * th * v, 0.5 * w * th / v,
+                                     eps * cp.es[c])
+        if not d > 0.0:
+            ninv += 1
+            continue
+        b = point_distortion(tr, d, dim)
+        e = energy_from_distortion(b, d, th, v)
+        if eps == 0.0:
+            esum += w * e
+        if e > emax:
+            emax = e
+        if b > bmax:
+            bmax = b
+    if ninv > 0 and eps == 0.0:
+        esum = np.inf
+    return emax, bmax, dmin, ninv, esum, dsum
+
+
+@njit_parallel
+def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum):
+    """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
+    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`).
+
+    ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
+    """
+    for c in prange(conn.shape[0]):
+        emax, bmax, dmin, ninv, esum, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
+        det_min[c] = dmin
+        n_inv[c] = ninv
+        det_sum[c] = dsum
+        energy[c] = esum
+        q_theta[c] = 0.0 if ninv > 0 else 1.0 / emax
+        q_0[c] = 0.0 if ninv > 0 else 1.0 / bmax
+
+
+@njit_parallel
+def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
+    """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
+    chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
+    sum sigma E)`` (as in :func:`evaluate_cells`) and, if ``out`` has a sixth column,
+    the minimum over cells of ``min det S / v`` (the untangling phase's measure of
+    progress relative to each cell's target size). Chunk boundaries depend only on the
+    mesh, so combining the chunks in order is deterministic."""
+    n_chunks = out.shape[0]
+    n = conn.shape[0]
+    rel = out.shape[1] > 5
+    for ch in prange(n_chunks):
+        qmin = 1.0
+        q0min = 1.0
+        dmin = np.inf
+        dvmin = np.inf
+        ninv = 0
+        esum = 0.0
+        for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
+            emax, bmax, dc, nc, ec, _ = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
+            dmin = min(dmin, dc)
+            if rel:
+                dvmin = min(dvmin, dc / cp.v[c])
+            ninv += nc
+            esum += ec
+            if nc > 0:
+                qmin = 0.0
+                q0min = 0.0
+            else:
+                qmin = min(qmin, 1.0 / emax)
+                q0min = min(q0min, 1.0 / bmax)
+        out[ch, 0] = qmin
+        out[ch, 1] = q0min
+        out[ch, 2] = dmin
+        out[ch, 3] = ninv
+        out[ch, 4] = esum
+        if rel:
+            out[ch, 5] = dvmin
+
+
+class CellValues(NamedTuple):
+    q_theta: np.ndarray
+    q_0: np.ndarray
+    det_min: np.ndarray
+    n_inverted: np.ndarray
+    energy: np.ndarray
+    det_sum: np.ndarray
+
+
+def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0) -> CellValues:
+    """Run the evaluation kernel; arrays are per cell. ``eps > 0`` evaluates the
+    energy of the penalised (untangling) functional."""
+    m = conn.shape[0]
+    out = CellValues(
+        np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
+    )
+    cp = cell_params(theta_c, v_c, TABLES.sigma[ctype])
+    evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out)
+    return out
+
+
+def cell_measures(points, conn, ctype, dim) -> np.ndarray:
+    """``sum_q sigma_q det S_q`` of every cell: its signed measure in reference units."""
+    m = conn.shape[0]
+    vals = evaluate(points, conn, ctype, dim, np.zeros(m), np.ones(m))
+    return vals.det_sum
+
+
+def cell_weights(ctype) -> np.ndarray:
+    """``sum_q sigma_q`` of every cell: the measure of its reference cell."""
+    return TABLES.sigma[ctype] * TABLES.n_q[ctype]
+
+
+def monitor(x, topo, dim, cp, eps: float = 0.0, out=None) -> np.ndarray:
+    """The monitor's chunk values (:func:`monitor_cells`) of coordinates ``x``:
+    ``(MONITOR_CHUNKS, 6)``, or into ``out``."""
+    if out is None:
+        out = np.empty((MONITOR_CHUNKS, 6))
+    monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), out)
+    return out
+
+
+def theta_per_cell(theta, n_cells: int) -> tuple[np.ndarray, float | None]:
+    """``theta`` as one value per cell, and the scalar it was (``None`` if per cell)."""
+    th = np.asarray(theta, dtype=float)
+    if th.ndim == 0:
+        arr, scalar = np.full(n_cells, float(th)), float(th)
+    elif th.shape == (n_cells,):
+        arr, scalar = np.ascontiguousarray(th), None
+    else:
+        raise InvalidMeshError(f"theta must be a scalar or have one value per cell ({n_cells}), got shape {th.shape}")
+    if not np.all((arr >= 0.0) & (arr < 1.0)):
+        raise InvalidMeshError("theta must lie in [0, 1)")
+    return arr, scalar
+
+
+def target_sizes(x, conn, ctype, dim, target) -> np.ndarray:
+    """Per-cell target size ``v`` (in the order of ``conn``): ``'mean'``, the mean
+    ``det S`` of the mesh ``x`` (the paper's default); ``'initial'``, each cell's own
+    mean ``det S`` (the mean where it is not positive); a positive number; or one
+    positive value per cell."""
+    n = conn.shape[0]
+    if isinstance(target, str):
+        if target not in ("mean", "initial"):
+            raise ValueError(f"target must be 'mean', 'initial', a positive number or an array, got {target!r}")
+        vals = evaluate(x, conn, ctype, dim, np.zeros(n), np.ones(n))
+        weights = cell_weights(ctype)
+        mean = float(vals.det_sum.sum() / weights.sum())
+        if not mean > 0:
+            raise InvalidMeshError("the mean cell size of the mesh is not positive")
+        if target == "mean":
+            return np.full(n, mean)
+        v = vals.det_sum / weights
+        return np.where(v > 0, v, mean)
+    arr = np.asarray(target, dtype=float)
+    v = np.full(n, float(arr)) if arr.ndim == 0 else np.ascontiguousarray(arr)
+    if v.shape != (n,):
+        raise InvalidMeshError(f"target sizes must be a scalar or one per cell ({n}), got shape {arr.shape}")
+    if not np.all(np.isfinite(v) & (v > 0)):
+        raise InvalidMeshError("target sizes must be positive and finite")
+    return v
