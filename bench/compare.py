@@ -30,7 +30,11 @@ Usage::
     python bench/compare.py --sizes-2d 1e4 1e5 1e6 --sizes-3d 1e4 3e5 --time-limit 1200
     python bench/compare.py --kinds quad --distortions random --tools localsmooth-2t tmop
 
-Results: bench/results/compare.{md,json}, compare_time.png, compare_qmin_time.png.
+Results: bench/results/compare.{md,json}, compare_time.png, compare_qmin_time.png. The JSON
+holds every row without the localsmooth and Newton runs' per-record traces (time, Q_min,
+Q_0 min), unless ``--traces`` is given; the Markdown's Targets table is computed from the
+traces of the runs in memory, so a report rewritten (``--from-json``) or merged
+(``--merge``) from JSON written without them shows "no trace" in its time columns.
 """
 
 from __future__ import annotations
@@ -406,7 +410,17 @@ def machine() -> dict:
         except Exception:  # noqa: BLE001
             vers[mod] = "not installed"
     return dict(platform=platform.platform(), python=platform.python_version(), cpu=cpu,
-                cores=os.cpu_count(), memory=mem, versions=vers)
+                cores=os.cpu_count(), memory=mem, versions=vers, commit=_commit())
+
+
+def _commit() -> str:
+    """The checkout's commit (``git describe --always --dirty``), or ``'unknown'``."""
+    try:
+        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], cwd=str(ROOT),
+                           capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return r.stdout.strip()
 
 
 def _sci(x) -> str:
@@ -422,9 +436,11 @@ def _fmt(x, f="{:.4f}"):
     return f.format(x)
 
 
-def write_report(results, info, args, path_md, path_json, command=None):
+def write_report(results, info, args, path_md, path_json, command=None, traces=False):
+    """The Markdown report (from ``results`` as given) and the JSON (per-record traces only with ``traces``)."""
     command = command or shlex.join(sys.argv[1:])
-    path_json.write_text(json.dumps(dict(machine=info, args=vars(args), command=command, results=results),
+    rows = results if traces else [{k: v for k, v in r.items() if k != "trace"} for r in results]
+    path_json.write_text(json.dumps(dict(machine=info, args=vars(args), command=command, results=rows),
                                     indent=1))
     cases = []
     for r in results:
@@ -442,7 +458,10 @@ def write_report(results, info, args, path_md, path_json, command=None):
         L += [f"**Note.** {args.note}", ""]
     L += ["## Machine", "",
           f"- {info['cpu']}, {info['cores']} cores, {info['memory']}; {info['platform']}; Python {info['python']}",
-          "- " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()), ""]
+          "- " + ", ".join(f"{k} {v}" for k, v in info["versions"].items())]
+    if info.get("commit"):
+        L.append(f"- commit {info['commit']}")
+    L.append("")
     tol, energy_tol = LOCALSMOOTH_OPTIONS["tol"], LOCALSMOOTH_OPTIONS["energy_tol"]
     L += ["## What is measured", "",
           "Each tool runs once per case in its own process, from the same distorted mesh, boundary",
@@ -505,7 +524,7 @@ def _fastest_to(ls_rows, qmin):
 
 
 def targets_section(results):
-    """The issue's targets, evaluated on whatever sizes were run."""
+    """The comparison's targets, evaluated on whatever sizes were run."""
     L = ["## Targets", ""]
     ok = [r for r in results if r["status"] == "ok"]
     by_case = {}
@@ -514,10 +533,11 @@ def targets_section(results):
     L += ["Per case: the best final Q_theta min of the localsmooth runs; the best peer (highest final",
           "Q_theta min among the tools other than localsmooth and the reference Newton that moved",
           "nodes and left no cell inverted) with its time; the first time any localsmooth run reaches",
-          "99 % of that peer's Q_theta min and the peer's time over it (the issue asks >= 10 at",
+          "99 % of that peer's Q_theta min and the peer's time over it (the target is >= 10 at",
           "10^6 / 3*10^5 nodes), and the same for the peer's exact Q_theta min; TMOP's time over the",
-          "fastest localsmooth run's time to 99 % of TMOP's Q_theta min (issue: >= 25) and TMOP's",
-          "memory growth per node over that run's (issue: >= 2).", "",
+          "fastest localsmooth run's time to 99 % of TMOP's Q_theta min (target: >= 25) and TMOP's",
+          "memory growth per node over that run's (target: >= 2). \"no trace\": the rows were read",
+          "from JSON written without the localsmooth runs' traces (see `--traces`).", "",
           "| case | nodes | ls Q_t min | best peer | its Q_t min | its time s | ls to 99 % s | ratio "
           "| ls to 100 % s | ratio | TMOP / ls time | TMOP / ls memory |", "|" + "---|" * 12]
     for key, rows in by_case.items():
@@ -526,6 +546,7 @@ def targets_section(results):
                  and r["after"]["inverted_cells"] == 0]
         if not ls:
             continue
+        missing = "not reached" if any(r.get("trace") for r in ls) else "no trace"
         cells = [_fmt(max(r["after"]["qt_min"] for r in ls))]
         if peers:
             bp = max(peers, key=lambda r: (r["after"]["qt_min"], -r["seconds"]))
@@ -533,14 +554,14 @@ def targets_section(results):
             cells += [bp["tool"], _fmt(q), _fmt(bp["seconds"], "{:.3f}")]
             for frac in (0.99, 1.0):
                 t, tool = _fastest_to(ls, frac * q)
-                cells += [f"{t:.3f} ({tool})" if t else "not reached", _fmt(bp["seconds"] / t, "{:.1f}") if t else "-"]
+                cells += [f"{t:.3f} ({tool})" if t else missing, _fmt(bp["seconds"] / t, "{:.1f}") if t else "-"]
         else:
             cells += ["-"] * 7
         tm = next((r for r in rows if r["tool"] == "tmop"), None)
         if tm:
             t, tool = _fastest_to(ls, 0.99 * tm["after"]["qt_min"])
             lr = next((r for r in ls if r["tool"] == tool), None)
-            cells.append(_fmt(tm["seconds"] / t, "{:.1f}") if t else "not reached")
+            cells.append(_fmt(tm["seconds"] / t, "{:.1f}") if t else missing)
             if lr:
                 mls = max(lr["peak_mb"] - lr["rss_before_mb"], 1e-9)
                 cells.append(_fmt((tm["peak_mb"] - tm["rss_before_mb"]) / mls, "{:.1f}"))
@@ -549,7 +570,7 @@ def targets_section(results):
         else:
             cells += ["-", "-"]
         L.append(f"| {key[0]} {key[2]} | {ls[0]['n_nodes']} | " + " | ".join(cells) + " |")
-    L += ["", "The issue's targets are stated for the 10^6-node 2D and 3*10^5-node 3D cases on a quiet",
+    L += ["", "The targets are stated for the 10^6-node 2D and 3*10^5-node 3D cases on a quiet",
           "machine; rows at other sizes are indicative only.", ""]
     return L
 
@@ -605,13 +626,13 @@ def plots(results, out_time, out_q):
     plt.close(fig)
 
 
-def merge(paths, stem: Path) -> None:
-    """Combine the results of several runs (see ``--merge``)."""
+def merge(paths, stem: Path, traces=False) -> None:
+    """Combine the results of several runs (see ``--merge``); each row keeps its run's file as ``source``."""
     parts = [(Path(p), json.loads(Path(p).read_text())) for p in paths]
     latest = {}
-    for _, data in parts:
+    for path, data in parts:
         for r in data["results"]:
-            latest[(r["kind"], r["nodes"], r["distortion"], r["tool"])] = r
+            latest[(r["kind"], r["nodes"], r["distortion"], r["tool"])] = dict(r, source=r.get("source", path.name))
     sources = []
     for path, data in parts:
         note = data["args"].get("note")
@@ -622,7 +643,7 @@ def merge(paths, stem: Path) -> None:
     stem.parent.mkdir(parents=True, exist_ok=True)
     results = list(latest.values())
     write_report(results, parts[-1][1]["machine"], saved, stem.with_suffix(".md"), stem.with_suffix(".json"),
-                 command=command)
+                 command=command, traces=traces)
     plots(results, stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
 
 
@@ -643,9 +664,12 @@ def main(argv=None):
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="one report and plots (time against nodes over every size) from the results JSON of "
                          "several runs, running nothing; a case and tool present twice keeps the later run")
+    ap.add_argument("--traces", action="store_true",
+                    help="keep the per-record traces (time, Q_min, Q_0 min) of the localsmooth and Newton runs "
+                         "in the JSON (by default only the Markdown's Targets table is computed from them)")
     args = ap.parse_args(argv)
     if args.merge:
-        merge(args.merge, Path(args.out))
+        merge(args.merge, Path(args.out), traces=args.traces)
         return 0
     if args.from_json:
         data = json.loads(Path(args.from_json).read_text())
@@ -653,7 +677,7 @@ def main(argv=None):
         stem.parent.mkdir(parents=True, exist_ok=True)
         saved = argparse.Namespace(**data["args"])
         write_report(data["results"], data["machine"], saved, stem.with_suffix(".md"), stem.with_suffix(".json"),
-                     command=data.get("command"))
+                     command=data.get("command"), traces=args.traces)
         plots(data["results"], stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
         return 0
     if args.worker:
@@ -695,8 +719,8 @@ def main(argv=None):
                 f"{r['seconds']:.3f} s, Q_t min {r['before']['qt_min']:.4f} -> {r['after']['qt_min']:.4f}, "
                 f"{r['after']['inverted_cells']} inverted")
             print(f"{spec['kind']:>11} {spec['nodes']:>8g} {spec['distortion']:>8} {tool:>18}: {msg}", flush=True)
-            write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"))
-    write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"))
+            write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"), traces=args.traces)
+    write_report(results, info, args, stem.with_suffix(".md"), stem.with_suffix(".json"), traces=args.traces)
     plots(results, stem.parent / (stem.name + "_time.png"), stem.parent / (stem.name + "_qmin_time.png"))
     return 0
 
