@@ -43,6 +43,16 @@ from localsmooth.solve import kernels
 from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
+def commit() -> str:
+    """The checkout's commit (``git describe --always --dirty``), or ``'unknown'``."""
+    try:
+        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], cwd=os.path.dirname(HERE),
+                           capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return r.stdout.strip()
+
+
 def machine() -> dict:
     model = "unknown"
     try:
@@ -61,6 +71,7 @@ def machine() -> dict:
         "numpy": np.__version__,
         "threading_layer": None,
         "date": time.strftime("%Y-%m-%d %H:%M"),
+        "commit": commit(),
     }
 
 
@@ -272,7 +283,8 @@ def report(res) -> str:
         "# Sweep throughput (bench/sweep_rate.py)",
         "",
         f"Machine: {mi['cpu']}, {mi['cores']} cores; Python {mi['python']}, numba {mi['numba']} "
-        f"({mi['threading_layer']} threading layer), numpy {mi['numpy']}; measured {mi['date']}.",
+        f"({mi['threading_layer']} threading layer), numpy {mi['numpy']}; measured {mi['date']}"
+        + (f" at commit {mi['commit']}." if mi.get("commit") else "."),
         "",
         "Perturbed structured meshes (free nodes moved by up to 0.2 h per coordinate), theta = 0.5, target = mean.",
         "Times are the minimum (median in brackets) over consecutive sweeps from the perturbed mesh;",
