@@ -24,7 +24,8 @@ For each case:
 
 Times are the driver's per-sweep records (sweep or cycle plus the monitor); the
 setup of the Smoother is excluded, the hierarchy's setup is included in ``auto`` and
-``full`` (built inside the run). Results: ``bench/results/multilevel.{md,json}``.
+``full`` (built inside the run). Results: ``bench/results/multilevel.{md,json}``; the
+seconds of each of a row's first 60 records go into the JSON only with ``--traces``.
 
 Usage: ``python bench/multilevel.py [--sizes-2d 1e4 1e5 1e6] [--sizes-3d 1e4 1e5 3e5]``
 """
@@ -102,7 +103,7 @@ def first_time(hist, cond):
     return None, None
 
 
-def run_case(kind, nodes, case, cycles, cap):
+def run_case(kind, nodes, case, cycles, cap, traces=False):
     pts, cells = mesh(kind, nodes, case)
     sm = ls.Smoother(pts, cells)
     out = {"kind": kind, "case": case, "nodes": int(len(pts)), "moving": int(sm.colour_nodes.size)}
@@ -131,10 +132,11 @@ def run_case(kind, nodes, case, cycles, cap):
                       "q_min": r.history[-1].q_min, "I_rel": r.history[-1].energy / e_ref - 1,
                       "t_q1pct": tq, "sweeps_q1pct": kq, "t_I1e-6": te, "sweeps_I1e-6": ke,
                       "levels_used": "".join(str(min(9, rec.levels)) for rec in r.history[1:61]),
-                      "record_seconds": [round(rec.seconds, 3) for rec in r.history[1:61]],
                       "extrapolated": int(sum(rec.extrapolation > 0 for rec in r.history)),
                       "median_factor": float(np.median([rec.extrapolation for rec in r.history
                                                         if rec.extrapolation > 0] or [0.0]))}
+        if traces:
+            rows[name]["record_seconds"] = [round(rec.seconds, 3) for rec in r.history[1:61]]
         if name == "single":
             out["fine_sweep_s"] = float(np.median([rec.seconds for rec in r.history[1:]]))
     out["cycle_in_fine_sweeps"] = round(full_cycle / out["fine_sweep_s"], 1)
@@ -154,7 +156,9 @@ def write_md(results, info, path):
     lines = ["# Multilevel against single-level sweeps", "",
              "Made by `python bench/multilevel.py " + info["args"] + "`.", "",
              f"Machine: {info['machine']['cpu']}, {info['machine']['cores']} cores; numba "
-             f"{info['machine']['numba']}, {info['threads']} threads. See the script's docstring for the cases.", "",
+             f"{info['machine']['numba']}, {info['threads']} threads; measured {info['machine']['date']}"
+             + (f" at commit {info['machine']['commit']}" if info["machine"].get("commit") else "")
+             + ". See the script's docstring for the cases.", "",
              "## Cycle counts and costs", "",
              "| mesh | case | nodes | levels | dofs per level | setup s | hierarchy B/node | full cycle = fine sweeps "
              "| full cycles to I_h 1e-6 | converged Q_min |",
@@ -194,6 +198,7 @@ def main(argv=None):
     ap.add_argument("--cycles", type=int, default=30, help="full cycles of the reference run")
     ap.add_argument("--cap", type=float, default=120.0, help="seconds per run (the reference gets 4x)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "multilevel"))
+    ap.add_argument("--traces", action="store_true", help="also write each row's per-record seconds to the JSON")
     args = ap.parse_args(argv)
     # compile on a small mesh first
     for kind in ("tri", "quad", "tet", "hex"):
@@ -205,7 +210,7 @@ def main(argv=None):
             "args": " ".join(sys.argv[1:] if argv is None else argv)}
     for kind, size in plan:
         for case in args.cases:
-            r = run_case(kind, int(size), case, args.cycles, args.cap)
+            r = run_case(kind, int(size), case, args.cycles, args.cap, traces=args.traces)
             results.append(r)
             print(json.dumps({k: v for k, v in r.items() if k != "rows"}), flush=True)
             for name, row in r["rows"].items():
