@@ -6,7 +6,7 @@ records the wall time, the sweeps, and the worst quality of the result measured
 both ways: over the 8 corner matrices, and over all 64 combinational matrices,
 whose minimum bounds ``Q_theta`` from below everywhere inside every trilinear cell
 (the maximum principle), i.e. the worst interior quality that is guaranteed.
-Results go to ``bench/results/hex_rules.md`` (``--out``).
+Results go to ``bench/results/hex_rules.{md,json}`` (``--out``).
 """
 
 from __future__ import annotations
@@ -39,8 +39,10 @@ def block(n, twist):
 
 
 def main():
+    import json
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=OUT, help="output path without the .md suffix")
+    ap.add_argument("--out", default=OUT, help="output path without the .md / .json suffix")
     out = ap.parse_args().out
     rows = []
     # compile every kernel the timed runs may use. The multilevel cycle's kernels (hierarchy,
@@ -65,9 +67,14 @@ def main():
             rows.append((n, twist, len(pts), rule, res.sweeps, res.reason, dt, q0c, q0b, qc, qb))
             print(rows[-1], flush=True)
     mi = machine()
+    keys = ("cubes", "twist", "nodes", "rule", "sweeps", "stop", "wall_s", "q_corner_before", "q_bound_before",
+            "q_corner_after", "q_bound_after")
+    with open(out + ".json", "w") as fh:
+        json.dump({"machine": mi, "rows": [dict(zip(keys, r)) for r in rows]}, fh, indent=1)
     lines = [
         "# Hexahedra: corner rule against the 64-matrix bound rule (bench/hex_rules.py)", "",
-        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']}; all threads.", "",
+        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']} at commit "
+        f"{mi['commit']}; all threads.", "",
         "Perturbed hexahedral blocks (free nodes moved by up to 0.25 h), theta = 0.5, target = mean, "
         "default stopping rule. 'Q corner' is the minimum of Q_theta over the 8 corner matrices of every "
         "cell, 'Q bound' the minimum over the 64 combinational matrices: the guaranteed worst quality "
