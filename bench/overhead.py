@@ -5,7 +5,7 @@ On a perturbed 1,000-node triangle mesh, a ``Smoother`` is built once; then
 ``smooth(points, max_sweeps=k, tol=0)`` is timed for k = 0 and k = 5 (median of
 many calls), and the sweep kernel alone for 5 sweeps. Overhead = call time minus
 the kernel time of its sweeps (the per-sweep monitor is counted as overhead).
-Results go to ``bench/results/overhead.md``.
+Results go to ``bench/results/overhead.{md,json}`` (``--out``).
 """
 
 from __future__ import annotations
@@ -38,7 +38,14 @@ def median_time(fn, repeats=50):
     return float(np.median(ts))
 
 
-def main():
+def main(argv=None):
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "overhead"),
+                    help="output path without the .md / .json suffix")
+    args = ap.parse_args(argv)
     p, c = g.rectangle_triangles(31, 31)
     fixed = g.boundary_mask_rectangle(p)
     pts = g.perturb(p, 0.2 / 31, fixed, seed=3)
@@ -65,10 +72,15 @@ def main():
 
     kern5 = median_time(five)
     mi = machine()
+    ms = {"smoother_ms": setup * 1e3, "smooth_0_sweeps_ms": call0 * 1e3, "smooth_5_sweeps_ms": call5 * 1e3,
+          "kernel_5_sweeps_ms": kern5 * 1e3, "overhead_ms": (call5 - kern5) * 1e3}
+    with open(args.out + ".json", "w") as fh:
+        json.dump({"machine": mi, "threads": numba.get_num_threads(), "nodes": int(m.n_points), "cells": int(m.n_cells),
+                   "calls": 50, **ms}, fh, indent=1)
     lines = [
         "# Per-call overhead of Smoother.smooth (bench/overhead.py)", "",
-        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']}; "
-        f"{numba.get_num_threads()} threads.", "",
+        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']} at commit "
+        f"{mi['commit']}; {numba.get_num_threads()} threads.", "",
         f"Mesh: {m.n_points} nodes, {m.n_cells} triangles, perturbed; medians of 50 calls.", "",
         "| what | ms |", "|---|---:|",
         f"| building the Smoother (adjacency, boundary, colouring), warm kernels | {setup * 1e3:.2f} |",
@@ -79,7 +91,7 @@ def main():
     ]
     text = "\n".join(lines) + "\n"
     print(text)
-    with open(os.path.join(HERE, "results", "overhead.md"), "w") as fh:
+    with open(args.out + ".md", "w") as fh:
         fh.write(text)
 
 
