@@ -6,7 +6,7 @@ nodes thrown 2 to 3 edge lengths in a random direction (seeded). Each is smoothe
 with the defaults (``untangle='auto'``) and 5 smooth-phase sweeps after the switch.
 The phase rates are the kernel alone (``sweep.sweep``) on the untangled mesh, with
 ``eps = 1e-3 v`` against ``eps = 0``, compilation excluded. Results go to
-``bench/results/untangle.md``.
+``bench/results/untangle.{md,json}`` (``--out``).
 """
 
 from __future__ import annotations
@@ -59,7 +59,14 @@ def phase_rates(sm, x, repeats=3):
     return out
 
 
-def main():
+def main(argv=None):
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "untangle"),
+                    help="output path without the .md / .json suffix")
+    args = ap.parse_args(argv)
     cases = [("tri", 1e5), ("quad", 1e5), ("tri", 1e6), ("quad", 1e6), ("tet", 1e5), ("hex", 1e5)]
     sm, bad = tangled("tri", 400)
     sm.smooth(bad, max_sweeps=2)
@@ -82,10 +89,13 @@ def main():
         rows.append(row)
         print(row, flush=True)
     mi = machine()
+    with open(args.out + ".json", "w") as fh:
+        json.dump({"machine": mi, "threads": numba.get_num_threads(), "rows": rows}, fh, indent=1,
+                  default=lambda x: x.item() if hasattr(x, "item") else str(x))
     lines = [
         "# Untangling (bench/untangle.py)", "",
-        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']}; "
-        f"{numba.get_num_threads()} threads.", "",
+        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']} at commit "
+        f"{mi['commit']}; {numba.get_num_threads()} threads.", "",
         "Perturbed structured meshes with 5 % of the free nodes thrown 2-3 edge lengths (seed 11); "
         "theta = 0.5, target = mean, untangle = auto, then 5 barrier sweeps. 'untangle s' sums the "
         "untangle-phase sweeps with their monitor; 'total s' is the whole call (set-up of the "
@@ -99,7 +109,7 @@ def main():
             f"| {r['kind']} | {r['nodes']} | {r['inverted_before']} | {r['untangle_sweeps']} | {r['first_valid']} | "
             f"{r['untangle_s']:.2f} | {r['total_s']:.2f} | {r['valid']} | {r['barrier_sweep_s']*1e3:.1f} | "
             f"{r['penalty_sweep_s']*1e3:.1f} | {r['penalty_sweep_s'] / r['barrier_sweep_s']:.2f} |")
-    with open(os.path.join(HERE, "results", "untangle.md"), "w") as fh:
+    with open(args.out + ".md", "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
 
