@@ -8,7 +8,8 @@ then gives the iterations the default stopping rule of ``Smoother.smooth``
 (``tol=1e-4``, ``energy_tol=1e-6``, ``'both'``) would have taken, and those to a
 gradient norm ``1e-8`` of the initial one. ``OPENBLAS_NUM_THREADS`` is set to 1
 (unless set already): on the 2 shared cores OpenBLAS threads measured up to 50
-times slower vector products. Results go to ``bench/results/reference_newton.md``.
+times slower vector products. Results go to ``bench/results/reference_newton.md`` and a
+JSON of the same rows next to it (``--out``).
 
     python bench/reference_newton.py [--sizes 99 315] [--kinds tri quad]
 """
@@ -121,11 +122,19 @@ def _f(x, fmt="{:.2f}"):
 
 
 def write(rows, args):
+    import json
+
     info = machine()
+    with open(os.path.splitext(args.out)[0] + ".json", "w") as fh:
+        json.dump({"machine": info, "command": f"python bench/reference_newton.py {' '.join(sys.argv[1:])}".strip(),
+                   "numba_threads": numba.get_num_threads(),
+                   "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "rows": rows},
+                  fh, indent=1, default=lambda x: x.item() if hasattr(x, "item") else str(x))
     lines = [
         "# Reference global Newton: time per iteration and iterations to converge",
         "",
-        f"Script: `bench/reference_newton.py {' '.join(sys.argv[1:])}`".rstrip() + f", {datetime.date.today()}.",
+        f"Script: `bench/reference_newton.py {' '.join(sys.argv[1:])}`".rstrip() + f", {datetime.date.today()}"
+        f", commit {info['commit']}.",
         f"Machine: a virtual machine with {info['cores']} cores of an {info['cpu']} processor, Python {info['python']}, "
         f"numba {numba.__version__}, numpy {np.__version__}, {numba.get_num_threads()} numba threads, "
         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}. Other jobs shared the machine during "
