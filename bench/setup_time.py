@@ -8,10 +8,11 @@ For a perturbed structured triangle or quad mesh of about ``--nodes`` nodes, mea
   after, the monitor;
 * ``Smoother.hierarchy()``: the multilevel hierarchy (built when a cycle first needs it).
 
-Prints one JSON line per mesh. ``--root`` puts another checkout first on the import
-path, to measure an earlier version with the same script.
+Prints one JSON line per mesh and writes the rows to ``bench/results/setup_time.{md,json}``
+(``--out``). ``--root`` puts another checkout first on the import path, to measure an
+earlier version with the same script (each row names the commit of the checkout it ran).
 
-Usage: ``python bench/setup_time.py [--kinds tri quad] [--nodes 1e6] [--root PATH]``
+Usage: ``python bench/setup_time.py [--kinds tri quad] [--nodes 1e6] [--root PATH] [--out STEM]``
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def main(argv=None):
     ap.add_argument("--kinds", nargs="+", default=["tri", "quad"])
     ap.add_argument("--nodes", type=float, default=1e6)
     ap.add_argument("--root", default=os.path.dirname(HERE))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "setup_time"),
+                    help="output path without the .md / .json suffix")
     args = ap.parse_args(argv)
     sys.path.insert(0, os.path.abspath(args.root))
     import localsmooth as ls  # from --root; sweep_rate below reuses this import
@@ -41,6 +44,7 @@ def main(argv=None):
     w = ls.Smoother(*g.rectangle_quads(5, 5))
     w.smooth(max_sweeps=1)
     w.hierarchy()
+    rows = []
     for kind in args.kinds:
         q, cells, _ = build(kind, args.nodes)
         t0 = time.perf_counter()
@@ -50,11 +54,37 @@ def main(argv=None):
         t2 = time.perf_counter()
         sm.hierarchy()
         t3 = time.perf_counter()
-        print(json.dumps(dict(root=os.path.abspath(args.root), kind=kind, nodes=len(q),
-                              smoother_s=round(t1 - t0, 3),
-                              smooth_overhead_s=round(t2 - t1 - r.history[1].seconds, 3),
-                              sweep_s=round(r.history[1].seconds, 3), hierarchy_s=round(t3 - t2, 3))), flush=True)
+        rows.append(dict(root=os.path.abspath(args.root), kind=kind, nodes=len(q),
+                         smoother_s=round(t1 - t0, 3),
+                         smooth_overhead_s=round(t2 - t1 - r.history[1].seconds, 3),
+                         sweep_s=round(r.history[1].seconds, 3), hierarchy_s=round(t3 - t2, 3)))
+        print(json.dumps(rows[-1]), flush=True)
+    write(rows, args)
     return 0
+
+
+def write(rows, args):
+    """``--out``.json and .md: one row per mesh, with the commit of the checkout measured."""
+    from sweep_rate import commit, machine
+
+    mi = machine()
+    version = commit(os.path.abspath(args.root))
+    for row in rows:
+        row["commit"] = version
+    command = "python bench/setup_time.py " + " ".join(sys.argv[1:])
+    with open(args.out + ".json", "w") as fh:
+        json.dump({"machine": mi, "command": command.strip(), "rows": rows}, fh, indent=1)
+    lines = ["# Set-up costs beyond the sweeps (bench/setup_time.py)", "",
+             f"Made by `{command.strip()}`.", "",
+             (f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']}; "
+              f"the checkout measured at commit {version}."), "",
+             "| mesh | nodes | commit | Smoother(...) s | smooth() beyond its sweep s | sweep s | hierarchy s |",
+             "|---|---:|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['kind']} | {r['nodes']} | {r['commit']} | {r['smoother_s']:.3f} | "
+                     f"{r['smooth_overhead_s']:.3f} | {r['sweep_s']:.3f} | {r['hierarchy_s']:.3f} |")
+    with open(args.out + ".md", "w") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -43,10 +43,11 @@ from localsmooth.solve import kernels
 from localsmooth.solve.sweep import sweep  # noqa: E402
 
 
-def commit() -> str:
-    """The checkout's commit (``git describe --always --dirty``), or ``'unknown'``."""
+def commit(root=None) -> str:
+    """The commit of the checkout at ``root`` (default: this one) by ``git describe --always --dirty``,
+    or ``'unknown'``."""
     try:
-        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], cwd=os.path.dirname(HERE),
+        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], cwd=root or os.path.dirname(HERE),
                            capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
