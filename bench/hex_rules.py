@@ -73,8 +73,8 @@ def main():
         json.dump({"machine": mi, "rows": [dict(zip(keys, r)) for r in rows]}, fh, indent=1)
     lines = [
         "# Hexahedra: corner rule against the 64-matrix bound rule (bench/hex_rules.py)", "",
-        f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']} at commit "
-        f"{mi['commit']}; all threads.", "",
+        (f"Machine: {mi['cpu']}, {mi['cores']} cores, numba {mi['numba']}; measured {mi['date']} at commit "
+         f"{mi['commit']}; all threads."), "",
         "Perturbed hexahedral blocks (free nodes moved by up to 0.25 h), theta = 0.5, target = mean, "
         "default stopping rule. 'Q corner' is the minimum of Q_theta over the 8 corner matrices of every "
         "cell, 'Q bound' the minimum over the 64 combinational matrices: the guaranteed worst quality "
