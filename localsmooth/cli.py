@@ -297,13 +297,11 @@ def _quality_file(args, out, err) -> int:
     print(f"{args.input}: {sm.model.n_points} points", file=out)
     print(rep.table(), file=out)
     if args.plot:
-        from .plot import _plt, plot_histogram
+        from .plot import _file_figure, plot_histogram
 
-        plt = _plt()
-        fig, ax = plt.subplots()
-        plot_histogram(rep, [os.path.basename(args.input)], ax=ax)
+        fig = _file_figure()
+        plot_histogram(rep, [os.path.basename(args.input)], ax=fig.subplots())
         fig.savefig(args.plot, dpi=110)
-        plt.close(fig)
         print(f"wrote {args.plot}", file=out)
     if args.write:
         import meshio

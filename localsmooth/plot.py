@@ -1,7 +1,11 @@
 """Plots (matplotlib, imported lazily): mesh coloured by quality, histograms, history.
 
-Every function takes an optional ``ax`` and returns the axes it drew on. Figures
-are made with the non-interactive Agg backend when no backend is chosen yet.
+Every function takes an optional ``ax`` and returns the axes it drew on. The
+matplotlib backend is never changed: figures made here without an ``ax`` are pyplot
+figures of the backend in use (inline in Jupyter, a window in an interactive
+session), and figures that are only written to a file (``before_after(result,
+path)``, the command line's ``--plot``) are :class:`matplotlib.figure.Figure`
+objects with their own canvas, outside pyplot.
 """
 
 from __future__ import annotations
@@ -10,16 +14,17 @@ import numpy as np
 
 
 def _plt():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "ps", "cairo"):
-        try:
-            matplotlib.use("Agg", force=False)
-        except Exception:  # pragma: no cover - a GUI backend is already in use
-            pass
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _file_figure(**kwargs):
+    """A figure for writing to a file: not registered with pyplot, so it needs no
+    backend, leaves the one in use alone and is freed with its last reference."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def _ax(ax):
@@ -107,10 +112,13 @@ def plot_history(history, *, ax=None, energy=True):
 
 def before_after(result, path=None, *, title=None):
     """Figure with the mesh before and after smoothing (coloured by cell quality),
-    the quality histograms and the history; saved to ``path`` if given."""
-    plt = _plt()
+    the quality histograms and the history; saved to ``path`` if given.
+
+    With ``path`` the figure is made outside pyplot (see :func:`_file_figure`);
+    without it, it is a pyplot figure of the backend in use."""
     model = result.model
-    fig, axes = plt.subplots(2, 2, figsize=(12, 10))
+    fig = _file_figure(figsize=(12, 10)) if path is not None else _plt().figure(figsize=(12, 10))
+    axes = fig.subplots(2, 2)
     plot_mesh(model, np.asarray(result.input_points)[:, : model.dim], result.before.cell_q_theta, ax=axes[0, 0])
     axes[0, 0].set_title(f"before: Q_min {result.before.q_theta_min:.3f}")
     plot_mesh(model, np.asarray(result.points)[:, : model.dim], result.after.cell_q_theta, ax=axes[0, 1])
@@ -122,7 +130,6 @@ def before_after(result, path=None, *, title=None):
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return fig
 
 

@@ -161,3 +161,28 @@ def test_levels_option(tmp_path, mesh_file):
     for bad in ("0", "x"):
         code, out, err = run("smooth", mesh_file, tmp_path / "c.vtu", "--levels", bad)
         assert code == EXIT_USAGE and "--levels" in err
+
+
+def test_plots_keep_the_matplotlib_backend(tmp_path, mesh_file):
+    """``--plot`` writes its figure without pyplot: a backend chosen in the same process
+    (here matplotlib's template backend, neither Agg nor a file backend) stays."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    old = matplotlib.get_backend()
+    plt.close("all")
+    matplotlib.use("template")
+    try:
+        code, _, err = run("quality", mesh_file, "--plot", tmp_path / "q.png")
+        assert code == EXIT_OK, err
+        assert matplotlib.get_backend() == "template"
+        code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "-q", "--max-sweeps", "2",
+                           "--plot", tmp_path / "s.png")
+        assert code == EXIT_OK, err
+        assert matplotlib.get_backend() == "template"
+        assert plt.get_fignums() == []
+        for name in ("q.png", "s.png"):
+            assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    finally:
+        plt.close("all")
+        matplotlib.use(old)
