@@ -311,7 +311,8 @@ def _quality_file(args, out, err) -> int:
         cd["quality_shape"] = cell_data_arrays(sm.model, rep.cell_q0)
         cd["det_min"] = cell_data_arrays(sm.model, rep.cell_det_min)
         out_mesh = meshio.Mesh(mesh.points, mesh.cells, point_data=mesh.point_data, cell_data=cd,
-                               field_data=mesh.field_data, cell_sets=mesh.cell_sets)
+                               field_data=mesh.field_data, point_sets=mesh.point_sets,
+                               cell_sets=mesh.cell_sets)
         io.write(args.write, out_mesh, overwrite_input=args.input)
         print(f"wrote {args.write}", file=out)
     return EXIT_OK

@@ -186,3 +186,74 @@ def test_plots_keep_the_matplotlib_backend(tmp_path, mesh_file):
     finally:
         plt.close("all")
         matplotlib.use(old)
+
+
+def _mesh_with_data():
+    """The mixed test mesh with a pass-through line block, point and cell data, field
+    data, point sets and cell sets."""
+    pts, cells, _ = perturbed("mixed", 6, 0.24, 5)
+    n = len(pts)
+    edge = np.flatnonzero(np.isclose(pts[:, 1], 0.0))
+    blocks = list(cells.items()) + [("line", np.column_stack([edge[:-1], edge[1:]]))]
+    return meshio.Mesh(
+        np.column_stack([pts, np.zeros(n)]), blocks,
+        point_data={"temperature": np.linspace(0.0, 1.0, n)},
+        cell_data={"material": [np.arange(len(c), dtype=np.int32) + 100 * i for i, (_, c) in enumerate(blocks)]},
+        field_data={"inlet": np.array([7, 1])},
+        point_sets={"bottom": edge, "corner": np.array([0])},
+        cell_sets={"first": [np.array([0, 1, 2])] + [np.array([], dtype=np.int64)] * (len(blocks) - 1)},
+    )
+
+
+@pytest.mark.parametrize("fmt", ("inp", "vtu"))
+def test_quality_write_keeps_the_mesh_data(tmp_path, fmt):
+    """``quality --write`` keeps what the format stores: point and cell sets (Abaqus),
+    point and cell data (VTU), and every cell block, next to the quality cell data."""
+    full = _mesh_with_data()
+    if fmt == "inp":
+        m = meshio.Mesh(full.points, full.cells, point_sets=full.point_sets, cell_sets=full.cell_sets)
+    else:
+        m = meshio.Mesh(full.points, full.cells, point_data=full.point_data, cell_data=full.cell_data)
+    src, dst = tmp_path / f"in.{fmt}", tmp_path / f"out.{fmt}"
+    ls.write(src, m)
+    code, _, err = run("quality", src, "--write", dst)
+    assert code == EXIT_OK, err
+    back = ls.read(dst)
+    assert [b.type for b in back.cells] == ["triangle", "quad", "line"]
+    for a, b in zip(back.cells, full.cells):
+        assert np.array_equal(a.data, b.data)
+    if fmt == "inp":
+        assert sorted(back.point_sets) == ["bottom", "corner"]
+        for k in ("bottom", "corner"):
+            assert np.array_equal(np.sort(back.point_sets[k]), full.point_sets[k])
+        assert list(back.cell_sets) == ["first"]
+        for a, b in zip(back.cell_sets["first"], full.cell_sets["first"]):
+            assert np.array_equal(a, b)
+    else:
+        assert np.allclose(back.point_data["temperature"], full.point_data["temperature"])
+        for a, b in zip(back.cell_data["material"], full.cell_data["material"]):
+            assert np.array_equal(a, b)
+        q = back.cell_data["quality"]
+        assert np.all(np.isnan(q[2])) and all(np.all((q[i] > 0) & (q[i] <= 1)) for i in (0, 1))
+
+
+def test_quality_write_passes_everything_to_the_writer(tmp_path, monkeypatch):
+    """No format keeps every kind of data through meshio, so the mesh handed to the
+    writer is checked: all that was read, plus the three quality fields."""
+    full = _mesh_with_data()
+    written = {}
+    monkeypatch.setattr(ls.io, "read", lambda path, file_format=None: _mesh_with_data())
+    monkeypatch.setattr(ls.io, "write", lambda path, mesh, **kw: written.update(mesh=mesh))
+    code, _, err = run("quality", tmp_path / "in.vtu", "--write", tmp_path / "out.vtu")
+    assert code == EXIT_OK, err
+    m = written["mesh"]
+    assert np.array_equal(m.points, full.points)
+    assert [b.type for b in m.cells] == ["triangle", "quad", "line"]
+    assert sorted(m.cell_data) == ["det_min", "material", "quality", "quality_shape"]
+    for a, b in zip(m.cell_data["material"], full.cell_data["material"]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(m.point_data["temperature"], full.point_data["temperature"])
+    assert np.array_equal(m.field_data["inlet"], [7, 1])
+    assert sorted(m.point_sets) == ["bottom", "corner"]
+    assert np.array_equal(m.point_sets["bottom"], full.point_sets["bottom"])
+    assert np.array_equal(m.cell_sets["first"][0], [0, 1, 2])
