@@ -36,11 +36,22 @@ def _theta(text):
     return v
 
 
-def _positive_int(text):
-    v = int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError("must be >= 0")
+def _int_at_least(text, low):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {v}")
     return v
+
+
+def _positive_int(text):
+    return _int_at_least(text, 1)
+
+
+def _non_negative_int(text):
+    return _int_at_least(text, 0)
 
 
 def _levels(text):
@@ -114,13 +125,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="input mesh (any format meshio reads)")
     p.add_argument("output", help="output mesh (format from the extension)")
     _add_metric_options(p)
-    p.add_argument("--max-sweeps", type=_positive_int, default=100, help="maximum number of sweeps (default 100)")
+    p.add_argument("--max-sweeps", type=_non_negative_int, default=100,
+                   help="maximum number of sweeps (default 100; 0 only reports the quality)")
     p.add_argument("--tol", type=float, default=1e-4,
                    help="stop when Q_min changes less than this between sweeps (default 1e-4; 0 runs --max-sweeps sweeps)")
     p.add_argument("--energy-tol", type=float, default=1e-6, help="relative I_h decrease below which the energy rule holds (default 1e-6)")
     p.add_argument("--criterion", choices=("both", "qmin", "energy"), default="both",
                    help="stopping rule: Q_min change (paper), relative I_h change, or both (default)")
-    p.add_argument("--threads", type=int, default=None, help="number of threads (default: all cores)")
+    p.add_argument("--threads", type=_positive_int, default=None, help="number of threads (default: all cores)")
     p.add_argument("--history", metavar="FILE.csv", help="write the per-sweep monitor history as CSV")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
     p.add_argument("--steps", metavar="PATTERN",
@@ -129,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--untangle", choices=("auto", "always", "never"), default="auto",
                    help="untangle folded input first (auto, default), always start with the penalised "
                         "functional, or refuse folded input (never)")
-    p.add_argument("--max-untangle-sweeps", type=_positive_int, default=200,
+    p.add_argument("--max-untangle-sweeps", type=_non_negative_int, default=200,
                    help="maximum sweeps of the untangle phase (default 200)")
     p.add_argument("--allow-invalid", action="store_true",
                    help="exit 0 even if inverted cells remain (the best iterate is written either way)")

@@ -1,5 +1,6 @@
 """The command line, run in-process through ``localsmooth.cli.main``."""
 
+import argparse
 import csv
 import io
 
@@ -257,3 +258,30 @@ def test_quality_write_passes_everything_to_the_writer(tmp_path, monkeypatch):
     assert sorted(m.point_sets) == ["bottom", "corner"]
     assert np.array_equal(m.point_sets["bottom"], full.point_sets["bottom"])
     assert np.array_equal(m.cell_sets["first"][0], [0, 1, 2])
+
+
+def test_integer_options(tmp_path, mesh_file):
+    """``--threads`` takes integers >= 1; the sweep limits take 0 (``--max-sweeps 0``
+    evaluates the input and writes it with its quality), but nothing negative."""
+    # rejected while parsing, before the (missing) input is read
+    code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", "--threads", "0")
+    assert code == EXIT_USAGE
+    assert "argument --threads: must be an integer >= 1, got 0" in err
+    with pytest.raises(argparse.ArgumentTypeError, match="must be an integer >= 1, got 0"):
+        ls.cli._positive_int("0")
+    assert ls.cli._positive_int("1") == 1 and ls.cli._non_negative_int("0") == 0
+    for fn, bad in ((ls.cli._positive_int, "-2"), (ls.cli._non_negative_int, "-1"), (ls.cli._non_negative_int, "x")):
+        with pytest.raises(argparse.ArgumentTypeError, match=">= "):
+            fn(bad)
+    for opt in ("--max-sweeps", "--max-untangle-sweeps"):
+        code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", opt, "-1")
+        assert code == EXIT_USAGE and f"argument {opt}: must be an integer >= 0, got -1" in err
+    out_path = tmp_path / "o.vtu"
+    code, out, err = run("smooth", mesh_file, out_path, "--max-sweeps", "0", "--max-untangle-sweeps", "0",
+                         "--threads", "1", "-q")
+    assert code == EXIT_OK, err
+    assert "after 0 sweep(s)" in out
+    res = ls.read(out_path)
+    assert np.array_equal(res.points, ls.read(mesh_file).points)
+    q_min = ls.quality(ls.read(mesh_file)).q_theta_min
+    assert np.nanmin(np.concatenate(res.cell_data["quality"])) == pytest.approx(q_min)
