@@ -5,6 +5,8 @@ unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid inp
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
 be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
+An internal error prints one line naming the exception; with ``LOCALSMOOTH_DEBUG=1``
+in the environment its traceback too.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ EXIT_READ = 3
 EXIT_INVALID = 4
 EXIT_WRITE = 5
 EXIT_TANGLED = 6
+
+#: environment variable that makes an internal error print its traceback
+DEBUG_ENV = "LOCALSMOOTH_DEBUG"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -371,6 +376,18 @@ def main(argv=None, *, out=None, err=None) -> int:
     except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)
         return next(code for kind, code in codes if isinstance(exc, kind))
+    except BrokenPipeError:  # for main_entry
+        raise
+    except Exception as exc:  # a bug: one line, or the traceback too with LOCALSMOOTH_DEBUG set
+        debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
+        if debug:
+            import traceback
+
+            traceback.print_exc(file=err)
+        hint = "" if debug else f" (set {DEBUG_ENV}=1 for the traceback)"
+        text = str(exc).replace("\n", " ")
+        print(f"localsmooth: internal error: {type(exc).__name__}: {text}{hint}", file=err)
+        return EXIT_INTERNAL
 
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper

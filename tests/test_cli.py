@@ -285,3 +285,51 @@ def test_integer_options(tmp_path, mesh_file):
     assert np.array_equal(res.points, ls.read(mesh_file).points)
     q_min = ls.quality(ls.read(mesh_file)).q_theta_min
     assert np.nanmin(np.concatenate(res.cell_data["quality"])) == pytest.approx(q_min)
+
+
+def _failing_read(exc):
+    def read(path, file_format=None):
+        raise exc
+    return read
+
+
+def test_an_unexpected_exception_is_an_internal_error(tmp_path, monkeypatch):
+    """A bug gives exit code 1 and one line on stderr naming the exception, unless
+    LOCALSMOOTH_DEBUG is set: then the traceback comes first."""
+    from localsmooth.cli import EXIT_INTERNAL
+
+    monkeypatch.delenv("LOCALSMOOTH_DEBUG", raising=False)
+    monkeypatch.setattr(ls.io, "read", _failing_read(TypeError("unsupported operand\nfor +")))
+    code, out, err = run("quality", tmp_path / "in.vtu")
+    assert code == EXIT_INTERNAL == 1
+    assert err == ("localsmooth: internal error: TypeError: unsupported operand for + "
+                   "(set LOCALSMOOTH_DEBUG=1 for the traceback)\n")
+    monkeypatch.setenv("LOCALSMOOTH_DEBUG", "1")
+    code, out, err = run("quality", tmp_path / "in.vtu")
+    assert code == EXIT_INTERNAL
+    assert err.startswith("Traceback (most recent call last):")
+    assert 'raise exc' in err
+    assert err.splitlines()[-1] == "localsmooth: internal error: TypeError: unsupported operand for +"
+    # expected errors keep their own codes; interruptions and broken pipes are not internal errors
+    monkeypatch.setattr(ls.io, "read", _failing_read(ValueError("bad")))
+    assert run("quality", tmp_path / "in.vtu")[0] == EXIT_USAGE
+    for exc in (KeyboardInterrupt(), BrokenPipeError()):
+        monkeypatch.setattr(ls.io, "read", _failing_read(exc))
+        with pytest.raises(type(exc)):
+            run("quality", tmp_path / "in.vtu")
+
+
+def test_console_entry_exit_code_on_an_internal_error(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import localsmooth.cli as cli, localsmooth.io as io\n"
+            "def read(path, file_format=None):\n    raise RuntimeError('no luck')\n"
+            "io.read = read\nimport sys\nsys.argv = ['localsmooth', 'quality', 'in.vtu']\ncli.main_entry()\n")
+    env = {k: v for k, v in os.environ.items() if k != "LOCALSMOOTH_DEBUG"}
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 1
+    assert p.stderr.splitlines() == ["localsmooth: internal error: RuntimeError: no luck "
+                                     "(set LOCALSMOOTH_DEBUG=1 for the traceback)"]
