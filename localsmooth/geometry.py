@@ -15,7 +15,6 @@ import numpy as np
 
 # codes used by the kernels; parameters are packed into 10 floats
 LINE, CIRCLE, PLANE, SPHERE, CYLINDER = 1, 2, 3, 4, 5
-CURVES = (LINE, CIRCLE)
 N_PARAMS = 10
 
 
