@@ -5,6 +5,8 @@ unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid inp
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
 be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
+An internal error prints one line naming the exception; with ``LOCALSMOOTH_DEBUG=1``
+in the environment its traceback too.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ EXIT_INVALID = 4
 EXIT_WRITE = 5
 EXIT_TANGLED = 6
 
+#: environment variable that makes an internal error print its traceback
+DEBUG_ENV = "LOCALSMOOTH_DEBUG"
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # usage errors exit with EXIT_USAGE and a short message
@@ -40,11 +45,22 @@ def _theta(text):
     return v
 
 
-def _positive_int(text):
-    v = int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError("must be >= 0")
+def _int_at_least(text, low):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {v}")
     return v
+
+
+def _positive_int(text):
+    return _int_at_least(text, 1)
+
+
+def _non_negative_int(text):
+    return _int_at_least(text, 0)
 
 
 def _levels(text):
@@ -130,10 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="input mesh (any format meshio reads)")
     p.add_argument("output", help="output mesh (format from the extension)")
     _add_metric_options(p)
-    p.add_argument("--max-iterations", "--max-sweeps", dest="max_iterations", type=_positive_int,
+    p.add_argument("--max-iterations", "--max-sweeps", dest="max_iterations", type=_non_negative_int,
                    default=D.max_iterations,
                    help="maximum number of iterations, each one fine sweep or one multilevel cycle "
-                        f"(default {D.max_iterations}; --max-sweeps is its old name)")
+                        f"(default {D.max_iterations}; 0 only reports the quality; --max-sweeps is its old name)")
     p.add_argument("--tol", type=_tolerance, default=D.tol,
                    help="stop when Q_min changes less than this between iterations "
                         f"(default {D.tol:g}; 0 runs --max-iterations iterations)")
@@ -151,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="untangle folded input first (auto), always start with the penalised "
                         f"functional, or refuse folded input (never); default {D.untangle}")
     p.add_argument("--max-untangle-iterations", "--max-untangle-sweeps", dest="max_untangle_iterations",
-                   type=_positive_int, default=D.max_untangle_iterations,
+                   type=_non_negative_int, default=D.max_untangle_iterations,
                    help=f"maximum iterations of the untangle phase (default {D.max_untangle_iterations}; "
                         "--max-untangle-sweeps is its old name)")
     p.add_argument("--allow-invalid", action="store_true",
@@ -310,7 +326,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
 def _quality_file(args, out, err) -> int:
     from . import io
     from .driver import Smoother
-    from .mesh import cell_data_arrays
+    from .mesh import result_mesh
 
     mesh = io.read(args.input)
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
@@ -319,23 +335,14 @@ def _quality_file(args, out, err) -> int:
     print(f"{args.input}: {sm.model.n_points} points", file=out)
     print(rep.table(), file=out)
     if args.plot:
-        from .plot import _plt, plot_histogram
+        from .plot import file_figure, plot_histogram
 
-        plt = _plt()
-        fig, ax = plt.subplots()
-        plot_histogram(rep, [os.path.basename(args.input)], ax=ax)
+        fig = file_figure()
+        plot_histogram(rep, [os.path.basename(args.input)], ax=fig.subplots())
         fig.savefig(args.plot, dpi=110)
-        plt.close(fig)
         print(f"wrote {args.plot}", file=out)
-    if args.write:
-        import meshio
-
-        cd = {k: list(v) for k, v in mesh.cell_data.items()}
-        cd["quality"] = cell_data_arrays(sm.model, rep.cell_q_theta)
-        cd["quality_shape"] = cell_data_arrays(sm.model, rep.cell_q0)
-        cd["det_min"] = cell_data_arrays(sm.model, rep.cell_det_min)
-        out_mesh = meshio.Mesh(mesh.points, mesh.cells, point_data=mesh.point_data, cell_data=cd,
-                               field_data=mesh.field_data, cell_sets=mesh.cell_sets)
+    if args.write:  # the mesh as smooth writes it, with the input's points
+        out_mesh = result_mesh(sm.model, mesh.points, rep)
         io.write(args.write, out_mesh, overwrite_input=args.input)
         print(f"wrote {args.write}", file=out)
     return EXIT_OK
@@ -377,6 +384,18 @@ def main(argv=None, *, out=None, err=None) -> int:
     except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)
         return next(code for kind, code in codes if isinstance(exc, kind))
+    except BrokenPipeError:  # for main_entry
+        raise
+    except Exception as exc:  # a bug: one line, or the traceback too with LOCALSMOOTH_DEBUG set
+        debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
+        if debug:
+            import traceback
+
+            traceback.print_exc(file=err)
+        hint = "" if debug else f" (set {DEBUG_ENV}=1 for the traceback)"
+        text = str(exc).replace("\n", " ")
+        print(f"localsmooth: internal error: {type(exc).__name__}: {text}{hint}", file=err)
+        return EXIT_INTERNAL
 
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper

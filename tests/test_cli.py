@@ -1,5 +1,6 @@
 """The command line, run in-process through ``localsmooth.cli.main``."""
 
+import argparse
 import csv
 import io
 
@@ -167,3 +168,174 @@ def test_levels_option(tmp_path, mesh_file):
     for bad in ("0", "x"):
         code, out, err = run("smooth", mesh_file, tmp_path / "c.vtu", "--levels", bad)
         assert code == EXIT_USAGE and "--levels" in err
+
+
+def test_plots_keep_the_matplotlib_backend(tmp_path, mesh_file):
+    """``--plot`` writes its figure without pyplot: a backend chosen in the same process
+    (here matplotlib's template backend, neither Agg nor a file backend) stays."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    old = matplotlib.get_backend()
+    plt.close("all")
+    matplotlib.use("template")
+    try:
+        code, _, err = run("quality", mesh_file, "--plot", tmp_path / "q.png")
+        assert code == EXIT_OK, err
+        assert matplotlib.get_backend() == "template"
+        code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "-q", "--max-sweeps", "2",
+                           "--plot", tmp_path / "s.png")
+        assert code == EXIT_OK, err
+        assert matplotlib.get_backend() == "template"
+        assert plt.get_fignums() == []
+        for name in ("q.png", "s.png"):
+            assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    finally:
+        plt.close("all")
+        matplotlib.use(old)
+
+
+def _mesh_with_data():
+    """The mixed test mesh with a pass-through line block, point and cell data, field
+    data, point sets and cell sets."""
+    pts, cells, _ = perturbed("mixed", 6, 0.24, 5)
+    n = len(pts)
+    edge = np.flatnonzero(np.isclose(pts[:, 1], 0.0))
+    blocks = list(cells.items()) + [("line", np.column_stack([edge[:-1], edge[1:]]))]
+    return meshio.Mesh(
+        np.column_stack([pts, np.zeros(n)]), blocks,
+        point_data={"temperature": np.linspace(0.0, 1.0, n)},
+        cell_data={"material": [np.arange(len(c), dtype=np.int32) + 100 * i for i, (_, c) in enumerate(blocks)]},
+        field_data={"inlet": np.array([7, 1])},
+        point_sets={"bottom": edge, "corner": np.array([0])},
+        cell_sets={"first": [np.array([0, 1, 2])] + [np.array([], dtype=np.int64)] * (len(blocks) - 1)},
+    )
+
+
+@pytest.mark.parametrize("fmt", ("inp", "vtu"))
+def test_quality_write_keeps_the_mesh_data(tmp_path, fmt):
+    """``quality --write`` keeps what the format stores: point and cell sets (Abaqus),
+    point and cell data (VTU), and every cell block, next to the quality cell data."""
+    full = _mesh_with_data()
+    if fmt == "inp":
+        m = meshio.Mesh(full.points, full.cells, point_sets=full.point_sets, cell_sets=full.cell_sets)
+    else:
+        m = meshio.Mesh(full.points, full.cells, point_data=full.point_data, cell_data=full.cell_data)
+    src, dst = tmp_path / f"in.{fmt}", tmp_path / f"out.{fmt}"
+    ls.write(src, m)
+    code, _, err = run("quality", src, "--write", dst)
+    assert code == EXIT_OK, err
+    back = ls.read(dst)
+    assert [b.type for b in back.cells] == ["triangle", "quad", "line"]
+    for a, b in zip(back.cells, full.cells):
+        assert np.array_equal(a.data, b.data)
+    if fmt == "inp":
+        assert sorted(back.point_sets) == ["bottom", "corner"]
+        for k in ("bottom", "corner"):
+            assert np.array_equal(np.sort(back.point_sets[k]), full.point_sets[k])
+        assert list(back.cell_sets) == ["first"]
+        for a, b in zip(back.cell_sets["first"], full.cell_sets["first"]):
+            assert np.array_equal(a, b)
+    else:
+        assert np.allclose(back.point_data["temperature"], full.point_data["temperature"])
+        for a, b in zip(back.cell_data["material"], full.cell_data["material"]):
+            assert np.array_equal(a, b)
+        q = back.cell_data["quality"]
+        assert np.all(np.isnan(q[2])) and all(np.all((q[i] > 0) & (q[i] <= 1)) for i in (0, 1))
+
+
+def test_quality_write_passes_everything_to_the_writer(tmp_path, monkeypatch):
+    """No format keeps every kind of data through meshio, so the mesh handed to the
+    writer is checked: all that was read, plus the three quality fields."""
+    full = _mesh_with_data()
+    written = {}
+    monkeypatch.setattr(ls.io, "read", lambda path, file_format=None: _mesh_with_data())
+    monkeypatch.setattr(ls.io, "write", lambda path, mesh, **kw: written.update(mesh=mesh))
+    code, _, err = run("quality", tmp_path / "in.vtu", "--write", tmp_path / "out.vtu")
+    assert code == EXIT_OK, err
+    m = written["mesh"]
+    assert np.array_equal(m.points, full.points)
+    assert [b.type for b in m.cells] == ["triangle", "quad", "line"]
+    assert sorted(m.cell_data) == ["det_min", "material", "quality", "quality_shape"]
+    for a, b in zip(m.cell_data["material"], full.cell_data["material"]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(m.point_data["temperature"], full.point_data["temperature"])
+    assert np.array_equal(m.field_data["inlet"], [7, 1])
+    assert sorted(m.point_sets) == ["bottom", "corner"]
+    assert np.array_equal(m.point_sets["bottom"], full.point_sets["bottom"])
+    assert np.array_equal(m.cell_sets["first"][0], [0, 1, 2])
+
+
+def test_integer_options(tmp_path, mesh_file):
+    """``--threads`` takes integers >= 1; the sweep limits take 0 (``--max-sweeps 0``
+    evaluates the input and writes it with its quality), but nothing negative."""
+    # rejected while parsing, before the (missing) input is read
+    code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", "--threads", "0")
+    assert code == EXIT_USAGE
+    assert "argument --threads: must be an integer >= 1, got 0" in err
+    with pytest.raises(argparse.ArgumentTypeError, match="must be an integer >= 1, got 0"):
+        ls.cli._positive_int("0")
+    assert ls.cli._positive_int("1") == 1 and ls.cli._non_negative_int("0") == 0
+    for fn, bad in ((ls.cli._positive_int, "-2"), (ls.cli._non_negative_int, "-1"), (ls.cli._non_negative_int, "x")):
+        with pytest.raises(argparse.ArgumentTypeError, match=">= "):
+            fn(bad)
+    for opt in ("--max-sweeps", "--max-untangle-sweeps"):
+        code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", opt, "-1")
+        assert code == EXIT_USAGE and f"argument {opt}: must be an integer >= 0, got -1" in err
+    out_path = tmp_path / "o.vtu"
+    code, out, err = run("smooth", mesh_file, out_path, "--max-sweeps", "0", "--max-untangle-sweeps", "0",
+                         "--threads", "1", "-q")
+    assert code == EXIT_OK, err
+    assert "after 0 sweep(s)" in out
+    res = ls.read(out_path)
+    assert np.array_equal(res.points, ls.read(mesh_file).points)
+    q_min = ls.quality(ls.read(mesh_file)).q_theta_min
+    assert np.nanmin(np.concatenate(res.cell_data["quality"])) == pytest.approx(q_min)
+
+
+def _failing_read(exc):
+    def read(path, file_format=None):
+        raise exc
+    return read
+
+
+def test_an_unexpected_exception_is_an_internal_error(tmp_path, monkeypatch):
+    """A bug gives exit code 1 and one line on stderr naming the exception, unless
+    LOCALSMOOTH_DEBUG is set: then the traceback comes first."""
+    from localsmooth.cli import EXIT_INTERNAL
+
+    monkeypatch.delenv("LOCALSMOOTH_DEBUG", raising=False)
+    monkeypatch.setattr(ls.io, "read", _failing_read(TypeError("unsupported operand\nfor +")))
+    code, out, err = run("quality", tmp_path / "in.vtu")
+    assert code == EXIT_INTERNAL == 1
+    assert err == ("localsmooth: internal error: TypeError: unsupported operand for + "
+                   "(set LOCALSMOOTH_DEBUG=1 for the traceback)\n")
+    monkeypatch.setenv("LOCALSMOOTH_DEBUG", "1")
+    code, out, err = run("quality", tmp_path / "in.vtu")
+    assert code == EXIT_INTERNAL
+    assert err.startswith("Traceback (most recent call last):")
+    assert 'raise exc' in err
+    assert err.splitlines()[-1] == "localsmooth: internal error: TypeError: unsupported operand for +"
+    # expected errors keep their own codes; interruptions and broken pipes are not internal errors
+    monkeypatch.setattr(ls.io, "read", _failing_read(ValueError("bad")))
+    assert run("quality", tmp_path / "in.vtu")[0] == EXIT_USAGE
+    for exc in (KeyboardInterrupt(), BrokenPipeError()):
+        monkeypatch.setattr(ls.io, "read", _failing_read(exc))
+        with pytest.raises(type(exc)):
+            run("quality", tmp_path / "in.vtu")
+
+
+def test_console_entry_exit_code_on_an_internal_error(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import localsmooth.cli as cli, localsmooth.io as io\n"
+            "def read(path, file_format=None):\n    raise RuntimeError('no luck')\n"
+            "io.read = read\nimport sys\nsys.argv = ['localsmooth', 'quality', 'in.vtu']\ncli.main_entry()\n")
+    env = {k: v for k, v in os.environ.items() if k != "LOCALSMOOTH_DEBUG"}
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 1
+    assert p.stderr.splitlines() == ["localsmooth: internal error: RuntimeError: no luck "
+                                     "(set LOCALSMOOTH_DEBUG=1 for the traceback)"]
