@@ -194,9 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: seconds without a finished sweep after which ``smooth`` and ``demo`` say why they wait
+#: seconds without a finished iteration after which ``smooth`` and ``demo`` say why they wait
 SLOW_START_S = 5.0
-SLOW_START_TEXT = ("no sweep has finished yet: on the first run on a machine numba compiles the kernels "
+SLOW_START_TEXT = ("no iteration has finished yet: on the first run on a machine numba compiles the kernels "
                    "first (about a minute and a half on 2 cores); later runs load them from the cache")
 
 
@@ -245,7 +245,8 @@ def _report_result(res, out):
     untangled = ""
     if res.untangle_iterations:
         untangled = f", {res.untangle_iterations} of them untangling"
-    print(f"{status} after {res.sweeps} sweep(s){untangled} (stop: {res.reason})", file=out)
+    print(f"{status} after {res.iterations} iteration(s){untangled}, {res.sweeps} fine sweep(s) "
+          f"(stop: {res.reason})", file=out)
     print(res.before.table(res.after), file=out)
     if res.inverted:
         print(f"{res.after.n_inverted_cells} cell(s) are still inverted, first:", file=out)

@@ -439,8 +439,10 @@ class Smoother:
                                      before.n_inverted_points, e_tol) if n_levels > 1 else None
             # each run starts from the nodes' initial places on the geometry
             con = self.constraints._replace(loc=self._initial_loc.copy())
-            n_chunks = max(8, 4 * numba.get_num_threads())
-            it = Iterations(self.plan, x, cp, con, schedule, n_chunks, opts.safety)
+            # the fine sweep's chunks share out blocks that are independent: any count gives
+            # the same result, so it follows the thread count
+            sweep_chunks = max(8, 4 * numba.get_num_threads())
+            it = Iterations(self.plan, x, cp, con, schedule, sweep_chunks, opts.safety)
 
             def record(k, eps, phase):
                 rec = it.step(k, eps, phase, history[-1])

@@ -136,7 +136,7 @@ def test_cli_steps_time_series(tmp_path):
     src = tmp_path / "in.vtu"
     ls.write(src, meshio.Mesh(pts, list(cells.items())))
     pattern = str(tmp_path / "step_{:03d}.vtu")
-    code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "-q", "--max-sweeps", "4", "--tol", "0",
+    code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "-q", "--max-iterations", "4", "--tol", "0",
                  "--steps", pattern], out=io.StringIO(), err=io.StringIO())
     assert code == EXIT_OK
     files = sorted(tmp_path.glob("step_*.vtu"))

@@ -37,7 +37,7 @@ def mesh_file(tmp_path):
 def test_smooth_writes_output_history_and_plot(tmp_path, mesh_file):
     before = mesh_file.read_bytes()
     out_path, hist, png = tmp_path / "out.vtu", tmp_path / "h.csv", tmp_path / "p.png"
-    code, out, err = run("smooth", mesh_file, out_path, "--theta", "0.3", "--max-sweeps", "40",
+    code, out, err = run("smooth", mesh_file, out_path, "--theta", "0.3", "--max-iterations", "40",
                          "--history", hist, "--plot", png, "--threads", "1")
     assert code == EXIT_OK, err
     assert mesh_file.read_bytes() == before
@@ -56,10 +56,10 @@ def test_smooth_writes_output_history_and_plot(tmp_path, mesh_file):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_max_sweeps_is_reported_not_an_error(tmp_path, mesh_file):
-    code, out, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-sweeps", "2", "-q")
+def test_max_iterations_is_reported_not_an_error(tmp_path, mesh_file):
+    code, out, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-iterations", "2", "-q")
     assert code == EXIT_OK
-    assert "not converged after 2 sweep(s) (stop: max_iterations)" in out
+    assert "not converged after 2 iteration(s), 2 fine sweep(s) (stop: max_iterations)" in out
     assert "iteration " not in err
 
 
@@ -68,7 +68,7 @@ def test_input_is_not_overwritten_unless_asked(mesh_file):
     code, out, err = run("smooth", mesh_file, mesh_file, "-q")
     assert code == EXIT_USAGE and "--overwrite" in err
     assert mesh_file.read_bytes() == before
-    code, out, err = run("smooth", mesh_file, mesh_file, "-q", "--overwrite", "--max-sweeps", "3")
+    code, out, err = run("smooth", mesh_file, mesh_file, "-q", "--overwrite", "--max-iterations", "3")
     assert code == EXIT_OK
     assert mesh_file.read_bytes() != before
 
@@ -97,7 +97,7 @@ def test_exit_codes_on_bad_input(tmp_path):
     # unwritable output
     ok = tmp_path / "ok.vtu"
     ls.write(ok, meshio.Mesh(p, [("triangle", c["triangle"])]))
-    code, _, err = run("smooth", ok, tmp_path / "nodir" / "o.vtu", "-q", "--max-sweeps", "1")
+    code, _, err = run("smooth", ok, tmp_path / "nodir" / "o.vtu", "-q", "--max-iterations", "1")
     assert code == EXIT_WRITE and "cannot be written" in err
 
 
@@ -130,13 +130,13 @@ def test_a_slow_start_is_explained(tmp_path, mesh_file, monkeypatch, delay):
     cache), ``smooth`` says why it waits, once, before the first progress line; with a
     first sweep in time it says nothing, and ``-q`` silences it."""
     monkeypatch.setattr(ls.cli, "SLOW_START_S", delay)
-    code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-sweeps", "3")
+    code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "--max-iterations", "3")
     assert code == EXIT_OK, err
     lines = err.splitlines()
     if delay == 0.0:
         assert lines.count(f"({ls.cli.SLOW_START_TEXT})") == 1
         assert lines.index(f"({ls.cli.SLOW_START_TEXT})") < [ln.startswith("iteration") for ln in lines].index(True)
-        code, _, err = run("smooth", mesh_file, tmp_path / "o2.vtu", "--max-sweeps", "3", "-q")
+        code, _, err = run("smooth", mesh_file, tmp_path / "o2.vtu", "--max-iterations", "3", "-q")
         assert code == EXIT_OK and err == ""
     else:
         assert ls.cli.SLOW_START_TEXT not in err and any(ln.startswith("iteration") for ln in lines)
@@ -159,11 +159,11 @@ def test_levels_option(tmp_path, mesh_file):
     big = tmp_path / "big.vtu"
     ls.write(big, meshio.Mesh(np.column_stack([pts, np.zeros(len(pts))]), list(cells.items())))
     code, out, err = run("smooth", big, tmp_path / "a.vtu", "--levels", "3", "--cycle", "full",
-                         "--max-sweeps", "3", "--tol", "0")
+                         "--max-iterations", "3", "--tol", "0")
     assert code == EXIT_OK, err
     lines = [ln for ln in err.splitlines() if ln.startswith("iteration")]
     assert len(lines) == 3 and all("levels 3" in ln for ln in lines)
-    code, out, err = run("smooth", mesh_file, tmp_path / "b.vtu", "--levels", "1", "--max-sweeps", "3")
+    code, out, err = run("smooth", mesh_file, tmp_path / "b.vtu", "--levels", "1", "--max-iterations", "3")
     assert code == EXIT_OK and "levels" not in err
     for bad in ("0", "x"):
         code, out, err = run("smooth", mesh_file, tmp_path / "c.vtu", "--levels", bad)
@@ -183,7 +183,7 @@ def test_plots_keep_the_matplotlib_backend(tmp_path, mesh_file):
         code, _, err = run("quality", mesh_file, "--plot", tmp_path / "q.png")
         assert code == EXIT_OK, err
         assert matplotlib.get_backend() == "template"
-        code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "-q", "--max-sweeps", "2",
+        code, _, err = run("smooth", mesh_file, tmp_path / "o.vtu", "-q", "--max-iterations", "2",
                            "--plot", tmp_path / "s.png")
         assert code == EXIT_OK, err
         assert matplotlib.get_backend() == "template"
@@ -267,7 +267,7 @@ def test_quality_write_passes_everything_to_the_writer(tmp_path, monkeypatch):
 
 
 def test_integer_options(tmp_path, mesh_file):
-    """``--threads`` takes integers >= 1; the sweep limits take 0 (``--max-sweeps 0``
+    """``--threads`` takes integers >= 1; the sweep limits take 0 (``--max-iterations 0``
     evaluates the input and writes it with its quality), but nothing negative."""
     # rejected while parsing, before the (missing) input is read
     code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", "--threads", "0")
@@ -279,14 +279,14 @@ def test_integer_options(tmp_path, mesh_file):
     for fn, bad in ((ls.cli._positive_int, "-2"), (ls.cli._non_negative_int, "-1"), (ls.cli._non_negative_int, "x")):
         with pytest.raises(argparse.ArgumentTypeError, match=">= "):
             fn(bad)
-    for opt in ("--max-sweeps", "--max-untangle-sweeps"):
+    for opt in ("--max-iterations", "--max-untangle-iterations"):
         code, _, err = run("smooth", tmp_path / "missing.vtu", tmp_path / "o.vtu", opt, "-1")
-        assert code == EXIT_USAGE and f"argument {opt}: must be an integer >= 0, got -1" in err
+        assert code == EXIT_USAGE and f"argument {opt}" in err and "must be an integer >= 0, got -1" in err
     out_path = tmp_path / "o.vtu"
-    code, out, err = run("smooth", mesh_file, out_path, "--max-sweeps", "0", "--max-untangle-sweeps", "0",
+    code, out, err = run("smooth", mesh_file, out_path, "--max-iterations", "0", "--max-untangle-iterations", "0",
                          "--threads", "1", "-q")
     assert code == EXIT_OK, err
-    assert "after 0 sweep(s)" in out
+    assert "after 0 iteration(s), 0 fine sweep(s)" in out
     res = ls.read(out_path)
     assert np.array_equal(res.points, ls.read(mesh_file).points)
     q_min = ls.quality(ls.read(mesh_file)).q_theta_min

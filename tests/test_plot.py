@@ -35,7 +35,7 @@ def backend(request):
 def result():
     pts, cells, _ = perturbed("mixed", 6, 0.24, 3)
     mesh = meshio.Mesh(np.column_stack([pts, np.zeros(len(pts))]), list(cells.items()))
-    return ls.smooth(mesh, max_sweeps=4, tol=0)
+    return ls.smooth(mesh, max_iterations=4, tol=0)
 
 
 def test_before_after_to_a_file_keeps_the_backend(backend, result, tmp_path):

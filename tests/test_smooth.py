@@ -109,7 +109,7 @@ def test_result_does_not_depend_on_thread_count(kind, seed, theta):
     assert [h.energy for h in r1.history] == [h.energy for h in r2.history]
 
 
-def test_tol_zero_runs_exactly_max_sweeps():
+def test_tol_zero_runs_exactly_max_iterations():
     pts, cells, _ = perturbed("tri", 6)
     res = smooth(pts, cells, max_iterations=7, tol=0)
     assert res.sweeps == 7 and res.reason == "max_iterations" and not res.converged

@@ -17,12 +17,12 @@ SCRIPT = textwrap.dedent("""
     from localsmooth import generate as g
     from localsmooth.solve import iteration
 
-    gains = []  # every coarse sweep's decrease of I_h, a sum over chunks
+    gains = []  # every coarse sweep's decrease of I_h, a sum over chunks, and its chunk count
     _coarse_sweep = iteration.coarse_sweep
 
     def recording(*args):
         g_, n_ = _coarse_sweep(*args)
-        gains.append(g_)
+        gains.append((g_, args[7].shape[0]))  # args[7]: the per-chunk work rows
         return g_, n_
 
     iteration.coarse_sweep = recording

@@ -140,12 +140,12 @@ def test_cli_untangle_exit_codes(tmp_path):
     src = tmp_path / "bad.vtu"
     ls.write(src, meshio.Mesh(p, [("quad", q)]))
     out, err = io.StringIO(), io.StringIO()
-    code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "-q", "--max-untangle-sweeps", "30"], out=out, err=err)
+    code = main(["smooth", str(src), str(tmp_path / "o.vtu"), "-q", "--max-untangle-iterations", "30"], out=out, err=err)
     assert code == EXIT_TANGLED
     assert "could not untangle" in err.getvalue() and "still inverted" in out.getvalue()
     assert (tmp_path / "o.vtu").exists()
     code = main(["smooth", str(src), str(tmp_path / "o2.vtu"), "-q", "--allow-invalid",
-                 "--max-untangle-sweeps", "30"], out=io.StringIO(), err=io.StringIO())
+                 "--max-untangle-iterations", "30"], out=io.StringIO(), err=io.StringIO())
     assert code == EXIT_OK
     # a foldable-but-fixable mesh untangles through the CLI
     _, folded, quads, _ = folded_annulus()

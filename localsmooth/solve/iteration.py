@@ -27,6 +27,11 @@ from .terms import term_buffers
 #: next to a coarse level, and the error left near fixed boundaries, where the coarse
 #: weights taper, is what the last cycles remove
 CYCLE_FINE_SWEEPS = 3
+#: chunks of a coarse sweep: fixed, so that its partial sums (the levels' gains, the wide
+#: updates' energies) and which colours take the wide updates do not depend on the
+#: number of threads (the fine sweep's chunks only share out independent blocks, so
+#: they follow the thread count)
+COARSE_CHUNKS = 16
 
 
 class Iterations:
@@ -72,7 +77,7 @@ class Iterations:
         gains = []
         if visited and self._coarse is None:
             rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
-            self._coarse = coarse_scratch(self.n_chunks, x.shape[0], rows)
+            self._coarse = coarse_scratch(COARSE_CHUNKS, x.shape[0], rows)
         for li in visited:
             g, n_l = coarse_sweep(x, topo, TABLES, dim, schedule.hier.levels[li], cp, prm, *self._coarse)
             gains.append(g)
