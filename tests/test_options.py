@@ -103,7 +103,9 @@ def test_unknown_and_renamed_names():
 
 
 def test_smoother_keeps_its_options_and_refuses_to_change_set_up():
-    pts, cells = ls.generate.rectangle_triangles(5, 5)
+    from localsmooth import generate
+
+    pts, cells = generate.rectangle_triangles(5, 5)
     sm = ls.Smoother(pts, cells, max_iterations=3, tol=0.0)
     assert sm.options.max_iterations == 3
     res = sm.smooth(levels=1)
