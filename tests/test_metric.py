@@ -1091,17 +1091,24 @@ def _random_quad(rng):
             return X, Ss
 
 
+def _assert_bounded_inside(rng, X, bound_S, n_points):
+    """At random points inside the multilinear cell ``X``, ``E_theta`` stays below the
+    largest value over the matrices ``bound_S`` (the maximum principle), for a few
+    ``theta`` and target sizes."""
+    for theta in (0.0, rng.uniform(0, 1), 0.95):
+        v = rng.uniform(0.3, 3.0)
+        bound = max(naive.e_theta(S, theta, v) for S in bound_S)
+        for xi in rng.uniform(0, 1, (n_points, X.shape[1])):
+            S = naive.multilinear_S(X, xi)
+            assert naive.det(S) > 0
+            assert naive.e_theta(S, theta, v) <= bound * (1 + 1e-12)
+
+
 def test_maximum_principle_bilinear_quads():
     rng = np.random.default_rng(2)
     for _ in range(150):
         X, corners = _random_quad(rng)
-        for theta in (0.0, rng.uniform(0, 1), 0.95):
-            v = rng.uniform(0.3, 3.0)
-            bound = max(naive.e_theta(S, theta, v) for S in corners)
-            for xi in rng.uniform(0, 1, (12, 2)):
-                S = naive.multilinear_S(X, xi)
-                assert naive.det(S) > 0
-                assert naive.e_theta(S, theta, v) <= bound * (1 + 1e-12)
+        _assert_bounded_inside(rng, X, corners, 12)
 
 
 def test_maximum_principle_trilinear_hexes_with_the_64_bound_matrices():
@@ -1114,13 +1121,7 @@ def test_maximum_principle_trilinear_hexes_with_the_64_bound_matrices():
         if min(naive.det(S) for S in bound_S) <= 1e-3:
             continue
         n_cells += 1
-        for theta in (0.0, rng.uniform(0, 1), 0.95):
-            v = rng.uniform(0.3, 3.0)
-            bound = max(naive.e_theta(S, theta, v) for S in bound_S)
-            for xi in rng.uniform(0, 1, (8, 3)):
-                S = naive.multilinear_S(X, xi)
-                assert naive.det(S) > 0
-                assert naive.e_theta(S, theta, v) <= bound * (1 + 1e-12)
+        _assert_bounded_inside(rng, X, bound_S, 8)
 
 
 # Hexahedra for which the 8-corner rule does not bound E_theta inside the cell.
