@@ -33,12 +33,39 @@ def _vec3(v):
     return np.r_[v, 0.0] if v.size == 2 else v
 
 
+def _check(shape, points=(), directions=(), radii=()):
+    """Refuse, naming the parameter, non-finite coordinates, zero or non-finite
+    direction vectors and radii that are not finite and positive."""
+    name = type(shape).__name__
+    for field_ in points + directions:
+        value = getattr(shape, field_)
+        try:
+            v = _vec3(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} {field_} must be a 2D or 3D vector, got {value!r}") from None
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} {field_} must be finite, got {value!r}")
+        if field_ in directions and not np.linalg.norm(v) > 0:
+            raise ValueError(f"{name} {field_} must be a non-zero vector, got {value!r}")
+    for field_ in radii:
+        value = getattr(shape, field_)
+        try:
+            r = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} {field_} must be a number, got {value!r}") from None
+        if not (np.isfinite(r) and r > 0):
+            raise ValueError(f"{name} {field_} must be finite and positive, got {value!r}")
+
+
 @dataclass(frozen=True)
 class Line:
     """The straight line through ``point`` along ``direction``."""
 
     point: tuple
     direction: tuple
+
+    def __post_init__(self):
+        _check(self, ("point",), ("direction",))
 
     def pack(self):
         return LINE, np.r_[_vec3(self.point), _unit(_vec3(self.direction)), 0, 0, 0, 0][:N_PARAMS]
@@ -56,6 +83,9 @@ class Circle:
     center: tuple
     radius: float
     normal: tuple = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        _check(self, ("center",), ("normal",), ("radius",))
 
     def pack(self):
         return CIRCLE, np.r_[_vec3(self.center), _unit(_vec3(self.normal)), float(self.radius), 0, 0, 0][:N_PARAMS]
@@ -75,6 +105,9 @@ class Plane:
     point: tuple
     normal: tuple
 
+    def __post_init__(self):
+        _check(self, ("point",), ("normal",))
+
     def pack(self):
         return PLANE, np.r_[_vec3(self.point), _unit(_vec3(self.normal)), 0, 0, 0, 0][:N_PARAMS]
 
@@ -88,6 +121,9 @@ class Sphere:
 
     center: tuple
     radius: float
+
+    def __post_init__(self):
+        _check(self, ("center",), (), ("radius",))
 
     def pack(self):
         return SPHERE, np.r_[_vec3(self.center), 0, 0, 0, float(self.radius), 0, 0, 0][:N_PARAMS]
@@ -103,6 +139,9 @@ class Cylinder:
     point: tuple
     axis: tuple
     radius: float
+
+    def __post_init__(self):
+        _check(self, ("point",), ("axis",), ("radius",))
 
     def pack(self):
         return CYLINDER, np.r_[_vec3(self.point), _unit(_vec3(self.axis)), float(self.radius), 0, 0, 0][:N_PARAMS]
@@ -144,4 +183,7 @@ def parse(text: str):
     make = forms.get((name, len(v)))
     if make is None:
         raise ValueError(f"cannot read geometry {text!r}: see `localsmooth smooth --help` for the forms")
-    return make()
+    try:
+        return make()
+    except ValueError as exc:
+        raise ValueError(f"geometry {text!r}: {exc}") from None
