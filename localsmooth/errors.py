@@ -7,6 +7,11 @@ class LocalsmoothError(Exception):
     """Base class of every error raised by localsmooth."""
 
 
+class LocalsmoothWarning(UserWarning):
+    """Input that localsmooth accepts but partly ignores or handles in a way that may
+    not be what was meant (cells that are not smoothed, a shape on no node, ...)."""
+
+
 class MeshReadError(LocalsmoothError, OSError):
     """A mesh file could not be read (missing, unreadable or of an unknown format)."""
 

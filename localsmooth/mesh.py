@@ -26,7 +26,7 @@ import numpy as np
 
 from . import cells as ct
 from .cells import BY_VERTEX_COUNT, FLIP, HEX_RULES, HIGHER_ORDER
-from .errors import InvalidMeshError, UnsupportedCellTypeError
+from .errors import InvalidMeshError, LocalsmoothWarning, UnsupportedCellTypeError
 
 
 @dataclass(frozen=True)
@@ -226,7 +226,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
     for m in msgs:
-        warnings.warn(where + m, stacklevel=3)
+        warnings.warn(where + m, LocalsmoothWarning, stacklevel=3)
 
     conn, flipped = _orient(xy, conn, ctype, dim)
     model = MeshModel(

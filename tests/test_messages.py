@@ -5,7 +5,9 @@ before any work starts."""
 import numpy as np
 import pytest
 
+from localsmooth import generate as g
 from localsmooth.geometry import Circle, Cylinder, Line, Plane, Sphere, parse
+from localsmooth.mesh import build_model
 
 
 @pytest.mark.parametrize("text, message", [
@@ -45,3 +47,13 @@ def test_shape_constructors_refuse_bad_parameters():
     # good parameters still give the shapes
     assert parse("circle:0,0,1") == Circle((0.0, 0.0), 1.0)
     assert parse("cylinder:0,0,0,0,0,1,2") == Cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 2.0)
+
+
+def test_existing_mesh_warnings_are_localsmooth_warnings():
+    from localsmooth.errors import LocalsmoothWarning
+
+    assert issubclass(LocalsmoothWarning, UserWarning)
+    p, c = g.rectangle_triangles(3, 3)
+    p = np.vstack([p, [[5.0, 5.0]]])
+    with pytest.warns(LocalsmoothWarning, match=r"1 point\(s\) are used by no cell and stay where they are"):
+        build_model(p, c)
