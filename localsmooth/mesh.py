@@ -145,6 +145,14 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
                 f"{where}cell type {t!r} is higher order; only linear cells are smoothed "
                 f"({', '.join(ct.MESHIO_TYPES)})"
             )
+    dims = {t: _cell_dim(t) for t in types_present}
+    unknown = [t for t in dims if dims[t] is None]
+    if unknown:
+        raise UnsupportedCellTypeError(
+            f"{where}unknown cell type(s) {', '.join(map(repr, unknown))} (meshio names are expected); "
+            f"smoothed: {', '.join(ct.MESHIO_TYPES)}; passed through: vertex and line cells, and "
+            "triangle and quad facets of a volume mesh"
+        )
     has3 = any(t in ("tetra", "hexahedron", "wedge", "pyramid") for t in types_present)
     has2 = any(t in ("triangle", "quad") for t in types_present)
     if not (has2 or has3):
@@ -168,7 +176,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         z = pts[:, 2].copy()
     xy = np.ascontiguousarray(pts[:, :dim]) if dim == 2 else np.ascontiguousarray(pts)
 
-    conn_parts, type_parts, refs = [], [], []
+    conn_parts, type_parts, refs, passed = [], [], [], []
     lower = np.zeros(n, bool)
     start = 0
     max_v = max(ct.N_VERTS[ct.MESHIO_TYPES[t]] for t in types_present if t in smooth_types)
@@ -192,6 +200,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
             )
         if t not in smooth_types:
             lower[arr.ravel()] = True
+            passed.append((bi, t, arr))
             continue
         code = ct.MESHIO_TYPES[t]
         nv = ct.N_VERTS[code]
@@ -215,6 +224,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         start += arr.shape[0]
     conn = np.ascontiguousarray(np.concatenate(conn_parts))
     ctype = np.concatenate(type_parts)
+    msgs += _passed_through(passed, dims, dim, conn, ctype)
 
     used = np.zeros(n, bool)
     used[conn[conn >= 0]] = True
@@ -235,6 +245,63 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         flipped=tuple(flipped), warnings=tuple(msgs),
     )
     return model
+
+
+_CELL_DIMS = {"vertex": 0, "line": 1, "triangle": 2, "quad": 2, "polygon": 2,
+              "tetra": 3, "hexahedron": 3, "wedge": 3, "pyramid": 3}
+
+
+def _cell_dim(t: str):
+    """Topological dimension of the meshio cell type ``t``, ``None`` if it is unknown."""
+    if t in _CELL_DIMS:
+        return _CELL_DIMS[t]
+    if t.startswith("polyhedron"):
+        return 3
+    try:
+        from meshio._mesh import topological_dimension
+    except ImportError:  # pragma: no cover - meshio moved its table
+        return None
+    return topological_dimension.get(t)
+
+
+def _passed_through(passed, dims, dim, conn, ctype):
+    """Messages on the pass-through blocks ``(index, type, cells)`` that are not what a
+    pass-through block is meant to be (vertices and lines, or in a volume mesh
+    triangle and quad faces of its cells): they are not smoothed, their nodes held."""
+    msgs = []
+    held = "their nodes are held in place unless fix_lower_dim=False"
+    faces = None
+    for bi, t, arr in passed:
+        d = dims[t]
+        if d <= 1:
+            continue
+        if dim == 3 and t in ("triangle", "quad") and arr.shape[1] == (3 if t == "triangle" else 4):
+            if faces is None:
+                from .topology.boundary import facets
+
+                faces = _row_keys(np.sort(facets(conn, ctype)[0], axis=1))
+            own = np.full((arr.shape[0], 4), -1, np.int64)
+            own[:, 4 - arr.shape[1]:] = np.sort(arr, axis=1)  # -1 padding first, as in the sorted faces
+            stray = np.flatnonzero(~np.isin(_row_keys(own), faces))
+            if stray.size:
+                msgs.append(
+                    f"{stray.size} of the {arr.shape[0]} {t} cell(s) of cell block {bi} are not faces of the "
+                    "volume cells, first: " + ", ".join(f"cell {c} {arr[c].tolist()}" for c in stray[:5])
+                    + f"; surface cells of a volume mesh are passed through, not smoothed, and {held}"
+                )
+            continue
+        smoothed = "triangle and quad" if dim == 2 else "tetra, hexahedron, wedge and pyramid"
+        msgs.append(
+            f"{arr.shape[0]} {t} cell(s) (cell block {bi}) are not smoothed: a {dim}D mesh smooths only "
+            f"{smoothed} cells; {held}"
+        )
+    return msgs
+
+
+def _row_keys(a):
+    """One comparable value per row of the integer array ``a``."""
+    a = np.ascontiguousarray(a, dtype=np.int64)
+    return a.view(np.dtype((np.void, 8 * a.shape[1]))).ravel()
 
 
 def _shared_coordinates(xy, idx):

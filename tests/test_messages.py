@@ -2,12 +2,18 @@
 what, how much and why; arguments that would give a wrong result are refused
 before any work starts."""
 
+import warnings
+
 import numpy as np
 import pytest
 
+from localsmooth import UnsupportedCellTypeError
 from localsmooth import generate as g
+from localsmooth.cells import TETRA
+from localsmooth.errors import LocalsmoothWarning
 from localsmooth.geometry import Circle, Cylinder, Line, Plane, Sphere, parse
 from localsmooth.mesh import build_model
+from localsmooth.topology.boundary import boundary_facets
 
 
 @pytest.mark.parametrize("text, message", [
@@ -50,10 +56,72 @@ def test_shape_constructors_refuse_bad_parameters():
 
 
 def test_existing_mesh_warnings_are_localsmooth_warnings():
-    from localsmooth.errors import LocalsmoothWarning
-
     assert issubclass(LocalsmoothWarning, UserWarning)
     p, c = g.rectangle_triangles(3, 3)
     p = np.vstack([p, [[5.0, 5.0]]])
     with pytest.warns(LocalsmoothWarning, match=r"1 point\(s\) are used by no cell and stay where they are"):
         build_model(p, c)
+
+
+def test_unknown_cell_type_is_refused():
+    p, c = g.rectangle_triangles(3, 3)
+    with pytest.raises(UnsupportedCellTypeError,
+                       match=r"unknown cell type\(s\) 'quadrilateral' .*smoothed: triangle, quad, tetra"):
+        build_model(p, {"triangle": c, "quadrilateral": np.array([[0, 1, 5, 4]])})
+    with pytest.raises(UnsupportedCellTypeError, match=r"unknown cell type\(s\) 'quadrilateral'"):
+        build_model(p, {"quadrilateral": np.array([[0, 1, 5, 4]])})
+
+
+def test_polygons_beside_triangles_warn_they_are_not_smoothed():
+    p, c = g.rectangle_triangles(3, 3)
+    # the first square of the grid as one polygon, its two triangles dropped
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^1 polygon cell\(s\) \(cell block 1\) are not smoothed: a 2D mesh smooths only "
+                            r"triangle and quad cells; their nodes are held in place unless fix_lower_dim=False$"):
+        m = build_model(p, [("triangle", c[2:]), ("polygon", np.array([[0, 1, 5, 4]]))])
+    assert m.n_cells == len(c) - 2 and m.lower_dim_nodes[[0, 1, 4, 5]].all()
+    assert "1 polygon cell(s)" in m.warnings[0]
+
+
+def test_lines_and_vertices_in_2d_pass_through_without_a_word():
+    p, c = g.rectangle_triangles(3, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = build_model(p, [("triangle", c), ("line", np.array([[0, 1], [1, 2]])), ("vertex", np.array([[0]]))])
+    assert m.warnings == ()
+
+
+def _tets_with_faces():
+    p, c = g.box_mesh(2, "tet")
+    tet = c["tetra"]
+    bf, _, _ = boundary_facets(tet, np.full(len(tet), TETRA))
+    return p, tet, bf[:, :3]
+
+
+def test_surface_triangles_that_are_faces_of_the_tetrahedra_pass_silently():
+    p, tet, faces = _tets_with_faces()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = build_model(p, [("tetra", tet), ("triangle", faces[:, ::-1]), ("line", faces[:3, :2])])
+    assert m.dim == 3 and m.warnings == ()
+
+
+def test_triangles_that_are_not_faces_of_the_tetrahedra_warn():
+    p, tet, faces = _tets_with_faces()
+    # node 13 is the cube's centre: no tetrahedron has the face (0, 8, 13) with
+    # both 0 and 8 corners of the cube
+    stray = np.array([[0, 8, 13], [0, 26, 13]])
+    assert not any(set(s) <= set(t) for s in stray.tolist() for t in tet.tolist())
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^2 of the \d+ triangle cell\(s\) of cell block 1 are not faces of the volume cells, "
+                            r"first: cell \d+ \[0, 8, 13\], cell \d+ \[0, 26, 13\]; surface cells of a volume mesh "
+                            r"are passed through, not smoothed, and their nodes are held in place"):
+        build_model(p, [("tetra", tet), ("triangle", np.vstack([faces, stray]))])
+
+
+def test_polygons_in_a_volume_mesh_warn():
+    p, tet, faces = _tets_with_faces()
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^1 polygon cell\(s\) \(cell block 1\) are not smoothed: a 3D mesh smooths only "
+                            r"tetra, hexahedron, wedge and pyramid cells"):
+        build_model(p, [("tetra", tet), ("polygon", np.array([[0, 1, 2, 5, 4]]))])
