@@ -135,7 +135,8 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
             + ", ".join(f"node {i} {pts[i].tolist()}" for i in bad[:5])
         )
     n = pts.shape[0]
-    blocks = _as_blocks(cells, 3 if pts.shape[1] == 3 and not _planar(pts) else 2)
+    flat = _planar(pts) or _plane_normal(pts) is not None  # no volume cells in a plane
+    blocks = _as_blocks(cells, 2 if flat else 3)
     if not blocks or all(np.size(b[1]) == 0 for b in blocks):
         raise InvalidMeshError(f"{where}the mesh is empty: it has no cells")
     types_present = [t for t, _ in blocks]
@@ -169,6 +170,13 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     if dim == 2 and pts.shape[1] == 3:
         if not _planar(pts):
             zr = float(np.ptp(pts[:, 2]))
+            normal = _plane_normal(pts)
+            if normal is not None:
+                raise InvalidMeshError(
+                    f"{where}the surface mesh lies in a plane, but not in a z = const plane (its normal is "
+                    f"({', '.join(f'{c:.3g}' for c in normal)}), z varies by {zr:.3g}); only meshes in a "
+                    "z = const plane are smoothed as 2D meshes: rotate it into one"
+                )
             raise InvalidMeshError(
                 f"{where}the surface mesh is not planar (z varies by {zr:.3g}); only planar 2D "
                 "meshes (constant z) and volume meshes are smoothed"
@@ -326,6 +334,21 @@ def _planar(pts) -> bool:
     z = pts[:, 2]
     extent = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 1e-300)
     return float(np.ptp(z)) <= 1e-10 * extent
+
+
+def _plane_normal(pts):
+    """Unit normal of the plane that the 3D points ``pts`` lie in (within the
+    tolerance of :func:`_planar`), or ``None`` if there is none."""
+    if pts.shape[1] != 3 or pts.shape[0] < 3:
+        return None
+    centred = pts - pts.mean(axis=0)
+    extent = max(float(np.ptp(pts, axis=0).max()), 1e-300)
+    normal = np.linalg.eigh(centred.T @ centred)[1][:, 0]  # the direction of least spread
+    if float(np.abs(centred @ normal).max()) > 1e-10 * extent:
+        return None
+    if normal[int(np.argmax(np.abs(normal)))] < 0:
+        normal = -normal
+    return np.where(np.abs(normal) < 1e-12, 0.0, normal) + 0.0  # no -0 in messages
 
 
 def _orient(xy, conn, ctype, dim):

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from localsmooth import UnsupportedCellTypeError
+from localsmooth import InvalidMeshError, UnsupportedCellTypeError
 from localsmooth import generate as g
 from localsmooth.cells import TETRA
 from localsmooth.errors import LocalsmoothWarning
@@ -125,3 +125,17 @@ def test_polygons_in_a_volume_mesh_warn():
                       match=r"^1 polygon cell\(s\) \(cell block 1\) are not smoothed: a 3D mesh smooths only "
                             r"tetra, hexahedron, wedge and pyramid cells"):
         build_model(p, [("tetra", tet), ("polygon", np.array([[0, 1, 2, 5, 4]]))])
+
+
+@pytest.mark.parametrize("cells_of", [lambda c: c, lambda c: {"quad": c}])
+def test_a_mesh_in_the_xz_plane_is_refused_naming_z_const(cells_of):
+    p, c = g.rectangle_quads(3, 3)
+    xz = np.column_stack([p[:, 0], np.full(len(p), 2.0), p[:, 1]])
+    with pytest.raises(InvalidMeshError,
+                       match=r"lies in a plane, but not in a z = const plane \(its normal is \(0, 1, 0\), z varies "
+                             r"by 1\); only meshes in a z = const plane are smoothed as 2D meshes"):
+        build_model(xz, cells_of(c))
+    bent = xz.copy()
+    bent[5, 1] += 0.1  # no longer in any plane (a bare 4-column array would be read as tetrahedra)
+    with pytest.raises(InvalidMeshError, match=r"the surface mesh is not planar \(z varies by 1\)"):
+        build_model(bent, {"quad": c})
