@@ -326,11 +326,25 @@ class Smoother:
         if points is None:
             return np.ascontiguousarray(m.points[self.node_order], dtype=np.float64)
         arr = np.asarray(points, dtype=np.float64)
-        if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] < m.dim:
-            raise InvalidMeshError(f"points must have shape ({m.n_points}, {m.dim}), got {arr.shape}")
+        cols = m.point_shape[1] or m.dim  # the layout the mesh was given in; (n, dim) as well
+        if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] not in (cols, m.dim):
+            also = f" (or ({m.n_points}, {m.dim}))" if cols != m.dim else ""
+            raise InvalidMeshError(f"points must have shape ({m.n_points}, {cols}) like the mesh's own "
+                                   f"points{also}, got {arr.shape}")
         bad = np.flatnonzero(~np.all(np.isfinite(arr[:, : m.dim]), axis=1))
         if bad.size:
             raise InvalidMeshError(f"{bad.size} point(s) have NaN or infinite coordinates, first nodes: {bad[:5].tolist()}")
+        if arr.shape[1] > m.dim:  # a planar mesh with its z column: z is kept, so it must be the mesh's
+            dz = np.abs(arr[:, 2] - m.z)
+            tol = 1e-10 * max(float(np.ptp(m.points, axis=0).max()), 1e-300)
+            off = np.flatnonzero(~(dz <= tol))
+            if off.size:
+                finite = dz[off][np.isfinite(dz[off])]
+                by = f"by up to {finite.max():.3g}" if finite.size else "NaN or infinite"
+                raise InvalidMeshError(
+                    f"the z column of points differs from the planar mesh's z at {off.size} node(s), first: "
+                    f"{off[:5].tolist()} ({by}); only x and y of a 2D mesh are smoothed and z is kept, so it "
+                    f"must be the mesh's own z (or give ({m.n_points}, 2) points)")
         return np.ascontiguousarray(arr[self.node_order, : m.dim], dtype=np.float64)
 
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from localsmooth import InvalidMeshError, UnsupportedCellTypeError
+from localsmooth import InvalidMeshError, Smoother, UnsupportedCellTypeError
 from localsmooth import generate as g
 from localsmooth.cells import TETRA
 from localsmooth.errors import LocalsmoothWarning
@@ -139,3 +139,39 @@ def test_a_mesh_in_the_xz_plane_is_refused_naming_z_const(cells_of):
     bent[5, 1] += 0.1  # no longer in any plane (a bare 4-column array would be read as tetrahedra)
     with pytest.raises(InvalidMeshError, match=r"the surface mesh is not planar \(z varies by 1\)"):
         build_model(bent, {"quad": c})
+
+
+def test_points_with_another_column_count_are_refused():
+    p, c = g.rectangle_triangles(3, 3)
+    sm = Smoother(p, c)
+    with pytest.raises(InvalidMeshError, match=r"points must have shape \(16, 2\) like the mesh's own points, "
+                                               r"got \(16, 3\)"):
+        sm.smooth(np.column_stack([p, np.zeros(len(p))]))
+    p3, c3 = g.box_mesh(2, "tet")
+    sm3 = Smoother(p3, c3)
+    with pytest.raises(InvalidMeshError, match=r"points must have shape \(27, 3\) like the mesh's own points, "
+                                               r"got \(27, 4\)"):
+        sm3.smooth(np.column_stack([p3, np.ones(len(p3))]))
+    with pytest.raises(InvalidMeshError, match=r"points must have shape \(27, 3\)"):
+        sm3.quality(p3[:, :2])
+
+
+def test_planar_mesh_with_z_refuses_points_off_its_plane():
+    p, c = g.rectangle_triangles(3, 3)
+    p3 = np.column_stack([p, np.full(len(p), 2.5)])
+    sm = Smoother(p3, c)
+    moved = p3.copy()
+    moved[[3, 7], 2] = [2.6, 0.0]
+    with pytest.raises(InvalidMeshError,
+                       match=r"the z column of points differs from the planar mesh's z at 2 node\(s\), first: "
+                             r"\[3, 7\] \(by up to 2\.5\); only x and y of a 2D mesh are smoothed and z is kept"):
+        sm.smooth(moved)
+    moved[7, 2] = np.nan
+    with pytest.raises(InvalidMeshError, match=r"at 2 node\(s\), first: \[3, 7\] \(by up to 0\.1\)"):
+        sm.smooth(moved)
+    with pytest.raises(InvalidMeshError, match=r"points must have shape \(16, 3\) like the mesh's own points "
+                                               r"\(or \(16, 2\)\), got \(16, 4\)"):
+        sm.smooth(np.column_stack([p3, p3[:, :1]]))
+    # its own z, or x and y alone, are accepted
+    assert sm.quality(p3).n_inverted_points == 0
+    assert sm.quality(p).n_inverted_points == 0
