@@ -22,6 +22,7 @@ then largest min ``det S``; never one with more inverted points than the input) 
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from typing import Callable, NamedTuple
 
@@ -29,7 +30,7 @@ import numba
 import numpy as np
 
 from .cells import TABLES
-from .errors import InvalidMeshError, InvertedCellsError
+from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES
 from .mesh import MeshModel, build_model, from_meshio, restore_layout, result_mesh
 from .metric.evaluate import (
@@ -49,7 +50,7 @@ from .solve.multilevel import LevelSchedule, build_hierarchy
 from .solve.stopping import converged as converged_rule
 from .solve.untangle import BestIterate, penalty
 from .topology.adjacency import Topology, max_patch_points, node_adjacency, patch_points
-from .topology.boundary import boundary_facets, facet_nodes
+from .topology.boundary import boundary_facets, facet_nodes, nonmanifold_message
 from .topology.colouring import block_colouring
 from .topology.constraints import (
     CALLABLE,
@@ -208,6 +209,9 @@ class Smoother:
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
         bf, _, bad = boundary_facets(conn, ctype)
+        if bad.size and entities is None and opts.detect_boundary:
+            warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
+                          LocalsmoothWarning, stacklevel=2)
         on_boundary = facet_nodes(n, bf, bad)  # internal numbering
         shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:

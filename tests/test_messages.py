@@ -175,3 +175,37 @@ def test_planar_mesh_with_z_refuses_points_off_its_plane():
     # its own z, or x and y alone, are accepted
     assert sm.quality(p3).n_inverted_points == 0
     assert sm.quality(p).n_inverted_points == 0
+
+
+def test_non_manifold_edges_warn_naming_them():
+    p, c = g.rectangle_triangles(3, 3)
+    # a third triangle on the interior edge (5, 6), over a new node
+    p = np.vstack([p, [[0.5, 0.2]]])
+    c = np.vstack([c, [[6, 5, 16]]])
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^sheet: 1 non-manifold edge\(s\) \(three or more cells on one edge\), first by their "
+                            r"nodes: \[5, 6\]; the boundary detection and the sliding assume a manifold mesh: the "
+                            r"nodes of these edges are treated as boundary nodes$"):
+        sm = Smoother(p, c, name="sheet")
+    assert sm.boundary[[5, 6]].all()
+
+
+def test_non_manifold_faces_warn_naming_them():
+    # three tetrahedra on the face (0, 1, 2), and three on the face (0, 1, 6)
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 1], [0.2, 0.2, -1], [0.3, 0.3, 2], [0.5, -1, 0.5],
+                  [0.5, -0.5, -2]], float)
+    tets = np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5], [0, 1, 3, 6], [0, 6, 1, 7], [0, 1, 6, 4]])
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^2 non-manifold face\(s\) \(three or more cells on one face\), first by their nodes: "
+                            r"\[0, 1, 2\], \[0, 1, 6\]; the boundary detection and the sliding assume a manifold "
+                            r"mesh: the nodes of these faces are treated as boundary nodes$"):
+        Smoother(p, tets, reorder=False)
+
+
+def test_manifold_meshes_raise_no_non_manifold_warning():
+    p, c = g.box_mesh(2, "tet")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Smoother(p, c)
+        Smoother(*g.rectangle_quads(3, 3))
+

@@ -73,3 +73,16 @@ def boundary_nodes(conn: np.ndarray, ctype: np.ndarray, n_nodes: int) -> np.ndar
     """Boolean mask of nodes on a boundary facet (or on a non-manifold facet)."""
     b, _, bad = boundary_facets(conn, ctype)
     return facet_nodes(n_nodes, b, bad)
+
+
+def nonmanifold_message(bad: np.ndarray, node_ids=None, limit: int = 5) -> str:
+    """A warning on the non-manifold facets ``bad`` (as :func:`boundary_facets` gives
+    them), naming the first ``limit`` by their nodes (``node_ids[v]`` for node ``v``)."""
+    kind = "edge(s)" if bad.shape[1] == 2 else "face(s)"
+    first = []
+    for f in bad[:limit]:
+        v = f[f >= 0]
+        first.append(str(sorted(int(i) for i in (v if node_ids is None else node_ids[v]))))
+    return (f"{bad.shape[0]} non-manifold {kind} (three or more cells on one {kind[:-3]}), first by their nodes: "
+            + ", ".join(first) + "; the boundary detection and the sliding assume a manifold mesh: the nodes "
+            f"of these {kind[:-3]}s are treated as boundary nodes")
