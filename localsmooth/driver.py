@@ -304,6 +304,12 @@ class Smoother:
                                 f"projecting (m, dim) points, got {shape!r}")
             if nodes is None:
                 mask = bnd & (distance(m.points) <= 1e-9 * scale)
+                if not mask.any():
+                    what = repr(shape) if isinstance(shape, SHAPES) else \
+                        f"projector {getattr(shape, '__qualname__', repr(shape))}"
+                    warnings.warn((f"{self.name}: " if self.name else "") + f"geometry {what}: no boundary node "
+                                  f"lies on it (within {1e-9 * scale:.3g}), so it is ignored",
+                                  LocalsmoothWarning, stacklevel=3)
             elif callable(nodes):
                 mask = np.asarray(nodes(m.points), dtype=bool)
             else:

@@ -209,3 +209,21 @@ def test_manifold_meshes_raise_no_non_manifold_warning():
         Smoother(p, c)
         Smoother(*g.rectangle_quads(3, 3))
 
+
+def test_a_shape_on_no_boundary_node_warns():
+    p, c = g.rectangle_triangles(3, 3)  # the unit square
+    with pytest.warns(LocalsmoothWarning,
+                      match=r"^geometry Circle\(center=\(0\.5, 0\.5\), radius=2\.0, normal=\(0\.0, 0\.0, 1\.0\)\): "
+                            r"no boundary node lies on it \(within 1e-09\), so it is ignored$"):
+        sm = Smoother(p, c, boundary="slide", geometry=[Circle((0.5, 0.5), 2.0)])
+    assert sm.class_counts().get("analytic", 0) == 0
+
+    def far(x):
+        return x + 5.0
+
+    with pytest.warns(LocalsmoothWarning, match=r"geometry projector .*far: no boundary node lies on it"):
+        Smoother(p, c, boundary="slide", geometry=[far])
+    with warnings.catch_warnings():  # a shape the boundary lies on: no word
+        warnings.simplefilter("error")
+        sm = Smoother(p, c, boundary="slide", geometry=[Line((0, 0), (1, 0))])
+    assert sm.class_counts()["analytic"] > 0
