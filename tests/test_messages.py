@@ -120,7 +120,7 @@ def test_triangles_that_are_not_faces_of_the_tetrahedra_warn():
 
 
 def test_polygons_in_a_volume_mesh_warn():
-    p, tet, faces = _tets_with_faces()
+    p, tet, _ = _tets_with_faces()
     with pytest.warns(LocalsmoothWarning,
                       match=r"^1 polygon cell\(s\) \(cell block 1\) are not smoothed: a 3D mesh smooths only "
                             r"tetra, hexahedron, wedge and pyramid cells"):
