@@ -227,3 +227,20 @@ def test_a_shape_on_no_boundary_node_warns():
         warnings.simplefilter("error")
         sm = Smoother(p, c, boundary="slide", geometry=[Line((0, 0), (1, 0))])
     assert sm.class_counts()["analytic"] > 0
+
+
+@pytest.mark.parametrize("text, message", [("circle:0,0,-1", "Circle radius must be finite and positive"),
+                                           ("circle:nan,0,1", "Circle center must be finite")])
+def test_cli_geometry_with_bad_parameters_is_a_usage_error(tmp_path, capsys, text, message):
+    import io
+
+    from localsmooth.cli import EXIT_USAGE, main
+
+    err = io.StringIO()
+    try:
+        code = main(["smooth", str(tmp_path / "in.vtu"), str(tmp_path / "out.vtu"), "--geometry", text],
+                    out=io.StringIO(), err=err)
+    except SystemExit as exc:
+        code = exc.code
+    assert code == EXIT_USAGE
+    assert message in err.getvalue() + capsys.readouterr().err
