@@ -22,6 +22,7 @@ then largest min ``det S``; never one with more inverted points than the input) 
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from typing import Callable, NamedTuple
 
@@ -29,7 +30,7 @@ import numba
 import numpy as np
 
 from .cells import TABLES
-from .errors import InvalidMeshError, InvertedCellsError
+from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES
 from .mesh import MeshModel, build_model, from_meshio, restore_layout, result_mesh
 from .metric.evaluate import (
@@ -49,7 +50,7 @@ from .solve.multilevel import LevelSchedule, build_hierarchy
 from .solve.stopping import converged as converged_rule
 from .solve.untangle import BestIterate, penalty
 from .topology.adjacency import Topology, max_patch_points, node_adjacency, patch_points
-from .topology.boundary import boundary_facets, facet_nodes
+from .topology.boundary import boundary_facets, facet_nodes, nonmanifold_message
 from .topology.colouring import block_colouring
 from .topology.constraints import (
     CALLABLE,
@@ -208,6 +209,9 @@ class Smoother:
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
         bf, _, bad = boundary_facets(conn, ctype)
+        if bad.size and entities is None and opts.detect_boundary:
+            warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
+                          LocalsmoothWarning, stacklevel=2)
         on_boundary = facet_nodes(n, bf, bad)  # internal numbering
         shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:
@@ -300,6 +304,12 @@ class Smoother:
                                 f"projecting (m, dim) points, got {shape!r}")
             if nodes is None:
                 mask = bnd & (distance(m.points) <= 1e-9 * scale)
+                if not mask.any():
+                    what = repr(shape) if isinstance(shape, SHAPES) else \
+                        f"projector {getattr(shape, '__qualname__', repr(shape))}"
+                    warnings.warn((f"{self.name}: " if self.name else "") + f"geometry {what}: no boundary node "
+                                  f"lies on it (within {1e-9 * scale:.3g}), so it is ignored",
+                                  LocalsmoothWarning, stacklevel=3)
             elif callable(nodes):
                 mask = np.asarray(nodes(m.points), dtype=bool)
             else:
@@ -326,11 +336,25 @@ class Smoother:
         if points is None:
             return np.ascontiguousarray(m.points[self.node_order], dtype=np.float64)
         arr = np.asarray(points, dtype=np.float64)
-        if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] < m.dim:
-            raise InvalidMeshError(f"points must have shape ({m.n_points}, {m.dim}), got {arr.shape}")
+        cols = m.point_shape[1] or m.dim  # the layout the mesh was given in; (n, dim) as well
+        if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] not in (cols, m.dim):
+            also = f" (or ({m.n_points}, {m.dim}))" if cols != m.dim else ""
+            raise InvalidMeshError(f"points must have shape ({m.n_points}, {cols}) like the mesh's own "
+                                   f"points{also}, got {arr.shape}")
         bad = np.flatnonzero(~np.all(np.isfinite(arr[:, : m.dim]), axis=1))
         if bad.size:
             raise InvalidMeshError(f"{bad.size} point(s) have NaN or infinite coordinates, first nodes: {bad[:5].tolist()}")
+        if arr.shape[1] > m.dim:  # a planar mesh with its z column: z is kept, so it must be the mesh's
+            dz = np.abs(arr[:, 2] - m.z)
+            tol = 1e-10 * max(float(np.ptp(m.points, axis=0).max()), 1e-300)
+            off = np.flatnonzero(~(dz <= tol))
+            if off.size:
+                finite = dz[off][np.isfinite(dz[off])]
+                by = f"by up to {finite.max():.3g}" if finite.size else "NaN or infinite"
+                raise InvalidMeshError(
+                    f"the z column of points differs from the planar mesh's z at {off.size} node(s), first: "
+                    f"{off[:5].tolist()} ({by}); only x and y of a 2D mesh are smoothed and z is kept, so it "
+                    f"must be the mesh's own z (or give ({m.n_points}, 2) points)")
         return np.ascontiguousarray(arr[self.node_order, : m.dim], dtype=np.float64)
 
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:
