@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from . import cells as ct
-from .cells import BY_VERTEX_COUNT, FLIP, HEX_RULES, HIGHER_ORDER
+from .cells import BY_VERTEX_COUNT, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, UnsupportedCellTypeError
 
 
@@ -225,10 +225,11 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used))
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
+    conn, flipped, orient_msgs = _orient(xy, conn, ctype, dim)
+    msgs += orient_msgs
     for m in msgs:
         warnings.warn(where + m, stacklevel=3)
 
-    conn, flipped = _orient(xy, conn, ctype, dim)
     model = MeshModel(
         points=xy, dim=dim, conn=conn, ctype=ctype, blocks=tuple(refs), lower_dim_nodes=lower,
         source=source, z=z, point_shape=pts.shape,
@@ -262,21 +263,37 @@ def _planar(pts) -> bool:
 
 
 def _orient(xy, conn, ctype, dim):
-    """Reverse the vertex order of each cell type whose signed measures sum below zero."""
-    from .metric.evaluate import cell_measures
+    """Orient the cells consistently per connected component, each component with a
+    positive signed measure (:mod:`localsmooth.orientation`); returns the internal
+    connectivity, the names of the types with reversed cells and messages for the user."""
+    from .metric.evaluate import evaluate
+    from .orientation import apply, orient
 
-    flipped = []
-    signed = cell_measures(xy, conn, ctype, dim)
-    conn = conn.copy()
-    for t in np.unique(ctype):
-        sel = ctype == t
-        if signed[sel].sum() < 0:
-            perm = FLIP[int(t)]
-            sub = conn[sel]
-            sub[:, : len(perm)] = sub[:, perm]
-            conn[sel] = sub
-            flipped.append(ct.NAMES[int(t)])
-    return conn, flipped
+    m = conn.shape[0]
+    vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
+    o = orient(conn, ctype, vals.det_sum)
+    msgs = []
+    if o.n_mixed:
+        msgs.append(f"{o.n_mixed} cell(s) are written in the reverse vertex order of their neighbours; they are "
+                    "reoriented internally (the connectivity written back is unchanged)")
+    if o.n_components > 1 and 0 < o.n_turned < o.n_components:
+        msgs.append(f"{o.n_turned} of {o.n_components} connected parts of the mesh are written with the opposite "
+                    "orientation; they are reoriented internally (the connectivity written back is unchanged)")
+    if o.conflicts:
+        msgs.append(f"the cells cannot all be oriented consistently ({o.conflicts} shared facet(s) disagree "
+                    "whatever the orientation): the mesh is not orientable")
+    hexes = (ctype == ct.HEX) | (ctype == ct.HEX_BOUND)
+    if o.flip.any():
+        conn = apply(conn, ctype, o.flip)
+        vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
+    q = ct.TABLES.n_q[ctype]
+    twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
+    if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
+        msgs.append(f"{int(twisted.sum())} of {int(hexes.sum())} hexahedra have corners of both orientations: "
+                    "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
+                    "4-5-6-7 above them in the same order)")
+    flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype[o.flip])})
+    return conn, flipped, msgs
 
 
 def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None) -> MeshModel:

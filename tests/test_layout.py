@@ -15,7 +15,7 @@ PKG = Path(__file__).resolve().parents[1] / "localsmooth"
 
 LAYERS = [
     {"_jit", "cells", "options", "errors", "geometry"},
-    {"mesh", "metric", "result"},
+    {"mesh", "metric", "result", "orientation"},
     {"topology"},
     {"solve"},
     {"driver"},
