@@ -17,6 +17,7 @@ from .errors import (
     InvalidMeshError,
     InvertedCellsError,
     LocalsmoothError,
+    LocalsmoothWarning,
     MeshReadError,
     MeshWriteError,
     UnsupportedCellTypeError,
@@ -29,7 +30,8 @@ from .result import IterationRecord, SmoothResult
 __version__ = "0.1.0"
 
 __all__ = [
-    "InvalidMeshError", "InvertedCellsError", "IterationRecord", "LocalsmoothError", "MeshReadError",
+    "InvalidMeshError", "InvertedCellsError", "IterationRecord", "LocalsmoothError", "LocalsmoothWarning",
+    "MeshReadError",
     "MeshWriteError", "Options", "QualityReport", "SmoothResult", "Smoother", "UnsupportedCellTypeError",
     "quality", "read", "smooth", "smooth_points", "write", "__version__",
 ]
