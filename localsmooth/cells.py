@@ -314,3 +314,24 @@ EDGES = [_edges(t) for t in range(N_TYPES)]
 
 #: the tables of all cell types
 TABLES = _build_tables()
+
+
+def facets(conn: np.ndarray, ctype: np.ndarray):
+    """All facets of all cells: ``(vertices (m, w), cell of each)``; ``w`` is 2 for
+    edges (2D) and 4 for faces (3D, triangles padded with -1)."""
+    types = [int(t) for t in np.unique(ctype)]
+    width = max((len(f) for t in types for f in FACETS[t]), default=2)
+    width = 2 if width == 2 else 4
+    out = []
+    owners = []
+    for t in types:
+        idx = np.flatnonzero(ctype == t)
+        sub = conn[idx]
+        for f in FACETS[t]:
+            v = np.full((idx.size, width), -1, np.int64)
+            v[:, : len(f)] = sub[:, list(f)]
+            out.append(v)
+            owners.append(idx)
+    if not out:
+        return np.empty((0, width), np.int64), np.empty(0, np.int64)
+    return np.concatenate(out), np.concatenate(owners)

@@ -286,7 +286,7 @@ def _passed_through(passed, dims, dim, conn, ctype):
             continue
         if dim == 3 and t in ("triangle", "quad") and arr.shape[1] == (3 if t == "triangle" else 4):
             if faces is None:
-                from .topology.boundary import facets
+                from .cells import facets
 
                 faces = _row_keys(np.sort(facets(conn, ctype)[0], axis=1))
             own = np.full((arr.shape[0], 4), -1, np.int64)

@@ -22,7 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .boundary import boundary_facets, facet_nodes, facets
+from ..cells import facets
+from .boundary import boundary_facets, facet_nodes
 
 #: constraint kind of a moving node in the sweep (``Constraints.kind``): unconstrained (an
 #: interior node, moving in every direction), or sliding on a
