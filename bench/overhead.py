@@ -61,7 +61,7 @@ def main(argv=None):
     x = sm._points(pts)
     m = sm.model
     cp = evaluate_mod.cell_params(np.full(m.n_cells, 0.5), sm._target(x, "mean"), TABLES.sigma[sm.topology.ctype], ctype=sm.topology.ctype)
-    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = newton.sweep_params(0.9, 0.0)
     n_chunks = max(8, 4 * numba.get_num_threads())
     scratch = terms.term_buffers(sm._max_pts, n_chunks)
     moved = np.zeros(n_chunks, np.int64)

@@ -113,7 +113,7 @@ def time_kernels(kind, n_nodes, threads, repeats):
     th = np.full(m.n_cells, 0.5)
     v = sm._target(x0, "mean")
     cp = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype], ctype=tp.ctype)
-    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = newton.sweep_params(0.9, 0.0)
     out = {"kind": kind, "nodes": m.n_points, "cells": m.n_cells, "free": int(sm.free.sum()),
            "colours": sm.n_colours, "setup_s": setup, "threads": {}}
     for nt in threads:

@@ -49,7 +49,7 @@ def phase_rates(sm, x, repeats=3):
     moved = np.zeros(n_chunks, np.int64)
     out = {}
     for name, eps in (("barrier", 0.0), ("penalty", 1e-3 * float(v.mean()))):
-        prm = newton.SweepParams(0.9, 1e-4, 30, eps)
+        prm = newton.sweep_params(0.9, eps)
         y = xi.copy()
         ts = []
         for _ in range(repeats):

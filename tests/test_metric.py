@@ -720,7 +720,7 @@ def test_node_terms_match_the_oracle(name, mirror):
         assert pv == pytest.approx(naive.node_energy(y, conn, ctype, i, theta, v, involving_only=True), rel=1e-11)
         # the line search's first trial: the cap of first_step and the energy there in one
         # pass, for a step the cap leaves whole and one it cuts (a move of 2 patch sizes)
-        prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+        prm = newton.sweep_params(0.9, 0.0)
         for q in (p, p * (2.0 * L / np.linalg.norm(p))):
             t, et = newton.first_trial(buf, m, dim, q[0], q[1], q[2], prm)
             assert t == newton.first_step(buf, m, dim, q[0], q[1], q[2], prm)

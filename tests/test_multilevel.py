@@ -138,7 +138,7 @@ def test_blocks_of_neighbouring_dofs(kind):
     for lev in h.levels:
         check_blocks(sm, lev)
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
-    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.sweep_params(0.9, 0.0)
     base = energy(sm, x, cp)
     dec, n_moved = coarse.coarse_sweep(x, sm.topology, TABLES, sm.model.dim, h.levels[0], cp, prm, wk, de, cbuf, dn, gain,
                                    part)
@@ -246,7 +246,7 @@ def test_coarse_move_derivatives_and_gain(kind):
     assert naive.mesh_energy(y, conn_list, 0.5, float(cp.v[0])) == pytest.approx(I(d), rel=1e-10)
     # the move as a whole: the reported decrease is the true decrease of I_h
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
-    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.sweep_params(0.9, 0.0)
     y = x.copy()
     dec, n_moved = coarse.coarse_sweep(y, sm.topology, TABLES, dim, lev, cp, prm, wk, de, cbuf, dn, gain, part)
     assert n_moved > 0 and dec > 0
@@ -267,7 +267,7 @@ def test_compact_passes_match_the_general_passes(kind, eps):
     x, cp_cell = internal(sm)
     _, cp_type = internal(sm, per_type=True)
     assert cp_cell.one_type < 0 and cp_type.one_type == (TRIANGLE if kind == "tri" else QUAD)
-    prm = nwt.SweepParams(0.9, 1e-4, 30, eps)
+    prm = nwt.sweep_params(0.9, eps)
     for lev in sm.hierarchy().levels[:2]:
         a = int(np.argmax(np.diff(lev.dof_ptr)))
         lo, hi = lev.dof_ptr[a], lev.dof_ptr[a + 1]
@@ -313,7 +313,7 @@ def test_trial_step_path_matches_buffered_path(per_type):
     pts, cells = square("tri", 24)
     sm = ls.Smoother(pts, cells)
     x, cp = internal(sm, per_type=per_type)
-    prm = nwt.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = nwt.sweep_params(0.9, 0.0)
     for lev in sm.hierarchy().levels:
         for buffer in (coarse.COARSE_BUFFER, 1):
             wk, de, cbuf, dn, gain, part = scratch(x.shape[0], buffer=buffer)
@@ -332,7 +332,7 @@ def _levels_monotone(pts, cells, eps=0.0):
     sm = ls.Smoother(pts, cells)
     x, cp = internal(sm, pts)
     dim = sm.model.dim
-    prm = nwt.SweepParams(0.9, 1e-4, 30, eps)
+    prm = nwt.sweep_params(0.9, eps)
     wk, de, cbuf, dn, gain, part = scratch(x.shape[0])
     e = energy(sm, x, cp)
     for _ in range(2):

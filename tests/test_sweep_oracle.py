@@ -20,7 +20,7 @@ def kernel_and_oracle(sm, theta, n_sweeps):
     th = np.full(sm.model.n_cells, theta)
     v = sm._target(x0, "mean")
     cp = evaluate_mod.cell_params(th, v, TABLES.sigma[tp.ctype])
-    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = newton.sweep_params(0.9, 0.0)
     scratch = terms.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     xk = x0.copy()
@@ -57,7 +57,7 @@ def test_sweep_matches_oracle_3d(kind):
 
 
 def _sweeps(sm, cp, n_sweeps):
-    prm = newton.SweepParams(0.9, 1e-4, 30, 0.0)
+    prm = newton.sweep_params(0.9, 0.0)
     scratch = terms.term_buffers(sm._max_pts, 4)
     moved = np.zeros(4, np.int64)
     x = sm._points(None)
