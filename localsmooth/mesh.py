@@ -323,5 +323,13 @@ def result_mesh(model: MeshModel, points, report):
         cell_data=cell_data,
         field_data=dict(src.field_data),
         point_sets={k: np.array(v, copy=True) for k, v in getattr(src, "point_sets", {}).items()},
-        cell_sets={k: [np.array(a, copy=True) for a in v] for k, v in getattr(src, "cell_sets", {}).items()},
+        cell_sets={k: [_copy_set(a) for a in v] for k, v in getattr(src, "cell_sets", {}).items()},
+        gmsh_periodic=getattr(src, "gmsh_periodic", None),
+        info=getattr(src, "info", None),
     )
+
+
+def _copy_set(a):
+    """A copy of one block's entry of a cell set; meshio's Gmsh reader stores None for
+    the blocks that have no such entry (bounding entities of points), kept as None."""
+    return None if a is None else np.array(a, copy=True)
