@@ -16,6 +16,7 @@ import pytest
 
 import localsmooth as ls
 from localsmooth.cli import EXIT_OK, EXIT_WRITE, main
+from localsmooth.io import FORMAT_RULES
 
 
 GROUPS = {(2, 10): "left", (2, 11): "right", (1, 20): "bottom", (1, 21): "top"}
@@ -159,3 +160,286 @@ def test_result_keeps_what_meshio_read_from_gmsh(inputs):
     for a, b in zip(m.cell_sets["left"], out.cell_sets["left"]):
         assert np.array_equal(a, b)
     assert out.gmsh_periodic is m.gmsh_periodic
+
+
+def test_gmsh_groups_of_points_lines_and_surfaces_reach_every_format(tmp_path, inputs):
+    """A Gmsh 4.1 result with a physical point: VTU, VTK and Gmsh files keep the
+    vertex cell and every tag (VTU and VTK used to fail with an IndexError); XDMF
+    and Medit cannot hold the vertex cell and say so."""
+    m = ls.read(inputs["msh41_corner"])
+    out = ls.smooth(m, max_iterations=2).mesh
+    for ext in ("vtu", "vtk", "msh"):
+        ls.write(tmp_path / f"out.{ext}", out)
+        back = meshio.read(tmp_path / f"out.{ext}")
+        assert [b.type for b in back.cells][:2] == ["vertex", "line"]
+        assert np.array_equal(np.concatenate(back.cell_data["gmsh:physical"]),
+                              np.concatenate(m.cell_data["gmsh:physical"]))
+        assert np.array_equal(back.cell_data["gmsh:physical"][0], [30])
+    for ext, label in (("xdmf", "XDMF"), ("mesh", "Medit")):
+        with pytest.raises(ls.MeshWriteError, match=f"the {label} format cannot hold vertex cells \\(1\\)"):
+            ls.write(tmp_path / f"out.{ext}", out)
+        assert not (tmp_path / f"out.{ext}").exists()
+
+
+def test_gmsh_files_from_gmsh_keep_names_and_entities(tmp_path, inputs):
+    """A Gmsh 4.1 file smoothed to ``.msh``: physical names, the entity of every
+    block and every node, and the bounding entities are those of the input."""
+    dst = tmp_path / "out.msh"
+    code, _, err = run("smooth", inputs["msh41"], dst, "-q", "--max-iterations", "2")
+    assert code == EXIT_OK, err
+    ref, back = meshio.read(inputs["msh41"]), meshio.read(dst)
+    assert {k: v.tolist() for k, v in back.field_data.items()} == {k: v.tolist() for k, v in ref.field_data.items()}
+    assert np.array_equal(back.point_data["gmsh:dim_tags"], ref.point_data["gmsh:dim_tags"])
+    for key in ("gmsh:physical", "gmsh:geometrical"):
+        for a, b in zip(ref.cell_data[key], back.cell_data[key]):
+            assert np.array_equal(a, b)
+    for a, b in zip(ref.cell_sets["gmsh:bounding_entities"], back.cell_sets["gmsh:bounding_entities"]):
+        assert (a is None and b is None) or np.array_equal(a, b)
+
+
+def test_gmsh22_merged_blocks_are_split_by_entity(tmp_path, inputs):
+    """meshio reads all line elements of a Gmsh 2.2 file as one block (four curves
+    here); written as 4.1, each entity becomes a block, and the tags stay with the
+    cells."""
+    dst = tmp_path / "out.msh"
+    code, _, err = run("smooth", inputs["msh22"], dst, "-q", "--max-iterations", "2")
+    assert code == EXIT_OK, err
+    ref, back = meshio.read(inputs["msh22"]), meshio.read(dst)
+    assert [b.type for b in ref.cells] == ["line", "triangle", "quad"]
+    assert [b.type for b in back.cells] == ["line"] * 4 + ["triangle", "quad"]
+    assert "gmsh:dim_tags" in back.point_data
+    lines = np.concatenate(ref.cell_data["gmsh:geometrical"][:1])
+    assert [int(g[0]) for g in back.cell_data["gmsh:geometrical"][:4]] == list(dict.fromkeys(lines.tolist()))
+    for key in ("gmsh:physical", "gmsh:geometrical"):
+        assert np.array_equal(np.concatenate(back.cell_data[key]), np.concatenate(ref.cell_data[key]))
+
+
+def test_quality_write_to_msh_reads_back(tmp_path, inputs):
+    """``localsmooth quality --write`` to ``.msh`` from Gmsh 2.2 (the file used to be
+    unreadable by meshio and by ``localsmooth quality`` itself)."""
+    dst = tmp_path / "q.msh"
+    code, _, err = run("quality", inputs["msh22"], "--write", dst)
+    assert code == EXIT_OK, err
+    code, out, err = run("quality", dst)
+    assert code == EXIT_OK, err
+    assert "20 points" in out
+    back = meshio.read(dst)
+    assert sorted(back.cell_data) == ["det_min", "gmsh:geometrical", "gmsh:physical", "quality", "quality_shape"]
+
+
+# --- Gmsh details -----------------------------------------------------------------
+
+def _squares(n=3):
+    """Triangles (left) and quads (right) with a line block on the bottom: points,
+    blocks, physical tags."""
+    x, y = np.meshgrid(np.linspace(0, 2, 2 * n + 1), np.linspace(0, 1, n + 1))
+    pts = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    w = 2 * n + 1
+    tri, quad = [], []
+    for j in range(n):
+        for i in range(2 * n):
+            a, b, c, d = j * w + i, j * w + i + 1, (j + 1) * w + i + 1, (j + 1) * w + i
+            if i < n:
+                tri += [[a, b, c], [a, c, d]]
+            else:
+                quad.append([a, b, c, d])
+    line = [[i, i + 1] for i in range(2 * n)]
+    blocks = [("triangle", np.array(tri)), ("quad", np.array(quad)), ("line", np.array(line))]
+    return pts, blocks, [np.full(len(b[1]), t) for b, t in zip(blocks, (10, 11, 20))]
+
+
+def test_blocks_sharing_an_entity_get_entities_of_their_own(tmp_path):
+    """A Gmsh surface meshed with triangles and quads gives two blocks of one entity,
+    which meshio's Gmsh 4.1 writer refuses; the quads get a new entity, and the
+    physical tags (and Gmsh's groups) are kept."""
+    pytest.importorskip("gmsh")
+    pts, blocks, phys = _squares()
+    phys[1][:] = 10  # one physical surface of both cell types
+    geom = [np.full(len(b[1]), g) for b, g in zip(blocks, (1, 1, 1))]
+    dim_tags = np.column_stack([np.full(len(pts), 2), np.ones(len(pts), int)])
+    dim_tags[:7] = (1, 1)  # the bottom row lies on curve 1
+    m = meshio.Mesh(pts, blocks, point_data={"gmsh:dim_tags": dim_tags},
+                    cell_data={"gmsh:physical": phys, "gmsh:geometrical": geom})
+    with pytest.raises(ValueError, match="non-unique"):
+        meshio.write(tmp_path / "direct.msh", m, file_format="gmsh")
+    ls.write(tmp_path / "out.msh", m)
+    back = meshio.read(tmp_path / "out.msh")
+    assert [b.type for b in back.cells] == ["triangle", "quad", "line"]
+    assert [int(g[0]) for g in back.cell_data["gmsh:geometrical"]] == [1, 2, 1]
+    for a, b in zip(phys, back.cell_data["gmsh:physical"]):
+        assert np.array_equal(a, b)
+    assert _gmsh_groups(tmp_path / "out.msh") == {(2, 10): ("", 18 + 9), (1, 20): ("", 6)}
+
+
+def test_meshes_without_tags_or_entities_are_written_as_gmsh41(tmp_path):
+    """Without Gmsh data, every node is given to the lowest-dimensional block that
+    uses it, and every block gets an entity; physical tag 0 means none."""
+    pytest.importorskip("gmsh")
+    pts, blocks, _ = _squares()
+    m = meshio.Mesh(pts, blocks, cell_data={"material": [np.arange(len(b[1])) * 1.5 for b in blocks]})
+    ls.write(tmp_path / "out.msh", m)
+    back = meshio.read(tmp_path / "out.msh")
+    assert [int(g[0]) for g in back.cell_data["gmsh:geometrical"]] == [1, 2, 1]
+    assert all(np.all(p == 0) for p in back.cell_data["gmsh:physical"])
+    for a, b in zip(m.cell_data["material"], back.cell_data["material"]):
+        assert np.array_equal(a, b)
+    dims = back.point_data["gmsh:dim_tags"][:, 0]
+    assert np.sum(dims == 1) == 7 and np.sum(dims == 2) == len(pts) - 7
+
+
+def test_gmsh22_on_request(tmp_path):
+    """``file_format='gmsh22'``: tags are kept on every block; other cell data only
+    for a mesh of one block (meshio splits them wrongly otherwise)."""
+    pts, blocks, phys = _squares()
+    material = [np.arange(len(b[1])) + 0.5 for b in blocks]
+    m = meshio.Mesh(pts, blocks, cell_data={"gmsh:physical": phys, "material": material})
+    with pytest.raises(ls.MeshWriteError, match=r"Gmsh 2\.2 format cannot hold cell data 'material' \(meshio reads"):
+        ls.write(tmp_path / "a.msh", m, file_format="gmsh22")
+    assert not (tmp_path / "a.msh").exists()
+    ls.write(tmp_path / "a.msh", m, file_format="gmsh22", allow_lossy=True)
+    back = meshio.read(tmp_path / "a.msh")
+    assert np.array_equal(np.concatenate(back.cell_data["gmsh:physical"]), np.concatenate(phys))
+    assert "material" not in back.cell_data
+    one = meshio.Mesh(pts, blocks[:1], cell_data={"material": material[:1]})
+    ls.write(tmp_path / "b.msh", one)  # no Gmsh data, one block: 2.2
+    assert (tmp_path / "b.msh").read_bytes().startswith(b"$MeshFormat\n2.2")
+    assert np.array_equal(meshio.read(tmp_path / "b.msh").cell_data["material"][0], material[0])
+
+
+def test_gmsh_pads_two_components_and_refuses_four(tmp_path):
+    pts, blocks, _ = _squares()
+    n = len(pts)
+    two = np.column_stack([np.arange(n), -np.arange(n)]).astype(float)
+    ls.write(tmp_path / "a.msh", meshio.Mesh(pts, blocks, point_data={"velocity": two}))
+    back = meshio.read(tmp_path / "a.msh").point_data["velocity"]
+    assert np.array_equal(back[:, :2], two) and np.all(back[:, 2] == 0)
+    m = meshio.Mesh(pts, blocks, point_data={"velocity": two, "q": np.ones((n, 4))})
+    with pytest.raises(ls.MeshWriteError, match=r"Gmsh 2\.2 format cannot hold point data 'q' \(4 components\)"):
+        ls.write(tmp_path / "b.msh", m)
+    assert not (tmp_path / "b.msh").exists()
+
+
+# --- formats that cannot hold the mesh --------------------------------------------
+
+def _vtu(tmp_path, blocks, **data):
+    pts = _squares()[0]
+    path = tmp_path / "in.vtu"
+    meshio.write(path, meshio.Mesh(pts, blocks, **data))
+    return path
+
+
+def test_triangles_without_data_go_to_off_and_stl(tmp_path):
+    """The quality fields are left out where a format has no cell data; nothing
+    else is lost, so that is no refusal."""
+    pts, blocks, _ = _squares()
+    src = _vtu(tmp_path, blocks[:1])
+    for fmt in ("off", "stl"):
+        dst = tmp_path / f"out.{fmt}"
+        code, _, err = run("smooth", src, dst, "-q", "--max-iterations", "2")
+        assert code == EXIT_OK, err
+        back = meshio.read(dst)
+        assert [(b.type, len(b.data)) for b in back.cells] == [("triangle", 18)]
+        if fmt == "off":
+            assert np.array_equal(back.cells[0].data, blocks[0][1])
+
+
+def test_write_refuses_from_python_too(tmp_path):
+    pts, blocks, _ = _squares()
+    m = meshio.Mesh(pts, blocks)
+    with pytest.raises(ls.MeshWriteError, match=r"out\.stl: the STL format cannot hold quad cells \(9\), line"):
+        ls.write(tmp_path / "out.stl", m)
+    assert not (tmp_path / "out.stl").exists()
+    ls.write(tmp_path / "out.stl", m, allow_lossy=True)
+    assert [b.type for b in meshio.read(tmp_path / "out.stl").cells] == ["triangle"]
+
+
+# --- the rules against meshio's own readers ---------------------------------------
+
+_EXT = {"gmsh": ".msh", "gmsh22": ".msh", "medit": ".mesh"}
+_TYPES = {"vertex": [[0]], "line": [[0, 1]], "quad": [[0, 1, 5, 4]], "tetra": [[0, 1, 4, 8]],
+          "pyramid": [[0, 1, 5, 4, 8]], "wedge": [[0, 1, 4, 8, 9, 12]], "hexahedron": [[0, 1, 5, 4, 8, 9, 13, 12]]}
+
+
+def _grid():
+    x, y, z = np.meshgrid(np.arange(4.0), np.arange(4.0), np.arange(2.0), indexing="ij")
+    return np.column_stack([x.ravel(order="F"), y.ravel(order="F"), z.ravel(order="F")])
+
+
+def _comes_back(path, fmt, mesh, direct):
+    """Read ``mesh`` back after writing it directly with meshio or with localsmooth;
+    None if the write or the read fails."""
+    try:
+        if direct:
+            meshio.write(path, mesh, file_format=fmt)
+        else:
+            ls.write(path, mesh, file_format=fmt)
+        return meshio.read(path)
+    except Exception:
+        return None
+    finally:
+        for p in (path, os.path.splitext(path)[0] + ".h5"):
+            if os.path.exists(p):
+                os.remove(p)
+
+
+def _same_values(a, b):
+    """Values of ``a`` in ``b``; ``b`` may have more, zero, components (padding)."""
+    a = np.asarray(a).astype(float).reshape(len(a), -1)
+    b = np.asarray(b).astype(float).reshape(len(b), -1)
+    return b.shape[1] >= a.shape[1] and np.array_equal(b[:, :a.shape[1]], a) and not np.any(b[:, a.shape[1]:])
+
+
+@pytest.mark.parametrize("fmt", sorted(FORMAT_RULES))
+def test_format_rules_match_what_meshio_reads_back(tmp_path, fmt):
+    """What a rule says a format holds comes back through ``localsmooth.write``; what
+    it says the format cannot hold does not come back when meshio writes it, and
+    ``localsmooth.write`` refuses it."""
+    if fmt == "xdmf":
+        pytest.importorskip("h5py")
+    rule = FORMAT_RULES[fmt]
+    path = str(tmp_path / ("m" + _EXT.get(fmt, "." + fmt)))
+    pts = _grid()
+    tri = ("triangle", np.array([[0, 1, 5], [0, 5, 4]]))
+    for t, conn in _TYPES.items():
+        m = meshio.Mesh(pts, [tri, (t, np.array(conn))])
+        held = (rule.cell_types is None or t in rule.cell_types) and t not in rule.without_types
+        back = _comes_back(path, fmt, m, direct=not held)
+        same = back is not None and [(b.type, len(b.data)) for b in back.cells] == [("triangle", 2), (t, 1)] and \
+            all(np.allclose(back.points[b.data], pts[c.data], atol=1e-6) for b, c in zip(back.cells, m.cells))
+        assert same == held, t
+        if not held:
+            with pytest.raises(ls.MeshWriteError, match=f"format cannot hold {t} cells"):
+                ls.write(path, m, file_format=fmt)
+
+    n = len(pts)
+    for comps in (1, 2, 3, 4, 6, 9, "bool", "ref", "big"):
+        if comps == "bool":
+            arr, key = np.arange(n) % 2 == 0, "flag"
+        elif comps == "big":  # beyond 32 bits
+            arr, key = np.arange(n, dtype=np.int64) + 2**40, "id"
+        elif comps == "ref":
+            arr, key = np.arange(n) + 1, "medit:ref"
+        else:
+            arr, key = (np.arange(n * comps) * 0.5).reshape(n, comps) if comps > 1 else np.arange(n) * 0.5, "v"
+        for kind in ("point", "cell"):
+            if kind == "point":
+                m = meshio.Mesh(pts, [tri], point_data={key: arr})
+            else:
+                tri3 = ("triangle", np.array([[0, 1, 5], [0, 5, 4], [1, 2, 6]]))  # 3: see "gmsh22" in io.py
+                m = meshio.Mesh(pts, [tri3, ("line", np.array([[2, 3]]))], cell_data={key: [arr[:3], arr[3:4]]})
+            got = rule.point_data if kind == "point" else rule.cell_data
+            held = got == "yes" or (got == "ref" and key == "medit:ref")
+            if held and rule.components is not None and comps not in ("bool", "ref", "big"):
+                held = comps in rule.components or (rule.pad_2 and comps == 2)
+            read_as = key
+            if rule.tags == "gmsh" and kind == "cell" and key == "medit:ref":  # references become physical tags
+                held, read_as = True, "gmsh:physical"
+            back = _comes_back(path, fmt, m, direct=not held)
+            data = None if back is None else (back.point_data if kind == "point" else back.cell_data).get(read_as)
+            if data is not None and kind == "cell":
+                data = np.concatenate([np.asarray(x).reshape(len(x), -1) for x in data])
+            values = arr if kind == "point" else arr[:4]
+            assert (data is not None and _same_values(values, data)) == held, (kind, comps)
+            if not held:
+                with pytest.raises(ls.MeshWriteError, match=f"format cannot hold (.*, )?{kind} data '{key}'"):
+                    ls.write(path, m, file_format=fmt)
