@@ -134,6 +134,10 @@ def _add_metric_options(p):
                    help=f"hexahedron quadrature: 8 corners or the 64-matrix bound rule (default {D.hex_rule})")
 
 
+_LOSSY_HELP = ("write even if the output format cannot hold all of the mesh (cell types, point or cell data), "
+               "leaving that out; without it such a write is refused with exit code 5")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -179,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cycle", choices=CYCLES, default=D.cycle,
                    help=f"visit the coarse levels that pay (adaptive) or every level in every cycle (default {D.cycle})")
     p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
+    p.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
     p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress lines")
 
     q = sub.add_parser("quality", help="print the quality report of a mesh file")
@@ -187,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_boundary_options(q)
     q.add_argument("--plot", metavar="FILE.png", help="write a histogram of the cell quality")
     q.add_argument("--write", metavar="OUT", help="write the mesh with quality cell data")
+    q.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
 
     d = sub.add_parser("demo", help="smooth the bundled demo mesh")
     d.add_argument("--out-dir", default="localsmooth-demo", help="where to write the results (default ./localsmooth-demo)")
@@ -253,7 +259,7 @@ def _report_result(res, out):
             print(f"  {d}", file=out)
 
 
-def _steps_writer(mesh, pattern):
+def _steps_writer(mesh, pattern, allow_lossy=False):
     """Snapshot callback writing the mesh after each sweep to ``pattern.format(sweep)``."""
     import meshio
 
@@ -265,7 +271,7 @@ def _steps_writer(mesh, pattern):
         raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
 
     def write(k, points):
-        io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data))
+        io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data), allow_lossy=allow_lossy)
 
     write(0, mesh.points)
     return write
@@ -301,10 +307,10 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
           f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
-    snapshot = _steps_writer(mesh, args.steps) if getattr(args, "steps", None) else None
+    snapshot = _steps_writer(mesh, args.steps, args.allow_lossy) if getattr(args, "steps", None) else None
     res = sm.smooth(callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
     _report_result(res, out)
-    io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
+    io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input, allow_lossy=args.allow_lossy)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
     if args.history:
         res.write_history(args.history)
@@ -343,7 +349,7 @@ def _quality_file(args, out, err) -> int:
         print(f"wrote {args.plot}", file=out)
     if args.write:  # the mesh as smooth writes it, with the input's points
         out_mesh = result_mesh(sm.model, mesh.points, rep)
-        io.write(args.write, out_mesh, overwrite_input=args.input)
+        io.write(args.write, out_mesh, overwrite_input=args.input, allow_lossy=args.allow_lossy)
         print(f"wrote {args.write}", file=out)
     return EXIT_OK
 

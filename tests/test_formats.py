@@ -443,3 +443,139 @@ def test_format_rules_match_what_meshio_reads_back(tmp_path, fmt):
             if not held:
                 with pytest.raises(ls.MeshWriteError, match=f"format cannot hold (.*, )?{kind} data '{key}'"):
                     ls.write(path, m, file_format=fmt)
+
+
+# --- refusals and --allow-lossy on the command line -------------------------------
+
+IN_FORMATS = ["msh22", "msh41", "vtu", "vtk", "xdmf", "mesh"]
+OUT_FORMATS = ["msh", "vtu", "vtk", "xdmf", "mesh"]
+
+
+@pytest.mark.parametrize("out_fmt", OUT_FORMATS)
+@pytest.mark.parametrize("in_fmt", IN_FORMATS)
+def test_smooth_from_every_format_to_every_format(tmp_path, inputs, in_fmt, out_fmt):
+    if "xdmf" in (in_fmt, out_fmt):
+        pytest.importorskip("h5py")
+    src, dst = inputs[in_fmt], tmp_path / f"out.{out_fmt}"
+    ref = meshio.read(src)
+    user_point = [k for k in ("temperature",) if k in ref.point_data]
+    user_cell = [k for k in ("material",) if k in ref.cell_data]
+    argv = ["smooth", src, dst, "-q", "--max-iterations", "2"]
+    if out_fmt == "mesh" and user_point + user_cell:  # Medit holds integer references only
+        code, _, err = run(*argv)
+        assert code == EXIT_WRITE, err
+        assert "Medit format cannot hold" in err
+        assert all(repr(k) in err for k in user_point + user_cell)
+        assert "gmsh:" not in err  # the tags become references, entity data are Gmsh's own
+        assert not dst.exists()
+        argv.append("--allow-lossy")
+    code, _, err = run(*argv)
+    assert code == EXIT_OK, err
+    back = meshio.read(dst)
+
+    # nodes: told apart by a value of their own; only Gmsh 4.1 files may store them in another order
+    assert len(back.points) == len(ref.points)
+    key = "medit:ref" if in_fmt == "mesh" else "temperature"
+    if key in back.point_data:
+        ids, back_ids = ref.point_data[key], np.asarray(back.point_data[key]).ravel()
+        order = np.argsort(ids)
+        perm = order[np.searchsorted(ids[order], back_ids)]
+        assert np.array_equal(ids[perm], back_ids)
+    else:
+        assert out_fmt == "mesh"
+        perm = np.arange(len(ref.points))
+    if out_fmt != "msh" or in_fmt == "msh41":
+        assert np.array_equal(perm, np.arange(len(ref.points)))
+
+    # the same cells of each type in the same order, with the same physical tags
+    ref_cells, back_cells = _cells(ref), _cells(back)
+    assert [t for t, _ in back_cells] == [t for t, _ in ref_cells]
+    for (_, a), (_, b) in zip(ref_cells, back_cells):
+        assert np.array_equal(perm[b], a)
+    source_tags = "medit:ref" if in_fmt == "mesh" else "gmsh:physical"
+    tags = _cell_values(back, _tag_key(out_fmt, source_tags))
+    for a, b in zip(_cell_values(ref, source_tags), tags):
+        assert np.array_equal(a.astype(np.int64), b.astype(np.int64))
+
+    # user data and the quality, where the format holds them
+    if out_fmt != "mesh":
+        for k in user_point:
+            assert np.array_equal(np.asarray(back.point_data[k]).ravel(), ref.point_data[k][perm])
+        for k in user_cell:
+            for a, b in zip(_cell_values(ref, k), _cell_values(back, k)):
+                assert np.array_equal(a, b)
+        for (t, _), q in zip(back_cells, _cell_values(back, "quality")):
+            assert np.all((q > 0) & (q <= 1)) if t in ("triangle", "quad") else np.all(np.isnan(q))
+    else:
+        assert sorted(back.cell_data) == ["medit:ref"]
+
+    if out_fmt == "msh":
+        expected = {}
+        for (t, _), values in zip(ref_cells, _cell_values(ref, source_tags)):
+            for tag in np.unique(values):
+                name = GROUPS[(DIM[t], int(tag))] if in_fmt.startswith("msh") else ""
+                n = expected.get((DIM[t], int(tag)), (name, 0))[1]
+                expected[(DIM[t], int(tag))] = (name, n + int(np.sum(values == tag)))
+        assert _gmsh_groups(dst) == expected
+        assert set(expected) == set(GROUPS)
+
+
+@pytest.mark.parametrize("fmt", ["off", "stl", "obj", "mesh", "xdmf"])
+def test_cell_types_a_format_cannot_hold_are_refused(tmp_path, fmt):
+    if fmt == "xdmf":
+        pytest.importorskip("h5py")
+    _, blocks, _ = _squares()
+    if fmt == "xdmf":  # mixed topologies cannot have vertices
+        blocks, lost = blocks + [("vertex", np.array([[0], [6]]))], "vertex cells (2)"
+    elif fmt == "mesh":  # Medit holds the 2D blocks and lines, not vertices
+        blocks, lost = blocks + [("vertex", np.array([[0], [6]]))], "vertex cells (2)"
+    elif fmt == "obj":
+        lost = "line cells (6)"
+    else:
+        lost = "quad cells (9), line cells (6)"
+    src, dst = _vtu(tmp_path, blocks), tmp_path / f"out.{fmt}"
+    code, _, err = run("smooth", src, dst, "-q", "--max-iterations", "2")
+    assert code == EXIT_WRITE
+    assert f"format cannot hold {lost}; nothing was written" in err
+    assert "--allow-lossy" in err
+    assert not dst.exists()
+    code, _, err = run("smooth", src, dst, "-q", "--max-iterations", "2", "--allow-lossy")
+    assert code == EXIT_OK, err
+    back = meshio.read(dst)
+    kept = [t for t, _ in blocks if t not in lost]
+    assert sorted({b.type for b in back.cells}) == sorted(set(kept))
+
+
+def test_data_a_format_cannot_hold_is_refused(tmp_path):
+    """PLY keeps scalar point data, not vectors, and no cell data."""
+    pts, blocks, phys = _squares()
+    n = len(pts)
+    src = _vtu(tmp_path, blocks, point_data={"temperature": np.arange(n) / 2, "velocity": np.ones((n, 3))},
+               cell_data={"material": [np.arange(len(b[1])) for b in blocks], "gmsh:physical": phys})
+    dst = tmp_path / "out.ply"
+    code, _, err = run("smooth", src, dst, "-q", "--max-iterations", "2")
+    assert code == EXIT_WRITE
+    assert ("PLY format cannot hold point data 'velocity' (3 components), cell data 'material', "
+            "cell data 'gmsh:physical'; nothing was written") in err
+    assert not dst.exists()
+    code, _, err = run("quality", src, "--write", dst)
+    assert code == EXIT_WRITE and "cell data 'material'" in err and not dst.exists()
+    code, _, err = run("quality", src, "--write", dst, "--allow-lossy")
+    assert code == EXIT_OK, err
+    back = meshio.read(dst)
+    assert sorted(back.point_data) == ["temperature"] and back.cell_data == {}
+    assert np.array_equal(back.point_data["temperature"], np.arange(n) / 2)
+
+
+def test_steps_follow_allow_lossy(tmp_path):
+    """``--steps`` snapshots are refused like the output, before the run starts."""
+    _, blocks, _ = _squares()
+    src = _vtu(tmp_path, blocks[1:2])  # quads only
+    pattern = str(tmp_path / "s_{}.off")
+    code, _, err = run("smooth", src, tmp_path / "o.vtu", "-q", "--max-iterations", "2", "--steps", pattern)
+    assert code == EXIT_WRITE and "OFF format cannot hold quad cells (9)" in err
+    assert not (tmp_path / "s_0.off").exists() and not (tmp_path / "o.vtu").exists()
+    code, _, err = run("smooth", src, tmp_path / "o.vtu", "-q", "--max-iterations", "2", "--steps", pattern,
+                       "--allow-lossy")
+    assert code == EXIT_OK, err
+    assert (tmp_path / "s_0.off").exists() and (tmp_path / "o.vtu").exists()
