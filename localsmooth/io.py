@@ -307,9 +307,11 @@ def _gmsh41_entities(n_points, blocks, cell_data, point_data, bounding, where):
     tag, its first physical tag), and writes only the entities that own a node
     (``gmsh:dim_tags``). So a block is split where its tags change (the order of the
     cells is kept); a block whose entity an earlier block has gets a new entity tag;
-    missing tags get defaults (physical 0, a new entity); nodes without entity data
-    go to the lowest-dimensional block that uses them; and the entity data are put in
-    the order meshio reads back (:func:`_sorted_entities`).
+    missing tags get defaults (physical 0, a new entity); and the entity data of the
+    nodes are put in the order meshio reads back (:func:`_sorted_entities`). A mesh
+    without entity data gets as many nodes per entity as have its block as their
+    lowest-dimensional one, assigned in node order: made up, but the nodes keep their
+    numbers.
     """
     from meshio import CellBlock
 
@@ -348,7 +350,7 @@ def _gmsh41_entities(n_points, blocks, cell_data, point_data, bounding, where):
             top[d] = top.get(d, 0) + 1
             entities[k] = (d, top[d])
 
-    if dim_tags is None:  # each node on the lowest-dimensional block that uses it
+    if dim_tags is None:  # each node on the lowest-dimensional block that uses it, then in order
         dim_tags = np.full((n_points, 2), -1, np.int64)
         for k in sorted(range(len(pieces)), key=lambda k: entities[k][0]):
             nodes = np.unique(new_blocks[k][1])

@@ -272,8 +272,9 @@ def test_blocks_sharing_an_entity_get_entities_of_their_own(tmp_path):
 
 
 def test_meshes_without_tags_or_entities_are_written_as_gmsh41(tmp_path):
-    """Without Gmsh data, every node is given to the lowest-dimensional block that
-    uses it, and every block gets an entity; physical tag 0 means none."""
+    """Without Gmsh data, every block gets an entity, and each entity as many nodes
+    as have its block as their lowest-dimensional one, in node order (the nodes keep
+    their order); physical tag 0 means none."""
     pytest.importorskip("gmsh")
     pts, blocks, _ = _squares()
     m = meshio.Mesh(pts, blocks, cell_data={"material": [np.arange(len(b[1])) * 1.5 for b in blocks]})
@@ -283,8 +284,10 @@ def test_meshes_without_tags_or_entities_are_written_as_gmsh41(tmp_path):
     assert all(np.all(p == 0) for p in back.cell_data["gmsh:physical"])
     for a, b in zip(m.cell_data["material"], back.cell_data["material"]):
         assert np.array_equal(a, b)
-    dims = back.point_data["gmsh:dim_tags"][:, 0]
-    assert np.sum(dims == 1) == 7 and np.sum(dims == 2) == len(pts) - 7
+    assert np.array_equal(back.points, pts)
+    dim_tags = back.point_data["gmsh:dim_tags"]
+    n_tri = len(np.unique(blocks[0][1]))  # the quads' left column is the triangles' too
+    assert dim_tags.tolist() == [[1, 1]] * 7 + [[2, 1]] * (n_tri - 4) + [[2, 2]] * (len(pts) - 7 - n_tri + 4)
 
 
 def test_gmsh22_on_request(tmp_path):
