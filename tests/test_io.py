@@ -67,17 +67,14 @@ def test_result_mesh_keeps_everything(kind):
 @pytest.mark.parametrize("kind", ["tri", "quad", "mixed"])
 def test_round_trip_through_files(tmp_path, fmt, kind):
     full = mesh_2d(kind, z=0.0)
-    m = meshio.Mesh(full.points, full.cells)
+    # Medit holds no vertex cells (io.write refuses to drop them): leave them out there
+    m = meshio.Mesh(full.points, [b for b in full.cells if not (fmt == "mesh" and b.type == "vertex")])
     src = tmp_path / f"in.{fmt}"
     ls.write(src, m)
     back = ls.read(src)
     res = ls.smooth(back, max_iterations=3, tol=0)
     dst = tmp_path / f"out.{fmt}"
     out = res.mesh
-    if fmt == "msh":
-        # meshio's Gmsh 2.2 reader cannot read element data spread over several cell
-        # blocks (Gmsh itself can), so the quality fields are left out of this check
-        out = meshio.Mesh(out.points, out.cells)
     ls.write(dst, out)
     again = ls.read(dst)
     np.testing.assert_allclose(again.points[:, :2], res.points[:, :2], rtol=0, atol=1e-12)
