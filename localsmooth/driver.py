@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import warnings
 from contextlib import contextmanager
+from dataclasses import replace
 from typing import Callable, NamedTuple
 
 import numba
@@ -31,8 +32,8 @@ import numpy as np
 
 from .cells import TABLES
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
-from .geometry import SHAPES
-from .mesh import MeshModel, build_model, from_meshio, restore_layout, result_mesh
+from .geometry import SHAPES, framed
+from .mesh import MeshModel, build_model, frame, from_meshio, restore_layout, result_mesh
 from .metric.evaluate import (
     MONITOR_CHUNKS,
     cell_params,
@@ -190,6 +191,10 @@ class Smoother:
         self.model = model
         self.name = name
         n = model.n_points
+        # the internal frame (see frame); determinants scale with unit = scale ** dim
+        self._shift, self._scale = frame(model.points)
+        with np.errstate(over="ignore", under="ignore"):  # a 3D mesh near 1e150 has sizes beyond floats
+            self._unit = float(np.float64(self._scale) ** model.dim)
         if opts.reorder:
             self.node_order, self.cell_order = locality_orders(model.points, model.conn)
         else:
@@ -203,6 +208,7 @@ class Smoother:
         ctype = np.ascontiguousarray(model.ctype[self.cell_order])
         ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
         self.topology = Topology(conn, ctype, ptr, ncell, ncorner)
+        x_int = np.ascontiguousarray(self._to_internal(model.points)[self.node_order])
         held = _node_mask(fixed, n, "fixed")[self.node_order]
         if opts.fix_lower_dim:
             held |= model.lower_dim_nodes[self.node_order]
@@ -217,14 +223,14 @@ class Smoother:
         if entities is not None:
             r = self._node_rank
             self.constraints, cls = constraints_from_entities(
-                np.ascontiguousarray(model.points[self.node_order]), model.dim, movable,
+                x_int, model.dim, movable,
                 np.asarray(entities["node_dim"])[self.node_order],
                 r[np.asarray(entities["segments"], np.int64).reshape(-1, 2)],
                 r[np.asarray(entities["triangles"], np.int64).reshape(-1, 3)],
                 np.asarray(entities["tri_entity"], np.int64))
         else:
             self.constraints, cls = build_constraints(
-                np.ascontiguousarray(model.points[self.node_order]), conn, ctype, model.dim, movable,
+                x_int, conn, ctype, model.dim, movable,
                 slide=boundary == "slide", feature_angle=feature_angle, regions=regions,
                 shapes=shapes, shape_nodes=[m_[self.node_order] for m_ in shape_nodes],
                 callable_nodes=[m_[self.node_order] for _, m_ in projectors],
@@ -315,11 +321,26 @@ class Smoother:
             else:
                 mask = _node_mask(nodes, m.n_points, "geometry")
             if isinstance(shape, SHAPES):
-                shapes.append(shape)
+                shapes.append(framed(shape, self._shift, self._scale))
                 masks.append(mask)
             else:
-                projectors.append((shape, mask))
+                projectors.append((self._framed_projector(shape), mask))
         return shapes, masks, projectors
+
+    def _to_internal(self, x):
+        """Coordinates ``x`` (any numbering) in the internal frame."""
+        return (np.asarray(x, dtype=np.float64)[:, : self.model.dim] - self._shift) / self._scale
+
+    def _framed_projector(self, fn):
+        """The user's projector ``fn`` (caller's coordinates) in the internal frame."""
+        shift, scale = self._shift, self._scale
+        if scale == 1.0 and not shift.any():
+            return fn
+
+        def projector(y):
+            return (np.asarray(fn(y * scale + shift), dtype=float) - shift) / scale
+
+        return projector
 
     def class_counts(self) -> dict:
         """Number of nodes of each constraint class (``CLASS_NAMES``)."""
@@ -334,7 +355,7 @@ class Smoother:
         """Validated coordinates as a new C array in the internal numbering."""
         m = self.model
         if points is None:
-            return np.ascontiguousarray(m.points[self.node_order], dtype=np.float64)
+            return np.ascontiguousarray(self._to_internal(m.points[self.node_order]))
         arr = np.asarray(points, dtype=np.float64)
         cols = m.point_shape[1] or m.dim  # the layout the mesh was given in; (n, dim) as well
         if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] not in (cols, m.dim):
@@ -355,7 +376,7 @@ class Smoother:
                     f"the z column of points differs from the planar mesh's z at {off.size} node(s), first: "
                     f"{off[:5].tolist()} ({by}); only x and y of a 2D mesh are smoothed and z is kept, so it "
                     f"must be the mesh's own z (or give ({m.n_points}, 2) points)")
-        return np.ascontiguousarray(arr[self.node_order, : m.dim], dtype=np.float64)
+        return np.ascontiguousarray(self._to_internal(arr[self.node_order]))
 
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:
         """``theta`` per cell in the internal cell order, and the scalar it was."""
@@ -365,13 +386,15 @@ class Smoother:
     def target_sizes(self, points, target) -> np.ndarray:
         """Per-cell target size ``v`` (caller's cell order) for ``target`` = 'mean',
         'initial', a number or an array, on ``points`` (caller's numbering)."""
-        return self._target(self._points(points), target)[self._cell_rank]
+        return self._target(self._points(points), target)[self._cell_rank] * self._unit
 
     def _target(self, x, target) -> np.ndarray:
         """Target sizes in the internal cell order, for internal coordinates ``x``."""
         t = self.topology
-        if not isinstance(target, str) and np.ndim(target) == 1 and len(target) == self.model.n_cells:
-            target = np.asarray(target, dtype=float)[self.cell_order]
+        if not isinstance(target, str):  # a size in the caller's units
+            target = np.asarray(target, dtype=float) / self._unit
+            if target.ndim == 1 and len(target) == self.model.n_cells:
+                target = target[self.cell_order]
         return np.ascontiguousarray(target_sizes(x, t.conn, t.ctype, self.model.dim, target))
 
     def _evaluate(self, x, th, v, eps=0.0):
@@ -381,6 +404,8 @@ class Smoother:
     def _report(self, vals, th_scalar) -> QualityReport:
         """Quality report with per-cell arrays in the caller's cell order."""
         user = type(vals)(*(a[self._cell_rank] for a in vals))
+        if self._unit != 1.0:  # determinants in the caller's units
+            user = user._replace(det_min=user.det_min * self._unit, det_sum=user.det_sum * self._unit)
         return QualityReport.from_values(user, self.model.ctype, th_scalar, self.class_counts())
 
     def quality(self, points=None, *, theta=DEFAULTS.theta, target=DEFAULTS.target) -> QualityReport:
@@ -449,8 +474,9 @@ class Smoother:
                 mon0 = np.empty((MONITOR_CHUNKS, 5))
                 monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0)
                 e0 = float(mon0[:, 4].sum())
+        unit = self._unit
         history = [IterationRecord(0, before.q_theta_min, before.q0_min, before.det_min,
-                                   before.n_inverted_points, e0, 0, 0.0, phase, eps)]
+                                   before.n_inverted_points, e0, 0, 0.0, phase, eps * unit)]
         max_iterations, max_untangle = opts.max_iterations, opts.max_untangle_iterations
         reason, converged = "max_iterations", False
         if self.colour_nodes.size == 0:
@@ -470,6 +496,8 @@ class Smoother:
 
             def record(k, eps, phase):
                 rec = it.step(k, eps, phase, history[-1])
+                if unit != 1.0:  # determinants and the penalty in the caller's units
+                    rec = replace(rec, det_min=rec.det_min * unit, eps=rec.eps * unit)
                 history.append(rec)
                 if snapshot is not None:
                     snapshot(k, self._caller_points(x, points))
@@ -532,7 +560,7 @@ class Smoother:
 
     def _caller_points(self, x, points):
         """Internal coordinates ``x`` in the caller's numbering and layout."""
-        xs = x[self._node_rank]
+        xs = x[self._node_rank] * self._scale + self._shift
         return self.model.full_points(xs) if points is None else restore_layout(points, xs)
 
     def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle):
@@ -541,7 +569,7 @@ class Smoother:
         out_points = self._caller_points(x, points)
         mesh = result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
         start_points = m.points if points is None else np.asarray(points)
-        inverted = self.describe_inverted(after, x[self._node_rank]) if after.n_inverted_points else ()
+        inverted = self.describe_inverted(after, out_points) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
                             start_points, n_untangle, inverted)
 

@@ -9,6 +9,7 @@ boolean mask or a predicate ``f(points) -> mask``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,6 +154,21 @@ class Cylinder:
 
 
 SHAPES = (Line, Circle, Plane, Sphere, Cylinder)
+
+#: the fields of each shape that are positions and lengths (the others are directions)
+_POSITIONS = {Line: ("point",), Circle: ("center",), Plane: ("point",), Sphere: ("center",), Cylinder: ("point",)}
+_LENGTHS = {Circle: ("radius",), Sphere: ("radius",), Cylinder: ("radius",)}
+
+
+def framed(shape, shift, scale: float):
+    """The same shape in the coordinates ``(x - shift) / scale``."""
+    changes = {}
+    for f in _POSITIONS[type(shape)]:
+        v = np.asarray(getattr(shape, f), dtype=float)
+        changes[f] = tuple((v - np.asarray(shift, dtype=float)[: v.size]) / scale)
+    for f in _LENGTHS.get(type(shape), ()):
+        changes[f] = float(getattr(shape, f)) / scale
+    return dataclasses.replace(shape, **changes)
 
 
 def _pad(x):

@@ -77,7 +77,6 @@ from ._jit import njit, njit_inline, njit_parallel
 from .cells import DIM, N_VERTS, TABLES
 from .driver import Smoother
 from .errors import InvalidMeshError
-from .mesh import restore_layout
 from .metric import evaluate as evaluate_mod
 from .metric.evaluate import MONITOR_CHUNKS
 from .metric.quality import QualityReport
@@ -530,6 +529,9 @@ def energy_derivatives(smoother: Smoother, points=None, *, theta=DEFAULTS.theta,
     cp = evaluate_mod.cell_params(th, v, TABLES.sigma[smoother.topology.ctype], ctype=smoother.topology.ctype)
     system = _System(smoother)
     e, g, H = system.assemble(x, cp)
+    s = smoother._scale  # derivatives in the internal frame, x_internal = (x - shift) / s
+    if s != 1.0:
+        g, H = g / s, H / (s * s)
     return Assembly(e, g, H, smoother.node_order[system.free_nodes])
 
 
@@ -782,7 +784,8 @@ def newton(
     _, g, H = system.assemble(x, cp)
     qmin, q0min, dmin, _, e_cur = observe(x)
     g0_norm = float(np.linalg.norm(g))
-    history = [NewtonRecord(0, qmin, q0min, dmin, e_cur, g0_norm, 0.0, 0.0, 0, 0, time.perf_counter() - t0)]
+    unit, s = smoother._unit, smoother._scale  # records in the caller's units
+    history = [NewtonRecord(0, qmin, q0min, dmin * unit, e_cur, g0_norm / s, 0.0, 0.0, 0, 0, time.perf_counter() - t0)]
     reason, converged = "max_iter", False
     if system.n_dof == 0:
         reason, converged, max_iter = "no_free_nodes", True, 0
@@ -823,7 +826,7 @@ def newton(
                     t *= 0.5
             if step > 0.0:
                 _, g, H = system.assemble(x, cp)
-            rec = NewtonRecord(k, qmin, q0min, dmin, e_cur, float(np.linalg.norm(g)), step, float(shift),
+            rec = NewtonRecord(k, qmin, q0min, dmin * unit, e_cur, float(np.linalg.norm(g)) / s, step, float(shift),
                                int(n_lin), moved, time.perf_counter() - t_start)
             history.append(rec)
             if callback is not None and callback(rec) is False:
@@ -836,8 +839,7 @@ def newton(
     except KeyboardInterrupt:
         reason = "interrupted"
     after = smoother._report(smoother._evaluate(x, th, v), th_scalar)
-    xs = x[smoother._node_rank]
-    out_points = m.full_points(xs) if points is None else restore_layout(points, xs)
+    out_points = smoother._caller_points(x, points)
     start = m.points if points is None else np.asarray(points)
     if not np.all(np.isfinite(out_points)):
         raise InvalidMeshError("the Newton iteration produced non-finite coordinates")

@@ -352,6 +352,25 @@ def _plane_normal(pts):
     return np.where(np.abs(normal) < 1e-12, 0.0, normal) + 0.0  # no -0 in messages
 
 
+def frame(points) -> tuple[np.ndarray, float]:
+    """The internal frame of a mesh: ``x_internal = (x - shift) / scale``, with ``scale``
+    the power of two nearest the mesh's extent and ``shift`` zero unless the mesh lies far
+    from the origin (then its centre, rounded to a multiple of ``scale``). Both steps are
+    exact in floating point (a power-of-two division, and the subtraction of nearby
+    numbers), so a mesh in its frame is the same mesh at unit size: results do not depend
+    on the mesh's scale or position, and the kernels never meet sizes near over- or
+    underflow."""
+    pts = np.asarray(points, dtype=np.float64)
+    lo, hi = pts.min(axis=0, initial=np.inf), pts.max(axis=0, initial=-np.inf)
+    extent = float(np.max(hi - lo, initial=0.0))
+    if not (np.isfinite(extent) and extent > 0.0):
+        return np.zeros(pts.shape[1]), 1.0
+    scale = float(np.ldexp(1.0, int(np.round(np.log2(extent)))))
+    centre = 0.5 * (lo + hi)
+    shift = np.round(centre / scale) * scale if np.abs(centre).max() > 4.0 * extent else np.zeros(pts.shape[1])
+    return shift, scale
+
+
 def _orient(xy, conn, ctype, dim):
     """Orient the cells consistently per connected component, each component with a
     positive signed measure (:mod:`localsmooth.orientation`); returns the internal
@@ -360,6 +379,8 @@ def _orient(xy, conn, ctype, dim):
     from .orientation import apply, orient
 
     m = conn.shape[0]
+    shift, scale = frame(xy)
+    xy = np.ascontiguousarray((xy - shift) / scale)  # signs of determinants at any scale
     vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
     o = orient(conn, ctype, vals.det_sum)
     msgs = []
