@@ -80,15 +80,20 @@ def test_exit_codes_on_bad_input(tmp_path):
     junk.write_text("not a mesh at all")
     code, _, err = run("quality", junk)
     assert code == EXIT_READ and "junk.vtk" in err
-    # inverted input: refused with the cell named
-    p, c, _ = perturbed("tri", 4, 0.1, 0)
-    tri = c["triangle"].copy()
-    tri[3] = tri[3][[0, 2, 1]]
+    # folded input: refused with the cells named (a cell merely written in reverse vertex
+    # order is not folded: it is reoriented, see test_orientation)
+    p, c, bnd = perturbed("tri", 4, 0.1, 0)
+    folded = p.copy()
+    i = int(np.flatnonzero(~bnd)[0])
+    folded[i, 0] += 0.6  # across its neighbours: the cells around it fold
+    inverted = np.flatnonzero(ls.quality(folded, c).cell_inverted)
+    assert inverted.size > 0
     bad = tmp_path / "inverted.vtu"
-    ls.write(bad, meshio.Mesh(p, [("triangle", tri)]))
+    ls.write(bad, meshio.Mesh(folded, [("triangle", c["triangle"])]))
     code, _, err = run("smooth", bad, tmp_path / "o.vtu", "--untangle", "never")
     assert code == EXIT_INVALID
-    assert "inverted.vtu: 1 cell(s) are inverted" in err and "triangle 3 (cell block 0)" in err
+    assert f"inverted.vtu: {inverted.size} cell(s) are inverted" in err
+    assert f"triangle {inverted[0]} (cell block 0)" in err
     # no smoothable cells
     lines = tmp_path / "lines.vtu"
     ls.write(lines, meshio.Mesh(p, [("line", np.array([[0, 1], [1, 2]]))]))
