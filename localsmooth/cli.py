@@ -339,7 +339,8 @@ def _quality_file(args, out, err) -> int:
 
         fig = file_figure()
         plot_histogram(rep, [os.path.basename(args.input)], ax=fig.subplots())
-        fig.savefig(args.plot, dpi=110)
+        with io.replacing(args.plot) as tmp:
+            fig.savefig(tmp, dpi=110)
         print(f"wrote {args.plot}", file=out)
     if args.write:  # the mesh as smooth writes it, with the input's points
         out_mesh = result_mesh(sm.model, mesh.points, rep)

@@ -128,8 +128,11 @@ def before_after(result, path=None, *, title=None):
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
+    if path is not None:  # whole or not at all: written aside, then renamed into place
+        from .io import replacing
+
+        with replacing(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     return fig
 
 

@@ -72,8 +72,11 @@ class SmoothResult:
         return {f: np.array([getattr(r, f) for r in self.history]) for f in HISTORY_FIELDS}
 
     def write_history(self, path) -> None:
-        """Write the history as CSV (one row per iteration, iteration 0 = input)."""
-        with open(path, "w", newline="") as fh:
+        """Write the history as CSV (one row per iteration, iteration 0 = input); the
+        file appears whole or not at all (:func:`localsmooth.io.replacing`)."""
+        from .io import replacing
+
+        with replacing(path) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(HISTORY_FIELDS)
             for r in self.history:
