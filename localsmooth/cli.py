@@ -5,6 +5,10 @@ unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid inp
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
 be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
+Every output path is checked before the input is read: an output that is the input
+(OUT only with ``--overwrite``) or two outputs naming one file are usage errors, a
+missing or unwritable folder exit 5. Files are written whole or not at all
+(:func:`localsmooth.io.replacing`).
 An internal error prints one line naming the exception; with ``LOCALSMOOTH_DEBUG=1``
 in the environment its traceback too.
 """
@@ -178,7 +182,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"(default {D.levels})")
     p.add_argument("--cycle", choices=CYCLES, default=D.cycle,
                    help=f"visit the coarse levels that pay (adaptive) or every level in every cycle (default {D.cycle})")
-    p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow OUTPUT to be the input file (never --history, --plot or --steps)")
     p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress lines")
 
     q = sub.add_parser("quality", help="print the quality report of a mesh file")
@@ -253,16 +258,22 @@ def _report_result(res, out):
             print(f"  {d}", file=out)
 
 
+def _step_names(pattern, n):
+    """The file names ``pattern.format(k)`` of iterations ``0 .. n``, without repeats."""
+    try:
+        names = {pattern.format(k): None for k in range(n + 1)}
+    except (IndexError, KeyError, ValueError, TypeError):
+        raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
+    return list(names)
+
+
 def _steps_writer(mesh, pattern):
     """Snapshot callback writing the mesh after each sweep to ``pattern.format(sweep)``."""
     import meshio
 
     from . import io
 
-    try:
-        pattern.format(0)
-    except (IndexError, KeyError, ValueError):
-        raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
+    _step_names(pattern, 0)
 
     def write(k, points):
         io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data))
@@ -271,14 +282,65 @@ def _steps_writer(mesh, pattern):
     return write
 
 
+def _file_key(path, dirs):
+    """A name for the file ``path`` that two paths of one file share (symbolic links
+    resolved); ``dirs`` caches the folders' real paths."""
+    path = os.path.abspath(path)
+    folder, name = os.path.split(path)
+    if folder not in dirs:
+        dirs[folder] = os.path.normcase(os.path.realpath(folder))
+    full = os.path.join(dirs[folder], os.path.normcase(name))
+    return os.path.realpath(full) if os.path.islink(full) else full
+
+
+def _check_outputs(source, outputs, err, overwrite=()) -> int | None:
+    """Exit code and message if an output of ``outputs`` (``(option, path)`` pairs)
+    cannot be written: it is the input ``source`` (except the options in
+    ``overwrite``) or another output (usage errors), or its folder is missing or not
+    writable (:data:`EXIT_WRITE`); None if they all can."""
+    from . import io
+
+    dirs = {}
+    src_key = _file_key(source, dirs)
+    src_exists = os.path.exists(source)
+    seen = {}
+    for option, path in outputs:
+        key = _file_key(path, dirs)
+        same = key == src_key or (src_exists and os.path.exists(path) and os.path.samefile(path, source))
+        if same and option not in overwrite:
+            hint = "; pass --overwrite to replace it" if option == "OUT" else ""
+            print(f"localsmooth: error: {path}: {option} is the input file{hint}", file=err)
+            return EXIT_USAGE
+        if key in seen and seen[key][0] != option:
+            print(f"localsmooth: error: {path}: named by both {seen[key][0]} and {option}", file=err)
+            return EXIT_USAGE
+        seen.setdefault(key, (option, path))
+    for option, path in seen.values():
+        why = io.unwritable(path)
+        if why:
+            print(f"localsmooth: error: {path}: cannot be written ({option}): {why}", file=err)
+            return EXIT_WRITE
+    return None
+
+
+def _smooth_outputs(args):
+    outputs = [("OUT", args.output)]
+    if args.history:
+        outputs.append(("--history", args.history))
+    if args.plot:
+        outputs.append(("--plot", args.plot))
+    if getattr(args, "steps", None):
+        n = args.max_iterations + args.max_untangle_iterations
+        outputs += [("--steps", name) for name in _step_names(args.steps, n)]
+    return outputs
+
+
 def _smooth_file(args, out, err) -> int:
     from . import io
 
-    src = os.path.abspath(args.input)
-    dst = os.path.abspath(args.output)
-    if os.path.exists(dst) and os.path.exists(src) and os.path.samefile(src, dst) and not args.overwrite:
-        print(f"localsmooth: error: {args.output}: is the input file; pass --overwrite to replace it", file=err)
-        return EXIT_USAGE
+    code = _check_outputs(args.input, _smooth_outputs(args), err, overwrite=("OUT",) if args.overwrite else ())
+    if code is not None:
+        return code
     mesh = io.read(args.input)
     t0 = time.perf_counter()
     started = None if args.quiet else _SlowStart(err).start()
@@ -328,6 +390,10 @@ def _quality_file(args, out, err) -> int:
     from .driver import Smoother
     from .mesh import result_mesh
 
+    outputs = [(option, path) for option, path in (("--write", args.write), ("--plot", args.plot)) if path]
+    code = _check_outputs(args.input, outputs, err)
+    if code is not None:
+        return code
     mesh = io.read(args.input)
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
                   feature_angle=args.feature_angle, geometry=args.geometry)
