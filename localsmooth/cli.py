@@ -4,11 +4,15 @@ Exit codes: 0 success (also when ``--max-iterations`` is reached: that is report
 unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid input
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
-be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
+be untangled (the best iterate is written; ``--allow-invalid`` makes this 0), 130
+stopped by Ctrl-C.
 Every output path is checked before the input is read: an output that is the input
 (OUT only with ``--overwrite``) or two outputs naming one file are usage errors, a
 missing or unwritable folder exit 5. Files are written whole or not at all
-(:func:`localsmooth.io.replacing`).
+(:func:`localsmooth.io.replacing`). The first Ctrl-C stops the run after the iteration
+in progress and the outputs are written for that state; while reading or setting up,
+it stops once that is done, writing nothing. A second Ctrl-C stops at once: files not
+yet complete are not written.
 An internal error prints one line naming the exception; with ``LOCALSMOOTH_DEBUG=1``
 in the environment its traceback too.
 """
@@ -16,9 +20,12 @@ in the environment its traceback too.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
+import signal
 import sys
+import threading
 import time
 
 from .options import BOUNDARY, CRITERIA, CYCLES, FIELDS, HEX_RULES, UNTANGLE, Options
@@ -31,6 +38,7 @@ EXIT_READ = 3
 EXIT_INVALID = 4
 EXIT_WRITE = 5
 EXIT_TANGLED = 6
+EXIT_INTERRUPTED = 130
 
 #: environment variable that makes an internal error print its traceback
 DEBUG_ENV = "LOCALSMOOTH_DEBUG"
@@ -282,6 +290,49 @@ def _steps_writer(mesh, pattern):
     return write
 
 
+class _Interrupts:
+    """SIGINT while a command runs (main thread only): the first Ctrl-C only sets
+    :attr:`count`, which the command checks between its steps and the run's callback
+    between iterations; the second restores the default handler and raises
+    :class:`KeyboardInterrupt`. Raising nothing at the first one keeps the interrupt out
+    of the compiled kernels, where it surfaces as a ``SystemError`` of the dispatcher."""
+
+    def __init__(self, err):
+        self.err = err
+        self.count = 0
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+    def _handle(self, signum, frame):
+        self.count += 1
+        if self.count == 1:
+            print("localsmooth: interrupted: stopping after the step in progress (Ctrl-C again stops at once)",
+                  file=self.err, flush=True)
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        raise KeyboardInterrupt
+
+
+def _interrupted(exc) -> bool:
+    """Whether ``exc`` is Ctrl-C, or the dispatcher's ``SystemError`` that it caused
+    inside a compiled function."""
+    return isinstance(exc, KeyboardInterrupt) or (isinstance(exc, SystemError)
+                                                  and isinstance(exc.__cause__, KeyboardInterrupt))
+
+
+def _stopped_in_setup(err) -> int:
+    print("localsmooth: interrupted before the first iteration: nothing was written", file=err)
+    return EXIT_INTERRUPTED
+
+
 def _file_key(path, dirs):
     """A name for the file ``path`` that two paths of one file share (symbolic links
     resolved); ``dirs`` caches the folders' real paths."""
@@ -335,36 +386,52 @@ def _smooth_outputs(args):
     return outputs
 
 
-def _smooth_file(args, out, err) -> int:
+def _smooth_file(args, out, err, stop=None) -> int:
     from . import io
 
+    stop = stop or _Interrupts(err)
     code = _check_outputs(args.input, _smooth_outputs(args), err, overwrite=("OUT",) if args.overwrite else ())
     if code is not None:
         return code
     mesh = io.read(args.input)
+    if stop.count:
+        return _stopped_in_setup(err)
     t0 = time.perf_counter()
     started = None if args.quiet else _SlowStart(err).start()
     try:
-        return _smooth_mesh(args, mesh, t0, started, out, err)
+        return _smooth_mesh(args, mesh, t0, started, out, err, stop)
     finally:
         if started is not None:
             started.cancel()
 
 
-def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
+def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
     from . import io
     from .driver import Smoother
     from .plot import before_after
 
     opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
     sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts)
+    if stop.count:
+        return _stopped_in_setup(err)
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
           f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
     snapshot = _steps_writer(mesh, args.steps) if getattr(args, "steps", None) else None
-    res = sm.smooth(callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
+    progress = None if args.quiet else _progress(err, started)
+
+    def callback(rec):
+        if progress is not None:
+            progress(rec)
+        return not stop.count  # False: a Ctrl-C came, stop after this iteration
+
+    res = sm.smooth(callback=callback, snapshot=snapshot)
+    if stop.count > 1:  # the second Ctrl-C came in the run: stop at once
+        raise KeyboardInterrupt
+    if stop.count and res.reason == "callback":
+        res = dataclasses.replace(res, reason="interrupted")
     _report_result(res, out)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
@@ -374,9 +441,12 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
     if args.plot:
         before_after(res, args.plot, title=os.path.basename(args.input))
         print(f"wrote {args.plot}", file=out)
-    if res.reason == "interrupted":
-        print("interrupted: the mesh written is the state after the last complete sweep", file=err)
-        return 130
+    if stop.count or res.reason == "interrupted":
+        last = res.history[-1]
+        state = ("the best iterate of the untangle phase" if last.phase == "untangle"
+                 else f"the state after iteration {last.iteration}")
+        print(f"localsmooth: interrupted: the files written hold {state}", file=err)
+        return EXIT_INTERRUPTED
     if not res.valid:
         print(f"localsmooth: {args.input}: could not untangle the mesh: {res.after.n_inverted_cells} cell(s) "
               f"remain inverted (input: {res.before.n_inverted_cells}); the best iterate was written",
@@ -385,11 +455,12 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
     return EXIT_OK
 
 
-def _quality_file(args, out, err) -> int:
+def _quality_file(args, out, err, stop=None) -> int:
     from . import io
     from .driver import Smoother
     from .mesh import result_mesh
 
+    stop = stop or _Interrupts(err)
     outputs = [(option, path) for option, path in (("--write", args.write), ("--plot", args.plot)) if path]
     code = _check_outputs(args.input, outputs, err)
     if code is not None:
@@ -398,6 +469,8 @@ def _quality_file(args, out, err) -> int:
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
                   feature_angle=args.feature_angle, geometry=args.geometry)
     rep = sm.quality(theta=args.theta, target=args.target)
+    if stop.count:
+        return _stopped_in_setup(err)
     print(f"{args.input}: {sm.model.n_points} points", file=out)
     print(rep.table(), file=out)
     if args.plot:
@@ -412,6 +485,9 @@ def _quality_file(args, out, err) -> int:
         out_mesh = result_mesh(sm.model, mesh.points, rep)
         io.write(args.write, out_mesh, overwrite_input=args.input)
         print(f"wrote {args.write}", file=out)
+    if stop.count:
+        print("localsmooth: interrupted: the files were written all the same", file=err)
+        return EXIT_INTERRUPTED
     return EXIT_OK
 
 
@@ -420,12 +496,12 @@ def demo_path() -> str:
     return os.path.join(os.path.dirname(__file__), "data", "demo.vtu")
 
 
-def _demo(args, out, err) -> int:
+def _demo(args, out, err, stop=None) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
     ns = build_parser().parse_args(["smooth", demo_path(), os.path.join(args.out_dir, "demo_smoothed.vtu"),
                                     "--history", os.path.join(args.out_dir, "demo_history.csv"),
                                     "--plot", os.path.join(args.out_dir, "demo.png")] + (["-q"] if args.quiet else []))
-    return _smooth_file(ns, out, err)
+    return _smooth_file(ns, out, err, stop)
 
 
 def main(argv=None, *, out=None, err=None) -> int:
@@ -446,14 +522,20 @@ def main(argv=None, *, out=None, err=None) -> int:
     # most specific first: InvalidMeshError is also a ValueError
     codes = ((MeshReadError, EXIT_READ), (InvalidMeshError, EXIT_INVALID), (MeshWriteError, EXIT_WRITE),
              (ValueError, EXIT_USAGE))
+    stop = _Interrupts(err)
     try:
-        return handlers[args.command](args, out, err)
+        with stop:
+            return handlers[args.command](args, out, err, stop)
     except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)
         return next(code for kind, code in codes if isinstance(exc, kind))
     except BrokenPipeError:  # for main_entry
         raise
+    except KeyboardInterrupt:
+        return _stopped_at_once(err)
     except Exception as exc:  # a bug: one line, or the traceback too with LOCALSMOOTH_DEBUG set
+        if _interrupted(exc):
+            return _stopped_at_once(err)
         debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
         if debug:
             import traceback
@@ -463,6 +545,11 @@ def main(argv=None, *, out=None, err=None) -> int:
         text = str(exc).replace("\n", " ")
         print(f"localsmooth: internal error: {type(exc).__name__}: {text}{hint}", file=err)
         return EXIT_INTERNAL
+
+
+def _stopped_at_once(err) -> int:
+    print("localsmooth: interrupted: stopped at once; files not yet complete were not written", file=err)
+    return EXIT_INTERRUPTED
 
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper

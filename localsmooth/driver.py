@@ -442,9 +442,13 @@ class Smoother:
             n_chunks = max(8, 4 * numba.get_num_threads())
             it = Iterations(self.plan, x, cp, con, schedule, n_chunks, opts.safety)
 
+            # the state of the last record: an interrupt can come in the midst of an iteration
+            x_rec = x.copy()
+
             def record(k, eps, phase):
                 rec = it.step(k, eps, phase, history[-1])
                 history.append(rec)
+                x_rec[:] = x
                 if snapshot is not None:
                     snapshot(k, self._caller_points(x, points))
                 return rec
@@ -470,9 +474,10 @@ class Smoother:
                         if best.stalled:
                             break
                         eps = penalty(dv_min * v_mean, v_mean)  # min det S / es, es = v / v_mean
-                    in_untangle = False
                     if not met:
                         x[:] = best.x
+                        x_rec[:] = x
+                    in_untangle = False
                 if phase == "untangle" and best.n_inverted > 0 and reason == "max_iterations":
                     reason = "tangled"
                 if reason == "max_iterations":
@@ -488,10 +493,13 @@ class Smoother:
                         if stop:
                             reason, converged = stop, True
                             break
-            except KeyboardInterrupt:
+            except (KeyboardInterrupt, SystemError) as exc:
+                # Ctrl-C inside a compiled function can reach here as the dispatcher's
+                # SystemError, caused by the KeyboardInterrupt
+                if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__cause__, KeyboardInterrupt):
+                    raise
                 reason = "interrupted"
-                if in_untangle:
-                    x[:] = best.x
+                x[:] = best.x if in_untangle else x_rec
         return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle)
 
     def _run_options(self, options, kwargs) -> Options:

@@ -319,10 +319,12 @@ def test_an_unexpected_exception_is_an_internal_error(tmp_path, monkeypatch):
     # expected errors keep their own codes; interruptions and broken pipes are not internal errors
     monkeypatch.setattr(ls.io, "read", _failing_read(ValueError("bad")))
     assert run("quality", tmp_path / "in.vtu")[0] == EXIT_USAGE
-    for exc in (KeyboardInterrupt(), BrokenPipeError()):
-        monkeypatch.setattr(ls.io, "read", _failing_read(exc))
-        with pytest.raises(type(exc)):
-            run("quality", tmp_path / "in.vtu")
+    monkeypatch.setattr(ls.io, "read", _failing_read(KeyboardInterrupt()))
+    assert run("quality", tmp_path / "in.vtu") == (
+        130, "", "localsmooth: interrupted: stopped at once; files not yet complete were not written\n")
+    monkeypatch.setattr(ls.io, "read", _failing_read(BrokenPipeError()))
+    with pytest.raises(BrokenPipeError):
+        run("quality", tmp_path / "in.vtu")
 
 
 def test_console_entry_exit_code_on_an_internal_error(tmp_path):

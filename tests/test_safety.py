@@ -1,10 +1,17 @@
 """Nothing is overwritten or corrupted: outputs are checked before the run, written
 whole or not at all, Ctrl-C stops cleanly, and the files written agree."""
 
+import csv
 import dataclasses
 import io
 import os
+import queue
+import signal
 import stat
+import subprocess
+import sys
+import threading
+import time
 
 import meshio
 import numpy as np
@@ -174,7 +181,7 @@ def test_an_interrupted_history_write_leaves_the_old_file(tmp_path):
     assert listing(tmp_path) == ["h.csv"]
 
 
-@pytest.mark.parametrize("command", ["before_after"])
+@pytest.mark.parametrize("command", ["before_after", "quality"])
 def test_an_interrupted_plot_leaves_the_old_file(tmp_path, monkeypatch, mesh_file, command):
     from matplotlib.figure import Figure
 
@@ -215,3 +222,212 @@ def test_side_files_are_renamed_with_the_file(tmp_path):
     back = meshio.read(tmp_path / "box.node")
     np.testing.assert_allclose(back.points, m.points)
     np.testing.assert_array_equal(back.cells_dict["tetra"], m.cells_dict["tetra"])
+
+
+# --- Ctrl-C -----------------------------------------------------------------------------------------------
+
+
+def _dispatcher_error():
+    """What numba's dispatcher raises when Ctrl-C comes inside a compiled function."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as cause:
+        try:
+            raise SystemError("CPUDispatcher(<function f>) returned a result with an exception set") from cause
+        except SystemError as exc:
+            return exc
+
+
+@pytest.mark.parametrize("kind", ["KeyboardInterrupt", "SystemError"])
+def test_an_interrupted_iteration_is_dropped(monkeypatch, kind):
+    """Ctrl-C in iteration 2, after its sweeps: the result is the state of record 1."""
+    from localsmooth.solve import iteration
+
+    m = tri_mesh(n=8)
+    ref = ls.smooth(m, max_iterations=1, tol=0, levels=1)
+    real, calls = iteration.monitor_cells, []
+
+    def monitor(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt if kind == "KeyboardInterrupt" else _dispatcher_error()
+        return real(*args)
+
+    monkeypatch.setattr(iteration, "monitor_cells", monitor)
+    res = ls.smooth(m, max_iterations=5, tol=0, levels=1)
+    assert res.reason == "interrupted" and len(res.history) == 2
+    np.testing.assert_array_equal(res.points, ref.points)
+    assert res.after.q_theta_min == res.history[-1].q_min
+    assert res.after.energy == pytest.approx(res.history[-1].energy, rel=1e-12)
+
+
+def test_the_dispatchers_error_in_the_set_up_is_an_interrupt(tmp_path, mesh_file, monkeypatch):
+    from localsmooth import driver
+
+    def colouring(*args, **kwargs):
+        raise _dispatcher_error()
+
+    monkeypatch.setattr(driver, "block_colouring", colouring)
+    code, _, err = run("smooth", mesh_file, tmp_path / "out.vtu", "-q")
+    assert code == EXIT_INTERRUPTED
+    assert err == "localsmooth: interrupted: stopped at once; files not yet complete were not written\n"
+    assert listing(tmp_path) == ["in.vtu"]
+
+#: the child: the command line with a pause at one moment (LOCALSMOOTH_TEST_PAUSE), which
+#: ends when the parent creates the file GO after sending its signal(s)
+CHILD = r"""
+import os, sys, time
+
+import meshio
+
+import localsmooth.driver as driver
+import localsmooth.io as lio
+import localsmooth.solve.iteration as iteration
+from localsmooth import cli
+
+where = os.environ["LOCALSMOOTH_TEST_PAUSE"]
+go = os.environ["GO"]
+
+
+def pause():
+    print("PAUSED", file=sys.stderr, flush=True)
+    t = time.monotonic()
+    while not os.path.exists(go) and time.monotonic() - t < 120:
+        time.sleep(0.01)
+
+
+def before(fn, when=lambda *a, **k: True):
+    def wrapper(*args, **kwargs):
+        if when(*args, **kwargs):
+            pause()
+        return fn(*args, **kwargs)
+    return wrapper
+
+
+calls = []
+if where == "read":
+    lio.read = before(lio.read)
+elif where == "setup":
+    driver.block_colouring = before(driver.block_colouring)
+elif where == "hierarchy":
+    driver.build_hierarchy = before(driver.build_hierarchy)
+elif where == "iteration":  # iteration 2, after its sweeps, before its monitor record
+    iteration.monitor_cells = before(iteration.monitor_cells, lambda *a: calls.append(1) or len(calls) == 2)
+elif where == "write":  # the output mesh, half written
+    real = meshio.write
+
+    def write(path, *args, **kwargs):
+        if os.path.basename(str(path)) == "out.vtu":
+            with open(path, "w") as fh:
+                fh.write("<?xml ver")
+            pause()
+        return real(path, *args, **kwargs)
+
+    meshio.write = write
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def run_interrupted(tmp_path, where, argv, signals=1):
+    """Run the command line in a child, send ``signals`` SIGINTs while it pauses at
+    ``where``; returns (exit code, stdout, stderr)."""
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    go = tmp_path / "GO"
+    root = os.path.dirname(os.path.dirname(ls.__file__))
+    env = dict(os.environ, LOCALSMOOTH_TEST_PAUSE=where, GO=str(go),
+               PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, str(script), *map(str, argv)], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines, seen = [], queue.Queue()
+
+    def read_err():
+        for line in proc.stderr:
+            lines.append(line)
+            seen.put(line)
+
+    reader = threading.Thread(target=read_err, daemon=True)
+    reader.start()
+
+    def wait_for(text, timeout=900):
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                if text in seen.get(timeout=max(0.0, end - time.monotonic())):
+                    return
+            except queue.Empty:
+                proc.kill()
+                pytest.fail(f"the child did not print {text!r}: {''.join(lines)}")
+
+    try:
+        wait_for("PAUSED")
+        proc.send_signal(signal.SIGINT)
+        if signals == 2:
+            wait_for("Ctrl-C again", timeout=30)
+            proc.send_signal(signal.SIGINT)
+        time.sleep(0.2)
+        go.touch()
+        out = proc.stdout.read()
+        code = proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=10)
+    script.unlink()
+    go.unlink()
+    return code, out, "".join(lines)
+
+
+@pytest.mark.parametrize("where", ["read", "setup"])
+def test_ctrl_c_in_the_set_up_stops_writing_nothing(tmp_path, mesh_file, where):
+    code, _, err = run_interrupted(tmp_path, where, ["smooth", "in.vtu", "out.vtu", "--history", "h.csv"])
+    assert "Traceback" not in err
+    assert code == EXIT_INTERRUPTED, err
+    assert err.splitlines()[-1] == "localsmooth: interrupted before the first iteration: nothing was written"
+    assert listing(tmp_path) == ["in.vtu"]
+
+
+def _agree(tmp_path, theta, target):
+    """The last history record, the written mesh and the printed report describe one state."""
+    rows = list(csv.DictReader((tmp_path / "h.csv").open()))
+    rep = ls.quality(ls.read(tmp_path / "out.vtu"), theta=theta, target=target)
+    assert float(rows[-1]["q_min"]) == pytest.approx(rep.q_theta_min, rel=1e-12)
+    assert float(rows[-1]["energy"]) == pytest.approx(rep.energy, rel=1e-12)
+    assert int(rows[-1]["n_inverted"]) == rep.n_inverted_points == 0
+    return rows, rep
+
+
+def test_ctrl_c_in_an_iteration_writes_the_state_of_the_last_record(tmp_path, mesh_file):
+    code, out, err = run_interrupted(tmp_path, "iteration", ["smooth", "in.vtu", "out.vtu", "--history", "h.csv",
+                                                             "--levels", "1", "--target", "0.02", "--tol", "0"])
+    assert "Traceback" not in err
+    assert code == EXIT_INTERRUPTED, err
+    rows, rep = _agree(tmp_path, 0.5, 0.02)
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]  # iteration 2 was finished, then the run stopped
+    assert f"{rep.q_theta_min:.6f}" in out  # the report printed
+    assert err.splitlines()[-1] == "localsmooth: interrupted: the files written hold the state after iteration 2"
+
+
+def test_ctrl_c_in_the_hierarchy_set_up_finishes_the_cycle(tmp_path):
+    ls.write(tmp_path / "in.vtu", tri_mesh(n=12))
+    code, _, err = run_interrupted(tmp_path, "hierarchy", ["smooth", "in.vtu", "out.vtu", "--history", "h.csv",
+                                                           "--cycle", "full", "--target", "0.005"])
+    assert "Traceback" not in err
+    assert code == EXIT_INTERRUPTED, err
+    rows, _ = _agree(tmp_path, 0.5, 0.005)
+    assert [int(r["iteration"]) for r in rows] == [0, 1] and int(rows[1]["levels"]) > 1
+    assert listing(tmp_path) == ["h.csv", "in.vtu", "out.vtu"]
+
+
+def test_a_second_ctrl_c_while_writing_leaves_the_old_file(tmp_path, mesh_file):
+    old = tri_mesh(seed=9)
+    ls.write(tmp_path / "out.vtu", old)
+    before = (tmp_path / "out.vtu").read_bytes()
+    code, _, err = run_interrupted(tmp_path, "write", ["smooth", "in.vtu", "out.vtu", "-q", "--history", "h.csv"],
+                                   signals=2)
+    assert "Traceback" not in err
+    assert code == EXIT_INTERRUPTED, err
+    assert err.splitlines()[-1] == ("localsmooth: interrupted: stopped at once; files not yet complete "
+                                    "were not written")
+    assert (tmp_path / "out.vtu").read_bytes() == before
+    assert listing(tmp_path) == ["in.vtu", "out.vtu"]  # no temporary, and the history was not reached
