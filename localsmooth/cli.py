@@ -433,6 +433,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
     if stop.count and res.reason == "callback":
         res = dataclasses.replace(res, reason="interrupted")
     _report_result(res, out)
+    _note_kept_cell_data(args.input, mesh, err)
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
     if args.history:
@@ -453,6 +454,15 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
               file=err)
         return EXIT_OK if args.allow_invalid else EXIT_TANGLED
     return EXIT_OK
+
+
+def _note_kept_cell_data(name, mesh, err):
+    from . import io
+
+    taken = [k for k in io.QUALITY_DATA if k in mesh.cell_data]
+    if taken:
+        print(f"localsmooth: note: {name} has cell data of its own named {', '.join(taken)}: kept as it is; "
+              f"localsmooth's is written as {', '.join(io.OWN_PREFIX + k for k in taken)}", file=err)
 
 
 def _quality_file(args, out, err, stop=None) -> int:
@@ -483,6 +493,8 @@ def _quality_file(args, out, err, stop=None) -> int:
         print(f"wrote {args.plot}", file=out)
     if args.write:  # the mesh as smooth writes it, with the input's points
         out_mesh = result_mesh(sm.model, mesh.points, rep)
+        io.keep_input_cell_data(out_mesh, mesh)
+        _note_kept_cell_data(args.input, mesh, err)
         io.write(args.write, out_mesh, overwrite_input=args.input)
         print(f"wrote {args.write}", file=out)
     if stop.count:

@@ -31,6 +31,7 @@ import numpy as np
 from .cells import TABLES
 from .errors import InvalidMeshError, InvertedCellsError
 from .geometry import SHAPES
+from .io import keep_input_cell_data
 from .mesh import MeshModel, build_model, from_meshio, restore_layout, result_mesh
 from .metric.evaluate import (
     MONITOR_CHUNKS,
@@ -521,7 +522,10 @@ class Smoother:
         m = self.model
         after = self._report(self._evaluate(x, th, v), th_scalar)
         out_points = self._caller_points(x, points)
-        mesh = result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
+        mesh = None
+        if m.source is not None and points is None:
+            mesh = result_mesh(m, out_points, after)
+            keep_input_cell_data(mesh, m.source)  # the input's own 'quality' & co. stay
         start_points = m.points if points is None else np.asarray(points)
         inverted = self.describe_inverted(after, x[self._node_rank]) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,

@@ -116,3 +116,27 @@ def unwritable(path) -> str | None:
         return "the file exists and is not writable"
     return None
 
+
+#: the cell data localsmooth adds to the meshes it writes
+QUALITY_DATA = ("quality", "quality_shape", "det_min")
+#: the prefix of localsmooth's cell data whose plain name the input already uses
+OWN_PREFIX = "localsmooth:"
+
+
+def keep_input_cell_data(mesh, source) -> dict:
+    """Give back to ``mesh`` the input's own cell data named like localsmooth's.
+
+    ``mesh`` is the output built from ``source`` (the input mesh), its arrays of
+    :data:`QUALITY_DATA` filled by localsmooth. For each of those names that
+    ``source`` has too, the input's array is kept under its name and localsmooth's is
+    moved to ``OWN_PREFIX + name`` (``localsmooth:quality``, ...), replacing an input
+    array of that name (localsmooth's own, from an earlier run). Changes ``mesh`` in
+    place; returns ``{name: new name}`` of the arrays moved.
+    """
+    moved = {}
+    for name in QUALITY_DATA:
+        if name in source.cell_data and name in mesh.cell_data:
+            mesh.cell_data[OWN_PREFIX + name] = mesh.cell_data[name]
+            mesh.cell_data[name] = list(source.cell_data[name])
+            moved[name] = OWN_PREFIX + name
+    return moved

@@ -20,7 +20,7 @@ from meshes import perturbed
 
 import localsmooth as ls
 from localsmooth import generate as g
-from localsmooth.cli import EXIT_USAGE, EXIT_WRITE, main
+from localsmooth.cli import EXIT_OK, EXIT_USAGE, EXIT_WRITE, main
 
 EXIT_INTERRUPTED = 130  # the shells' code for SIGINT
 
@@ -222,6 +222,37 @@ def test_side_files_are_renamed_with_the_file(tmp_path):
     back = meshio.read(tmp_path / "box.node")
     np.testing.assert_allclose(back.points, m.points)
     np.testing.assert_array_equal(back.cells_dict["tetra"], m.cells_dict["tetra"])
+
+
+# --- the user's own cell data ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("ext", ["vtu", "msh"])
+def test_cell_data_of_the_input_named_like_ours_is_kept(tmp_path, ext):
+    m = tri_mesh()
+    n = len(m.cells[0])
+    mine = [np.arange(n, dtype=float) + 0.5]
+    m = tri_mesh(cell_data={"quality": mine, "det_min": [np.full(n, -7.0)]})
+    src = tmp_path / f"in.{ext}"
+    ls.write(src, m)
+    out = tmp_path / f"out.{ext}"
+    code, _, err = run("smooth", src, out, "-q", "--max-iterations", "3")
+    assert code == EXIT_OK, err
+    assert "has cell data of its own named quality, det_min" in err
+    back = meshio.read(out)
+    np.testing.assert_array_equal(np.concatenate(back.cell_data["quality"]), mine[0])
+    np.testing.assert_array_equal(np.concatenate(back.cell_data["det_min"]), -7.0)
+    rep = ls.quality(back)
+    assert np.concatenate(back.cell_data["localsmooth:quality"]).min() == pytest.approx(rep.q_theta_min, rel=1e-12)
+    assert np.concatenate(back.cell_data["localsmooth:det_min"]).min() == pytest.approx(rep.det_min, rel=1e-12)
+    assert "quality_shape" in back.cell_data and "localsmooth:quality_shape" not in back.cell_data
+    # the quality command, and the library's result mesh, do the same
+    code, _, err = run("quality", src, "--write", tmp_path / f"q.{ext}")
+    assert code == EXIT_OK, err
+    np.testing.assert_array_equal(np.concatenate(meshio.read(tmp_path / f"q.{ext}").cell_data["quality"]), mine[0])
+    res = ls.smooth(m, max_iterations=2)
+    np.testing.assert_array_equal(np.concatenate(res.mesh.cell_data["quality"]), mine[0])
+    np.testing.assert_allclose(np.concatenate(res.mesh.cell_data["localsmooth:quality"]), res.after.cell_q_theta)
 
 
 # --- Ctrl-C -----------------------------------------------------------------------------------------------
