@@ -4,7 +4,15 @@ Exit codes: 0 success (also when ``--max-iterations`` is reached: that is report
 unexpected internal error, 2 usage error, 3 unreadable input file, 4 invalid input
 mesh (empty, bad indices, non-finite coordinates, unsupported cell types, inverted
 cells with ``--untangle never``), 5 output cannot be written, 6 the mesh could not
-be untangled (the best iterate is written; ``--allow-invalid`` makes this 0).
+be untangled (the best iterate is written; ``--allow-invalid`` makes this 0), 130
+stopped by Ctrl-C.
+Every output path is checked before the input is read: an output that is the input
+(OUT only with ``--overwrite``) or two outputs naming one file are usage errors, a
+missing or unwritable folder exit 5. Files are written whole or not at all
+(:func:`localsmooth.io.replacing`). The first Ctrl-C stops the run after the iteration
+in progress and the outputs are written for that state; while reading or setting up,
+it stops once that is done, writing nothing. A second Ctrl-C stops at once: files not
+yet complete are not written.
 An internal error prints one line naming the exception; with ``LOCALSMOOTH_DEBUG=1``
 in the environment its traceback too.
 """
@@ -12,9 +20,12 @@ in the environment its traceback too.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
+import signal
 import sys
+import threading
 import time
 
 from .options import BOUNDARY, CRITERIA, CYCLES, FIELDS, HEX_RULES, UNTANGLE, Options
@@ -27,6 +38,7 @@ EXIT_READ = 3
 EXIT_INVALID = 4
 EXIT_WRITE = 5
 EXIT_TANGLED = 6
+EXIT_INTERRUPTED = 130
 
 #: environment variable that makes an internal error print its traceback
 DEBUG_ENV = "LOCALSMOOTH_DEBUG"
@@ -182,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"(default {D.levels})")
     p.add_argument("--cycle", choices=CYCLES, default=D.cycle,
                    help=f"visit the coarse levels that pay (adaptive) or every level in every cycle (default {D.cycle})")
-    p.add_argument("--overwrite", action="store_true", help="allow OUTPUT to be the input file")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow OUTPUT to be the input file (never --history, --plot or --steps)")
     p.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
     p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress lines")
 
@@ -260,16 +273,22 @@ def _report_result(res, out):
             print(f"  {d}", file=out)
 
 
+def _step_names(pattern, n):
+    """The file names ``pattern.format(k)`` of iterations ``0 .. n``, without repeats."""
+    try:
+        names = {pattern.format(k): None for k in range(n + 1)}
+    except (IndexError, KeyError, ValueError, TypeError):
+        raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
+    return list(names)
+
+
 def _steps_writer(mesh, pattern, allow_lossy=False):
     """Snapshot callback writing the mesh after each sweep to ``pattern.format(sweep)``."""
     import meshio
 
     from . import io
 
-    try:
-        pattern.format(0)
-    except (IndexError, KeyError, ValueError):
-        raise ValueError(f"--steps {pattern!r}: expected a pattern with one {{}} field, e.g. out_{{:03d}}.vtu") from None
+    _step_names(pattern, 0)
 
     def write(k, points):
         io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data), allow_lossy=allow_lossy)
@@ -278,40 +297,152 @@ def _steps_writer(mesh, pattern, allow_lossy=False):
     return write
 
 
-def _smooth_file(args, out, err) -> int:
+class _Interrupts:
+    """SIGINT while a command runs (main thread only): the first Ctrl-C only sets
+    :attr:`count`, which the command checks between its steps and the run's callback
+    between iterations; the second restores the default handler and raises
+    :class:`KeyboardInterrupt`. Raising nothing at the first one keeps the interrupt out
+    of the compiled kernels, where it surfaces as a ``SystemError`` of the dispatcher."""
+
+    def __init__(self, err):
+        self.err = err
+        self.count = 0
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+    def _handle(self, signum, frame):
+        self.count += 1
+        if self.count == 1:
+            print("localsmooth: interrupted: stopping after the step in progress (Ctrl-C again stops at once)",
+                  file=self.err, flush=True)
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        raise KeyboardInterrupt
+
+
+def _interrupted(exc) -> bool:
+    """Whether ``exc`` is Ctrl-C, or the dispatcher's ``SystemError`` that it caused
+    inside a compiled function."""
+    return isinstance(exc, KeyboardInterrupt) or (isinstance(exc, SystemError)
+                                                  and isinstance(exc.__cause__, KeyboardInterrupt))
+
+
+def _stopped_in_setup(err) -> int:
+    print("localsmooth: interrupted before the first iteration: nothing was written", file=err)
+    return EXIT_INTERRUPTED
+
+
+def _file_key(path, dirs):
+    """A name for the file ``path`` that two paths of one file share (symbolic links
+    resolved); ``dirs`` caches the folders' real paths."""
+    path = os.path.abspath(path)
+    folder, name = os.path.split(path)
+    if folder not in dirs:
+        dirs[folder] = os.path.normcase(os.path.realpath(folder))
+    full = os.path.join(dirs[folder], os.path.normcase(name))
+    return os.path.realpath(full) if os.path.islink(full) else full
+
+
+def _check_outputs(source, outputs, err, overwrite=()) -> int | None:
+    """Exit code and message if an output of ``outputs`` (``(option, path)`` pairs)
+    cannot be written: it is the input ``source`` (except the options in
+    ``overwrite``) or another output (usage errors), or its folder is missing or not
+    writable (:data:`EXIT_WRITE`); None if they all can."""
     from . import io
 
-    src = os.path.abspath(args.input)
-    dst = os.path.abspath(args.output)
-    if os.path.exists(dst) and os.path.exists(src) and os.path.samefile(src, dst) and not args.overwrite:
-        print(f"localsmooth: error: {args.output}: is the input file; pass --overwrite to replace it", file=err)
-        return EXIT_USAGE
+    dirs = {}
+    src_key = _file_key(source, dirs)
+    src_exists = os.path.exists(source)
+    seen = {}
+    for option, path in outputs:
+        key = _file_key(path, dirs)
+        same = key == src_key or (src_exists and os.path.exists(path) and os.path.samefile(path, source))
+        if same and option not in overwrite:
+            hint = "; pass --overwrite to replace it" if option == "OUT" else ""
+            print(f"localsmooth: error: {path}: {option} is the input file{hint}", file=err)
+            return EXIT_USAGE
+        if key in seen and seen[key][0] != option:
+            print(f"localsmooth: error: {path}: named by both {seen[key][0]} and {option}", file=err)
+            return EXIT_USAGE
+        seen.setdefault(key, (option, path))
+    for option, path in seen.values():
+        why = io.unwritable(path)
+        if why:
+            print(f"localsmooth: error: {path}: cannot be written ({option}): {why}", file=err)
+            return EXIT_WRITE
+    return None
+
+
+def _smooth_outputs(args):
+    outputs = [("OUT", args.output)]
+    if args.history:
+        outputs.append(("--history", args.history))
+    if args.plot:
+        outputs.append(("--plot", args.plot))
+    if getattr(args, "steps", None):
+        n = args.max_iterations + args.max_untangle_iterations
+        outputs += [("--steps", name) for name in _step_names(args.steps, n)]
+    return outputs
+
+
+def _smooth_file(args, out, err, stop=None) -> int:
+    from . import io
+
+    stop = stop or _Interrupts(err)
+    code = _check_outputs(args.input, _smooth_outputs(args), err, overwrite=("OUT",) if args.overwrite else ())
+    if code is not None:
+        return code
     mesh = io.read(args.input)
+    if stop.count:
+        return _stopped_in_setup(err)
     t0 = time.perf_counter()
     started = None if args.quiet else _SlowStart(err).start()
     try:
-        return _smooth_mesh(args, mesh, t0, started, out, err)
+        return _smooth_mesh(args, mesh, t0, started, out, err, stop)
     finally:
         if started is not None:
             started.cancel()
 
 
-def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
+def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
     from . import io
     from .driver import Smoother
     from .plot import before_after
 
     opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
     sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts)
+    if stop.count:
+        return _stopped_in_setup(err)
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
           f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
     snapshot = _steps_writer(mesh, args.steps, args.allow_lossy) if getattr(args, "steps", None) else None
-    res = sm.smooth(callback=None if args.quiet else _progress(err, started), snapshot=snapshot)
+    progress = None if args.quiet else _progress(err, started)
+
+    def callback(rec):
+        if progress is not None:
+            progress(rec)
+        return not stop.count  # False: a Ctrl-C came, stop after this iteration
+
+    res = sm.smooth(callback=callback, snapshot=snapshot)
+    if stop.count > 1:  # the second Ctrl-C came in the run: stop at once
+        raise KeyboardInterrupt
+    if stop.count and res.reason == "callback":
+        res = dataclasses.replace(res, reason="interrupted")
     _report_result(res, out)
-    io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input, allow_lossy=args.allow_lossy)
+    _note_kept_cell_data(args.input, mesh, err)
+    io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input,
+             allow_lossy=args.allow_lossy)
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
     if args.history:
         res.write_history(args.history)
@@ -319,9 +450,12 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
     if args.plot:
         before_after(res, args.plot, title=os.path.basename(args.input))
         print(f"wrote {args.plot}", file=out)
-    if res.reason == "interrupted":
-        print("interrupted: the mesh written is the state after the last complete sweep", file=err)
-        return 130
+    if stop.count or res.reason == "interrupted":
+        last = res.history[-1]
+        state = ("the best iterate of the untangle phase" if last.phase == "untangle"
+                 else f"the state after iteration {last.iteration}")
+        print(f"localsmooth: interrupted: the files written hold {state}", file=err)
+        return EXIT_INTERRUPTED
     if not res.valid:
         print(f"localsmooth: {args.input}: could not untangle the mesh: {res.after.n_inverted_cells} cell(s) "
               f"remain inverted (input: {res.before.n_inverted_cells}); the best iterate was written",
@@ -330,15 +464,31 @@ def _smooth_mesh(args, mesh, t0, started, out, err) -> int:
     return EXIT_OK
 
 
-def _quality_file(args, out, err) -> int:
+def _note_kept_cell_data(name, mesh, err):
+    from . import io
+
+    taken = [k for k in io.QUALITY_DATA if k in mesh.cell_data]
+    if taken:
+        print(f"localsmooth: note: {name} has cell data of its own named {', '.join(taken)}: kept as it is; "
+              f"localsmooth's is written as {', '.join(io.OWN_PREFIX + k for k in taken)}", file=err)
+
+
+def _quality_file(args, out, err, stop=None) -> int:
     from . import io
     from .driver import Smoother
     from .mesh import result_mesh
 
+    stop = stop or _Interrupts(err)
+    outputs = [(option, path) for option, path in (("--write", args.write), ("--plot", args.plot)) if path]
+    code = _check_outputs(args.input, outputs, err)
+    if code is not None:
+        return code
     mesh = io.read(args.input)
     sm = Smoother(mesh, hex_rule=args.hex_rule, name=args.input, boundary=args.boundary,
                   feature_angle=args.feature_angle, geometry=args.geometry)
     rep = sm.quality(theta=args.theta, target=args.target)
+    if stop.count:
+        return _stopped_in_setup(err)
     print(f"{args.input}: {sm.model.n_points} points", file=out)
     print(rep.table(), file=out)
     if args.plot:
@@ -346,12 +496,18 @@ def _quality_file(args, out, err) -> int:
 
         fig = file_figure()
         plot_histogram(rep, [os.path.basename(args.input)], ax=fig.subplots())
-        fig.savefig(args.plot, dpi=110)
+        with io.replacing(args.plot) as tmp:
+            fig.savefig(tmp, dpi=110)
         print(f"wrote {args.plot}", file=out)
     if args.write:  # the mesh as smooth writes it, with the input's points
         out_mesh = result_mesh(sm.model, mesh.points, rep)
+        io.keep_input_cell_data(out_mesh, mesh)
+        _note_kept_cell_data(args.input, mesh, err)
         io.write(args.write, out_mesh, overwrite_input=args.input, allow_lossy=args.allow_lossy)
         print(f"wrote {args.write}", file=out)
+    if stop.count:
+        print("localsmooth: interrupted: the files were written all the same", file=err)
+        return EXIT_INTERRUPTED
     return EXIT_OK
 
 
@@ -360,12 +516,12 @@ def demo_path() -> str:
     return os.path.join(os.path.dirname(__file__), "data", "demo.vtu")
 
 
-def _demo(args, out, err) -> int:
+def _demo(args, out, err, stop=None) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
     ns = build_parser().parse_args(["smooth", demo_path(), os.path.join(args.out_dir, "demo_smoothed.vtu"),
                                     "--history", os.path.join(args.out_dir, "demo_history.csv"),
                                     "--plot", os.path.join(args.out_dir, "demo.png")] + (["-q"] if args.quiet else []))
-    return _smooth_file(ns, out, err)
+    return _smooth_file(ns, out, err, stop)
 
 
 def main(argv=None, *, out=None, err=None) -> int:
@@ -386,14 +542,20 @@ def main(argv=None, *, out=None, err=None) -> int:
     # most specific first: InvalidMeshError is also a ValueError
     codes = ((MeshReadError, EXIT_READ), (InvalidMeshError, EXIT_INVALID), (MeshWriteError, EXIT_WRITE),
              (ValueError, EXIT_USAGE))
+    stop = _Interrupts(err)
     try:
-        return handlers[args.command](args, out, err)
+        with stop:
+            return handlers[args.command](args, out, err, stop)
     except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)
         return next(code for kind, code in codes if isinstance(exc, kind))
     except BrokenPipeError:  # for main_entry
         raise
+    except KeyboardInterrupt:
+        return _stopped_at_once(err)
     except Exception as exc:  # a bug: one line, or the traceback too with LOCALSMOOTH_DEBUG set
+        if _interrupted(exc):
+            return _stopped_at_once(err)
         debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
         if debug:
             import traceback
@@ -403,6 +565,11 @@ def main(argv=None, *, out=None, err=None) -> int:
         text = str(exc).replace("\n", " ")
         print(f"localsmooth: internal error: {type(exc).__name__}: {text}{hint}", file=err)
         return EXIT_INTERNAL
+
+
+def _stopped_at_once(err) -> int:
+    print("localsmooth: interrupted: stopped at once; files not yet complete were not written", file=err)
+    return EXIT_INTERRUPTED
 
 
 def main_entry() -> None:  # pragma: no cover - console script wrapper

@@ -33,7 +33,7 @@ import numpy as np
 from .cells import TABLES
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
-from .mesh import MeshModel, build_model, frame, from_meshio, restore_layout, result_mesh
+from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
 from .metric.evaluate import (
     MONITOR_CHUNKS,
     cell_params,
@@ -494,11 +494,15 @@ class Smoother:
             sweep_chunks = max(8, 4 * numba.get_num_threads())
             it = Iterations(self.plan, x, cp, con, schedule, sweep_chunks, opts.safety)
 
+            # the state of the last record: an interrupt can come in the midst of an iteration
+            x_rec = x.copy()
+
             def record(k, eps, phase):
                 rec = it.step(k, eps, phase, history[-1])
                 if unit != 1.0:  # determinants and the penalty in the caller's units
                     rec = replace(rec, det_min=rec.det_min * unit, eps=rec.eps * unit)
                 history.append(rec)
+                x_rec[:] = x
                 if snapshot is not None:
                     snapshot(k, self._caller_points(x, points))
                 return rec
@@ -524,9 +528,10 @@ class Smoother:
                         if best.stalled:
                             break
                         eps = penalty(dv_min * v_mean, v_mean)  # min det S / es, es = v / v_mean
-                    in_untangle = False
                     if not met:
                         x[:] = best.x
+                        x_rec[:] = x
+                    in_untangle = False
                 if phase == "untangle" and best.n_inverted > 0 and reason == "max_iterations":
                     reason = "tangled"
                 if reason == "max_iterations":
@@ -542,10 +547,13 @@ class Smoother:
                         if stop:
                             reason, converged = stop, True
                             break
-            except KeyboardInterrupt:
+            except (KeyboardInterrupt, SystemError) as exc:
+                # Ctrl-C inside a compiled function can reach here as the dispatcher's
+                # SystemError, caused by the KeyboardInterrupt
+                if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__cause__, KeyboardInterrupt):
+                    raise
                 reason = "interrupted"
-                if in_untangle:
-                    x[:] = best.x
+                x[:] = best.x if in_untangle else x_rec
         return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle)
 
     def _run_options(self, options, kwargs) -> Options:
@@ -567,7 +575,10 @@ class Smoother:
         m = self.model
         after = self._report(self._evaluate(x, th, v), th_scalar)
         out_points = self._caller_points(x, points)
-        mesh = result_mesh(m, out_points, after) if (m.source is not None and points is None) else None
+        mesh = None
+        if m.source is not None and points is None:
+            mesh = result_mesh(m, out_points, after)
+            keep_input_cell_data(mesh, m.source)  # the input's own 'quality' & co. stay
         start_points = m.points if points is None else np.asarray(points)
         inverted = self.describe_inverted(after, out_points) if after.n_inverted_points else ()
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
