@@ -129,7 +129,7 @@ def before_after(result, path=None, *, title=None):
         fig.suptitle(title)
     fig.tight_layout()
     if path is not None:  # whole or not at all: written aside, then renamed into place
-        from .io import replacing
+        from ._files import replacing
 
         with replacing(path) as tmp:
             fig.savefig(tmp, dpi=110)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._files import replacing
 from .mesh import MeshModel
 from .metric.quality import QualityReport
 
@@ -73,9 +74,7 @@ class SmoothResult:
 
     def write_history(self, path) -> None:
         """Write the history as CSV (one row per iteration, iteration 0 = input); the
-        file appears whole or not at all (:func:`localsmooth.io.replacing`)."""
-        from .io import replacing
-
+        file appears whole or not at all (:func:`localsmooth._files.replacing`)."""
         with replacing(path) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(HISTORY_FIELDS)

@@ -14,7 +14,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "localsmooth"
 
 LAYERS = [
-    {"_jit", "cells", "options", "errors", "geometry"},
+    {"_jit", "_files", "cells", "options", "errors", "geometry"},
     {"mesh", "metric", "result", "orientation"},
     {"topology"},
     {"solve"},
