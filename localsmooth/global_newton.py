@@ -642,6 +642,17 @@ def _node_blocks(H, dim, n_nodes):
     return inv
 
 
+@njit_inline
+def _block_solve(minv, r, z, nb, dim):
+    """``z = M^{-1} r`` with the block-Jacobi preconditioner's node block inverses ``minv``."""
+    for b in range(nb):
+        for i in range(dim):
+            s = 0.0
+            for j in range(dim):
+                s += minv[b, i, j] * r[b * dim + j]
+            z[b * dim + i] = s
+
+
 @njit
 def _pcg(data, indices, indptr, minv, g, eta, maxiter, p):
     """Block-Jacobi preconditioned CG on ``H p = -g`` from ``p = 0`` (CSR ``H``, node
@@ -663,12 +674,7 @@ def _pcg(data, indices, indptr, minv, g, eta, maxiter, p):
         p[k] = 0.0
         gg += g[k] * g[k]
     tol2 = eta * eta * gg
-    for b in range(nb):
-        for i in range(dim):
-            s = 0.0
-            for j in range(dim):
-                s += minv[b, i, j] * r[b * dim + j]
-            z[b * dim + i] = s
+    _block_solve(minv, r, z, nb, dim)
     rz = 0.0
     for k in range(n):
         d[k] = z[k]
@@ -695,12 +701,7 @@ def _pcg(data, indices, indptr, minv, g, eta, maxiter, p):
             rr += r[k] * r[k]
         if rr <= tol2:
             return it + 1
-        for b in range(nb):
-            for i in range(dim):
-                s = 0.0
-                for j in range(dim):
-                    s += minv[b, i, j] * r[b * dim + j]
-                z[b * dim + i] = s
+        _block_solve(minv, r, z, nb, dim)
         rz_new = 0.0
         for k in range(n):
             rz_new += r[k] * z[k]
