@@ -87,14 +87,14 @@ def plot_histogram(reports, labels=None, *, ax=None, bins=40, which="q_theta"):
 
 def plot_history(history, *, ax=None, energy=True):
     """``Q_min``, ``Q_0`` min, ``J_min`` (min det S) and, on a second axis, ``I_h``
-    (relative to its first finite value) against sweeps, from a result's history."""
+    (relative to its first finite value) against iterations, from a result's history."""
     ax = _ax(ax)
     k = np.array([r.iteration for r in history])
     ax.plot(k, [r.q_min for r in history], "o-", ms=3, label="Q_min")
     ax.plot(k, [r.q0_min for r in history], "s--", ms=3, label="Q_0 min")
     det = np.array([r.det_min for r in history])
     ax.plot(k, det / np.abs(det).max(), "^:", ms=3, label="J_min / max |J_min|")
-    ax.set_xlabel("sweep")
+    ax.set_xlabel("iteration")
     ax.set_ylabel("quality, scaled J_min")
     lines, labels = ax.get_legend_handles_labels()
     if energy:
@@ -122,7 +122,7 @@ def before_after(result, path=None, *, title=None):
     plot_mesh(model, np.asarray(result.input_points)[:, : model.dim], result.before.cell_q_theta, ax=axes[0, 0])
     axes[0, 0].set_title(f"before: Q_min {result.before.q_theta_min:.3f}")
     plot_mesh(model, np.asarray(result.points)[:, : model.dim], result.after.cell_q_theta, ax=axes[0, 1])
-    axes[0, 1].set_title(f"after {result.sweeps} sweeps: Q_min {result.after.q_theta_min:.3f}")
+    axes[0, 1].set_title(f"after {result.iterations} iterations: Q_min {result.after.q_theta_min:.3f}")
     plot_histogram([result.before, result.after], ["before", "after"], ax=axes[1, 0])
     plot_history(result.history, ax=axes[1, 1])
     if title:
@@ -203,7 +203,7 @@ def plot_vertex_quality(vertices, moving: int, xs, ys, *, theta: float = 0.0, ta
 
 
 def plot_minima(histories, labels=None, *, targets=1.0, axes=None, marker="o"):
-    """``Q_min`` and ``J_min`` against sweeps for one or several runs (the paper's
+    """``Q_min`` and ``J_min`` against iterations for one or several runs (the paper's
     Figs. 7 and 9), on two axes (made side by side if ``axes`` is None).
 
     ``J_min`` is the minimum ``det S`` over all quadrature points (``det_min`` of the
@@ -225,7 +225,7 @@ def plot_minima(histories, labels=None, *, targets=1.0, axes=None, marker="o"):
     axes[0].set_ylabel("Q_min")
     axes[1].set_ylabel("J_min = min det S / v")
     for ax in axes:
-        ax.set_xlabel("sweep")
+        ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
         ax.legend()
     return axes

@@ -60,3 +60,16 @@ def test_interactive_figures_use_the_backend_in_use(backend, result):
     figs = [fig, ax.figure, ax2.figure, axes[0].figure, ax3.figure]
     assert plt.get_fignums() == [f.number for f in figs]
     assert len({id(f) for f in figs}) == 5
+
+
+def test_figures_count_iterations(tmp_path):
+    """A multilevel iteration runs several fine sweeps: the figures count iterations."""
+    pts, cells, _ = perturbed("tri", 12, 0.2, 1)
+    res = ls.smooth(pts, cells, levels=30, cycle="full", max_iterations=2, tol=0)
+    assert res.sweeps > res.iterations == 2
+    fig = plot.before_after(res, tmp_path / "f.png")
+    assert fig.axes[1].get_title().startswith("after 2 iterations:") or any(
+        a.get_title().startswith("after 2 iterations:") for a in fig.axes)
+    ax = plot.plot_history(res.history)
+    assert ax.get_xlabel() == "iteration"
+    np.testing.assert_array_equal(ax.lines[0].get_xdata(), [0, 1, 2])
