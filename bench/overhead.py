@@ -69,7 +69,8 @@ def main(argv=None):
     def five():
         y = x.copy()
         for _ in range(5):
-            sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
+            sweep(y, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved,
+                  fam=sm.family, slide=sm.plan.slide)
 
     kern5 = median_time(five)
     mi = machine()

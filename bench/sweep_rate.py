@@ -3,9 +3,9 @@
 For perturbed structured triangle and quadrilateral meshes of several sizes, and 1
 and 2 threads, measures
 
-* node updates per second of one Gauss-Seidel sweep (``sweep.sweep``, the
-  numba kernel alone, compilation excluded: every kernel is compiled on a tiny
-  mesh first);
+* node updates per second of one Gauss-Seidel sweep (the mesh's compiled variant of
+  the sweep, ``sweep.sweep_kernel``, alone; compilation excluded: every kernel is
+  compiled on a tiny mesh first);
 * the same for a Laplacian (neighbour-average) sweep over the same adjacency and
   colouring, the floor no node-local method can beat, and the ratio of the two;
 * the global monitor (``evaluate_mod.monitor_cells``, run after every sweep by the driver;
@@ -43,7 +43,7 @@ from localsmooth import generate as g  # noqa: E402
 from localsmooth.cells import TABLES  # noqa: E402
 from localsmooth.metric import evaluate as evaluate_mod
 from localsmooth.solve import newton, terms
-from localsmooth.solve.sweep import sweep  # noqa: E402
+from localsmooth.solve.sweep import slides, sweep_kernel  # noqa: E402
 
 
 def commit(root=None) -> str:
@@ -123,9 +123,10 @@ def time_kernels(kind, n_nodes, threads, repeats):
         moved = np.zeros(n_chunks, np.int64)
         x = x0.copy()
         ts = []
+        sweep = sweep_kernel(sm.family, slides(sm.constraints, sm.colour_nodes))  # the variant of the mesh
         for _ in range(repeats):
             t0 = time.perf_counter()
-            sweep(x, sm.topology, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
+            sweep(x, sm.topology, TABLES, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
             ts.append(time.perf_counter() - t0)
         y = x0.copy()
         tl = []
@@ -144,9 +145,10 @@ def time_kernels(kind, n_nodes, threads, repeats):
         xs = sms._points(None)
         cps = evaluate_mod.cell_params(th, sms._target(xs, "mean"), TABLES.sigma[sms.topology.ctype], ctype=sms.topology.ctype)
         tsl = []
+        sweep = sweep_kernel(sms.family, slides(sms.constraints, sms.colour_nodes))
         for _ in range(repeats):
             t0 = time.perf_counter()
-            sweep(xs, sms.topology, TABLES, m.dim, sms.colour_ptr, sms.block_ptr, sms.colour_nodes, cps, prm, sms.constraints,
+            sweep(xs, sms.topology, TABLES, sms.colour_ptr, sms.block_ptr, sms.colour_nodes, cps, prm, sms.constraints,
                   scratch, moved)
             tsl.append(time.perf_counter() - t0)
         nf = out["free"]

@@ -54,7 +54,8 @@ def phase_rates(sm, x, repeats=3):
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            sweep(y, tp, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved)
+            sweep(y, tp, TABLES, m.dim, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, sm.constraints, scratch, moved,
+                  fam=sm.family, slide=sm.plan.slide)
             ts.append(time.perf_counter() - t0)
         out[name] = min(ts)
     return out

@@ -15,14 +15,31 @@ FASTMATH = {"nsz", "arcp", "contract", "afn"}
 #: decorator for serial kernels
 njit = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy")
 
+#: the parallel transforms the kernels use: explicit ``prange`` loops only. The others
+#: (array expressions, reductions, loop fusion) find nothing to do in our kernels but
+#: cost compile time, the fusion pass's copy propagation above all
+PARALLEL = {"prange": True, "fusion": False, "comprehension": False, "reduction": False, "inplace_binop": False,
+            "setitem": False, "numpy": False, "stencil": False}
+
+
 def njit_parallel(fn):
     """Decorator for kernels whose outer loop is a ``numba.prange``."""
-    return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", parallel=True)(fn)
+    return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", parallel=PARALLEL)(fn)
 
 
-#: decorator for helpers that take arrays and are called in hot loops: inlined at
-#: the Numba IR level, so that no reference counting happens per call
+#: decorator for the helpers that choose a path by a constant of the calling kernel (the
+#: dimension, the cell family, the functional form): inlined at the Numba IR level, so
+#: that the constant reaches them and the paths it rules out are left out before typing
+#: (no reference counting happens per call either). Every call site copies the helper's
+#: IR, so these stay small: the work is in the leaves (:data:`njit_leaf`).
 njit_inline = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", inline="always")
+
+#: decorator for the leaves of the hot loops (the metric's value and derivatives at a
+#: point, Jacobians, small solves, projections): compiled once, as functions of their
+#: own, and inlined by LLVM (``alwaysinline``) into every kernel that calls them, which
+#: then runs the same code as with IR inlining but compiles far faster: numba types and
+#: lowers a leaf once, not once per call site and kernel variant
+njit_leaf = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", forceinline=True)
 
 
 #: decorator for sums over the points of a patch (``solve.terms.patch_derivs_3d``): called, not

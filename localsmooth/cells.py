@@ -54,6 +54,16 @@ N_TYPES = 7
 MAX_Q = 64
 MAX_V = 8
 
+# cell families: the sets of cell types a compiled kernel variant handles (a mesh of
+# triangles only is smoothed by code that has no quadrilateral, 3D or hexahedron path)
+F_TRIANGLE = 0
+F_QUAD = 1
+F_MIXED_2D = 2  # any 2D cells
+F_TETRA = 3
+F_HEX = 4  # hexahedra of the corner rule
+F_MIXED_3D = 5  # any 3D cells
+FAMILY_NAMES = ("triangle", "quad", "mixed2d", "tetra", "hexahedron", "mixed3d")
+
 _S3 = np.sqrt(3.0)
 _S2 = np.sqrt(2.0)
 
@@ -306,6 +316,15 @@ def _edges(code: int) -> np.ndarray:
         return np.array([(a, b) for a in range(nv) for b in range(a + 1, nv)], np.int64)
     pairs = {tuple(sorted(col)) for cols in quadrature_columns(code) for col in cols}
     return np.array(sorted(pairs), np.int64)
+
+
+def family(dim: int, types) -> int:
+    """The cell family (``F_*``) of a mesh of dimension ``dim`` whose cells have the
+    type codes ``types`` (any iterable; repeats allowed)."""
+    present = {int(t) for t in np.unique(np.asarray(types, dtype=np.int64))}
+    if dim == 2:
+        return F_TRIANGLE if present == {TRIANGLE} else F_QUAD if present == {QUAD} else F_MIXED_2D
+    return F_TETRA if present == {TETRA} else F_HEX if present == {HEX} else F_MIXED_3D
 
 
 #: edges of each cell type, ``(m, 2)`` local vertex pairs

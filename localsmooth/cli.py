@@ -207,6 +207,17 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--write", metavar="OUT", help="write the mesh with quality cell data")
     q.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
 
+    c = sub.add_parser("compile", help="compile the kernels ahead of time (for images and CI)",
+                       description="Compile the numba kernels now, so that later runs load them from the cache. "
+                                   "Each kernel is compiled once per machine and Python environment.")
+    which = c.add_mutually_exclusive_group()
+    which.add_argument("--all", action="store_true", help="every cell family (the default)")
+    which.add_argument("--cells", nargs="+", metavar="TYPE",
+                       help="only what meshes of these cell types need: triangle, quad, tetra, hexahedron, wedge, "
+                            "pyramid (two types of one dimension add the mixed kernels)")
+    c.add_argument("--no-multilevel", action="store_true", help="leave out the multilevel kernels")
+    c.add_argument("-q", "--quiet", action="store_true", help="only the total")
+
     d = sub.add_parser("demo", help="smooth the bundled demo mesh")
     d.add_argument("--out-dir", default="localsmooth-demo", help="where to write the results (default ./localsmooth-demo)")
     d.add_argument("-q", "--quiet", action="store_true")
@@ -215,13 +226,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: seconds without a finished iteration after which ``smooth`` and ``demo`` say why they wait
 SLOW_START_S = 5.0
-SLOW_START_TEXT = ("no iteration has finished yet: on the first run on a machine numba compiles the kernels "
-                   "first (about a minute and a half on 2 cores); later runs load them from the cache")
+SLOW_START_TEXT = ("no iteration has finished yet: numba is compiling the kernels this mesh needs, once per machine "
+                   "(later runs load them from the cache; 'localsmooth compile' compiles them ahead of time)")
 
 
 class _SlowStart:
     """Prints :data:`SLOW_START_TEXT` to ``out`` once, from a timer thread, unless
-    :meth:`cancel` is called within :data:`SLOW_START_S` seconds of :meth:`start`."""
+    :meth:`first_iteration` is called within :data:`SLOW_START_S` seconds of
+    :meth:`start`; after the notice or the first iteration, until :meth:`cancel`, a line
+    for each kernel that numba starts to compile (``(compiling NAME)``; the one in
+    progress when the notice came is named with it), so that an iteration that waits
+    for the multilevel kernels says so too."""
 
     def __init__(self, out):
         import threading
@@ -229,22 +244,67 @@ class _SlowStart:
         self._out = out
         self._timer = threading.Timer(SLOW_START_S, self._say)
         self._timer.daemon = True
+        self._lock = threading.Lock()
+        self._said = False
+        self._depth = 0
+        self._current = None
+        self._listener = None
 
     def _say(self):
-        print(f"({SLOW_START_TEXT})", file=self._out, flush=True)
+        with self._lock:
+            if self._said is not False:  # cancelled, or the first iteration came, meanwhile
+                return
+            self._said = True
+            print(f"({SLOW_START_TEXT})", file=self._out, flush=True)
+            if self._current is not None:
+                print(f"(compiling {self._current})", file=self._out, flush=True)
+
+    def _compiling(self, name):
+        with self._lock:
+            self._current = name
+            if self._said:
+                print(f"(compiling {name})", file=self._out, flush=True)
 
     def start(self):
+        from numba.core import event
+
+        watch = self
+
+        class Listener(event.Listener):  # kernels compile in this thread, one at a time
+            def on_start(self, ev):
+                watch._depth += 1
+                if watch._depth == 1:
+                    fn = getattr(ev.data.get("dispatcher"), "py_func", None)
+                    watch._compiling(getattr(fn, "__name__", "a kernel"))
+
+            def on_end(self, ev):
+                watch._depth -= 1
+
+        self._listener = Listener()
+        event.register("numba:compile", self._listener)
         self._timer.start()
         return self
 
+    def first_iteration(self):
+        self._timer.cancel()
+        with self._lock:
+            self._said = True  # from now on, name what compiles
+
     def cancel(self):
         self._timer.cancel()
+        with self._lock:
+            self._said = None
+        if self._listener is not None:
+            from numba.core import event
+
+            event.unregister("numba:compile", self._listener)
+            self._listener = None
 
 
 def _progress(out, started=None):
     def cb(rec):
         if started is not None:
-            started.cancel()
+            started.first_iteration()
         extra = f"  eps {rec.eps:.3g}" if rec.phase == "untangle" else ""
         if rec.levels > 1:
             extra += f"  levels {rec.levels}"
@@ -524,6 +584,27 @@ def _demo(args, out, err, stop=None) -> int:
     return _smooth_file(ns, out, err, stop)
 
 
+def _compile(args, out, err, stop=None) -> int:
+    import time
+
+    from . import warmup
+
+    fams = None if args.cells is None else warmup.families_for(args.cells)
+
+    def report(step):
+        if not args.quiet:
+            how = f"compiled ({step.compiled} function(s))" if step.compiled else "loaded from the cache"
+            print(f"  {step.name:44s} {step.seconds:7.1f} s  {how}", file=out, flush=True)
+
+    t0 = time.perf_counter()
+    print(f"compiling the kernels into {warmup.cache_location()}", file=out, flush=True)
+    steps = warmup.compile_kernels(fams, multilevel=not args.no_multilevel, report=report)
+    n = sum(1 for s in steps if s.compiled)
+    print(f"done in {time.perf_counter() - t0:.1f} s: {n} of {len(steps)} step(s) compiled, "
+          f"the others loaded from the cache", file=out)
+    return EXIT_OK
+
+
 def main(argv=None, *, out=None, err=None) -> int:
     """Run the CLI; returns the exit code (tests call this in-process)."""
     from .errors import InvalidMeshError, MeshReadError, MeshWriteError
@@ -538,7 +619,7 @@ def main(argv=None, *, out=None, err=None) -> int:
             args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code) if exc.code is not None else EXIT_OK
-    handlers = {"smooth": _smooth_file, "quality": _quality_file, "demo": _demo}
+    handlers = {"smooth": _smooth_file, "quality": _quality_file, "demo": _demo, "compile": _compile}
     # most specific first: InvalidMeshError is also a ValueError
     codes = ((MeshReadError, EXIT_READ), (InvalidMeshError, EXIT_INVALID), (MeshWriteError, EXIT_WRITE),
              (ValueError, EXIT_USAGE))

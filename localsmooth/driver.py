@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from .cells import TABLES
+from .cells import family as cell_family
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
 from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
@@ -49,6 +50,7 @@ from .result import IterationRecord, SmoothResult
 from .solve.iteration import Iterations
 from .solve.multilevel import LevelSchedule, build_hierarchy
 from .solve.stopping import converged as converged_rule
+from .solve.sweep import slides
 from .solve.untangle import BestIterate, penalty
 from .topology.adjacency import Topology, max_patch_points, node_adjacency, patch_points
 from .topology.boundary import boundary_facets, facet_nodes, nonmanifold_message
@@ -90,6 +92,8 @@ class SweepPlan(NamedTuple):
     projectors: tuple  # (function, node ids) of the nodes on Python projectors
     max_points: int  # quadrature points of the largest patch
     unconstrained: Callable[[], np.ndarray]  # mask of the moving nodes that do not slide
+    family: int  # the cell family (localsmooth.cells.F_*): which compiled kernels it takes
+    slide: bool  # whether a swept node slides (the sweep variant with sliding nodes)
 
 
 @contextmanager
@@ -263,8 +267,10 @@ class Smoother:
         self.colour = colour[self._node_rank]
         self._hierarchy = None
         self._fine_cost_value = None
+        self.family = cell_family(model.dim, ctype)
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
-                              tuple(self._projectors), self._max_pts, self._unconstrained)
+                              tuple(self._projectors), self._max_pts, self._unconstrained, self.family,
+                              slides(self.constraints, self.colour_nodes))
 
     def _regions(self, regions):
         m = self.model

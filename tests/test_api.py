@@ -80,7 +80,7 @@ def test_repeated_calls_reuse_topology_and_compiled_kernels(monkeypatch):
     monkeypatch.setattr(driver, "node_adjacency", lambda *a: built.append(1) or real(*a))
     sm = ls.Smoother(pts, cells)
     sm.smooth(max_iterations=2)
-    kernels_used = (sweep_module.sweep, evaluate_mod.evaluate_cells)
+    kernels_used = (sweep_module.sweep_kernel(sm.family, False), evaluate_mod.scan_cells_2d)
     compiled = [len(k.signatures) for k in kernels_used]
     for seed in range(3):
         p2, _, _ = perturbed("mixed", 10, 0.2, 10 + seed)

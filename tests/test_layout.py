@@ -19,7 +19,7 @@ LAYERS = [
     {"topology"},
     {"solve"},
     {"driver"},
-    {"global_newton", "io", "plot", "cli", "gmsh_model", "generate", "__init__", "__main__"},
+    {"global_newton", "io", "plot", "cli", "gmsh_model", "generate", "warmup", "__init__", "__main__"},
 ]
 
 

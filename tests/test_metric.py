@@ -665,9 +665,10 @@ def test_weighted_derivs_taylor(n, theta, seed):
 def _node_terms(case, x, i, cp, buf):
     topo = case.sm.topology
     if case.dim == 2:
-        m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, x, topo, TABLES, cp, buf, 0.0)
+        m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, x, topo, TABLES, cp, buf, 0.0, case.sm.family)
         return m, e, np.array([g0, g1]), np.array([[h00, h01], [h01, h11]])
-    m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, x, topo, TABLES, cp, buf, 0.0)
+    m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, x, topo, TABLES, cp, buf, 0.0,
+                                                                         case.sm.family)
     return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
 
 
@@ -722,9 +723,12 @@ def test_node_terms_match_the_oracle(name, mirror):
         # pass, for a step the cap leaves whole and one it cuts (a move of 2 patch sizes)
         prm = newton.sweep_params(0.9, 0.0)
         for q in (p, p * (2.0 * L / np.linalg.norm(p))):
-            t, et = newton.first_trial(buf, m, dim, q[0], q[1], q[2], prm)
-            assert t == newton.first_step(buf, m, dim, q[0], q[1], q[2], prm)
-            assert et == pytest.approx(newton.patch_value(buf, m, dim, *(t * q), 0.0), rel=1e-13)
+            t, et = newton.first_trial(buf, m, dim, q[0], q[1], q[2], prm, 0.0)
+            assert t == newton.first_step(buf, m, dim, q[0], q[1], q[2], prm, 0.0)
+            if t == 1.0:  # the energy at the full step comes with it
+                assert et == pytest.approx(newton.patch_value(buf, m, dim, *q, 0.0), rel=1e-13)
+            else:  # where the cap binds it is left to the line search
+                assert np.isnan(et)
             yt = x.copy()
             yt[i] += q[:dim]
             if np.any(all_dets(yt, conn, ctype) <= 0):
@@ -795,9 +799,10 @@ def test_penalised_node_terms_match_the_oracle(name):
 
     def node_terms(y):
         if dim == 2:
-            m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, y, topo, TABLES, cp, buf, eps)
+            m, e, g0, g1, h00, h01, h11 = terms.node_terms_2d(i, y, topo, TABLES, cp, buf, eps, case.sm.family)
             return m, e, np.array([g0, g1]), np.array([[h00, h01], [h01, h11]])
-        m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, y, topo, TABLES, cp, buf, eps)
+        m, e, g0, g1, g2, h00, h01, h02, h11, h12, h22 = terms.node_terms_3d(i, y, topo, TABLES, cp, buf, eps,
+                                                                             case.sm.family)
         return m, e, np.array([g0, g1, g2]), np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
 
     m, E, g, H = node_terms(x)
@@ -859,7 +864,8 @@ def test_hex_vector_path_gives_the_node_terms(name, mirror):
                     assert m2 == -2
                     refused += 1
                     continue
-                m1, e1, g1, H1 = _terms_3d(terms.node_terms_3d, i, x, topo, TABLES, cp, buf1, eps)
+                m1, e1, g1, H1 = _terms_3d(terms.node_terms_3d, i, x, topo, TABLES, cp, buf1, eps,
+                                           case.sm.family)
                 assert m1 == m2 == 32
                 assert e2 == pytest.approx(e1, rel=1e-13)
                 np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-13 * np.abs(g1).max())

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import prange
 
-from .._jit import njit_inline, njit_parallel
+from .._jit import njit_inline, njit_leaf, njit_parallel
 from ..cells import HEX, QUAD, TABLES
 from ..errors import InvalidMeshError
 from .local import energy_from_distortion, penalised_energy, point_distortion
@@ -107,7 +107,7 @@ def mesh_coef(cp):
 # matrices S of one quadrature point
 
 
-@njit_inline
+@njit_leaf
 def jacobian_2d(x, conn, c, cols, r):
     """Physical columns ``J = [x[head_j] - x[tail_j]]`` of cell ``c`` for the point
     described by row ``r`` of ``cols`` (head, tail, head, tail local vertices)."""
@@ -118,7 +118,7 @@ def jacobian_2d(x, conn, c, cols, r):
     return x[a0, 0] - x[z0, 0], x[a0, 1] - x[z0, 1], x[a1, 0] - x[z1, 0], x[a1, 1] - x[z1, 1]
 
 
-@njit_inline
+@njit_leaf
 def jacobian_3d(x, conn, c, cols, r):
     """3D form of :func:`jacobian_2d`: ``(j00, j10, j20, j01, j11, j21, j02, j12, j22)``."""
     a0 = conn[c, cols[r, 0]]
@@ -134,7 +134,7 @@ def jacobian_3d(x, conn, c, cols, r):
     )
 
 
-@njit_inline
+@njit_leaf
 def jacobian_triangle(x, conn, c):
     """:func:`jacobian_2d` of a triangle, whose one point has the columns ``(x1 - x0, x2 - x0)``
     (no column table; ``test_column_layout_the_node_kernels_gather_directly``)."""
@@ -146,7 +146,7 @@ def jacobian_triangle(x, conn, c):
     return x[v1, 0] - x0, x[v1, 1] - y0, x[v2, 0] - x0, x[v2, 1] - y0
 
 
-@njit_inline
+@njit_leaf
 def jacobian_tetra(x, conn, c):
     """:func:`jacobian_3d` of a tetrahedron: columns ``(x1 - x0, x2 - x0, x3 - x0)``."""
     v0 = conn[c, 0]
@@ -163,7 +163,7 @@ def jacobian_tetra(x, conn, c):
     )
 
 
-@njit_inline
+@njit_leaf
 def quad_edges(x, conn, c, t):
     """The four edges of cell ``c`` if it is a quadrilateral (type ``t``), zeros for any
     other type: ``x1 - x0, x2 - x1, x2 - x3, x3 - x0`` (x and y of each). Formed once per
@@ -185,7 +185,7 @@ def quad_edges(x, conn, c, t):
     return x1 - x0, y1 - y0, x2 - x1, y2 - y1, x2 - x3, y2 - y3, x3 - x0, y3 - y0
 
 
-@njit_inline
+@njit_leaf
 def quad_corner(qe, first, second):
     """Columns ``(j00, j10, j01, j11)`` of a quadrilateral corner from the edges ``qe`` of
     :func:`quad_edges`: the first column is ``x1 - x0`` (``first``) or ``x2 - x3``, the
@@ -207,7 +207,7 @@ def quad_corner(qe, first, second):
     return j00, j10, j01, j11
 
 
-@njit_inline
+@njit_leaf
 def _s_2d(x, conn, c, tab, r):
     """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
     j00, j10, j01, j11 = jacobian_2d(x, conn, c, tab.q_cols, r)
@@ -219,7 +219,7 @@ def _s_2d(x, conn, c, tab, r):
     return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
 
 
-@njit_inline
+@njit_leaf
 def _s_3d(x, conn, c, tab, r):
     """3D form of :func:`_s_2d`."""
     j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_3d(x, conn, c, tab.q_cols, r)
@@ -266,19 +266,19 @@ def _point_tr_det(x, conn, c, r, tab, dim):
     return tr, d
 
 
-@njit_inline
+@njit_leaf
 def vertex(x, conn, c, lv):
     """Coordinates of local vertex ``lv`` of cell ``c``."""
     v = conn[c, lv]
     return x[v, 0], x[v, 1], x[v, 2]
 
 
-@njit_inline
+@njit_leaf
 def cross(u0, u1, u2, w0, w1, w2):
     return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
-@njit_inline
+@njit_leaf
 def _hex_corner_tr_det(x, conn, c, adj, k):
     """``(tr(S^T S), det S)`` of the corner-rule point at corner ``k`` of hexahedron
     ``c``, from ``k`` and its three neighbours along the reference axes
@@ -319,7 +319,7 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
     esum = 0.0
     dsum = 0.0
     for q in range(tab.n_q[t]):
-        if t == HEX:  # corner q's matrix from q and its three neighbours
+        if dim == 3 and t == HEX:  # corner q's matrix from q and its three neighbours
             tr, d = _hex_corner_tr_det(x, conn, c, tab.hex_adj, q)
         else:
             tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
@@ -345,24 +345,69 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
     return emax, bmax, dmin, ninv, esum, dsum
 
 
-@njit_parallel
+def _scan_kernel(dim: int):
+    def scan_cells(x, conn, ctype, tab, cp, eps, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
+        n_chunks = out.shape[0]
+        n = conn.shape[0]
+        rel = out.shape[1] > 5
+        per_cell = q_theta.shape[0] > 0
+        for ch in prange(n_chunks):
+            qmin = 1.0
+            q0min = 1.0
+            dmin = np.inf
+            dvmin = np.inf
+            ninv = 0
+            esum = 0.0
+            for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
+                emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
+                qc = 0.0 if nc > 0 else 1.0 / emax
+                q0c = 0.0 if nc > 0 else 1.0 / bmax
+                if per_cell:
+                    det_min[c] = dc
+                    n_inv[c] = nc
+                    det_sum[c] = dsum
+                    energy[c] = ec
+                    q_theta[c] = qc
+                    q_0[c] = q0c
+                dmin = min(dmin, dc)
+                if rel:
+                    dvmin = min(dvmin, dc / cp.v[c])
+                ninv += nc
+                esum += ec
+                qmin = min(qmin, qc)
+                q0min = min(q0min, q0c)
+            out[ch, 0] = qmin
+            out[ch, 1] = q0min
+            out[ch, 2] = dmin
+            out[ch, 3] = ninv
+            out[ch, 4] = esum
+            if rel:
+                out[ch, 5] = dvmin
+
+    scan_cells.__name__ = scan_cells.__qualname__ = f"scan_cells_{dim}d"
+    scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``) and, where the per-cell
+    arrays are not empty, every cell's values (:func:`evaluate_cells`)."""
+    return njit_parallel(scan_cells)
+
+
+# one compiled kernel per dimension, for the monitor and the per-cell values alike: a 2D
+# mesh compiles no 3D code, and a run compiles one kernel, not two
+scan_cells_2d = _scan_kernel(2)
+scan_cells_3d = _scan_kernel(3)
+_NO_CELLS = (np.empty(0), np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0), np.empty(0))
+
+
 def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
-    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`).
+    ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`),
+    by the scan of dimension ``dim``.
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
-    for c in prange(conn.shape[0]):
-        emax, bmax, dmin, ninv, esum, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
-        det_min[c] = dmin
-        n_inv[c] = ninv
-        det_sum[c] = dsum
-        energy[c] = esum
-        q_theta[c] = 0.0 if ninv > 0 else 1.0 / emax
-        q_0[c] = 0.0 if ninv > 0 else 1.0 / bmax
+    kernel = scan_cells_2d if dim == 2 else scan_cells_3d
+    kernel(x, conn, ctype, tab, cp, eps, np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0, det_min, n_inv, energy, det_sum)
 
 
-@njit_parallel
 def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
@@ -370,36 +415,8 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
     the minimum over cells of ``min det S / v`` (the untangling phase's measure of
     progress relative to each cell's target size). Chunk boundaries depend only on the
     mesh, so combining the chunks in order is deterministic."""
-    n_chunks = out.shape[0]
-    n = conn.shape[0]
-    rel = out.shape[1] > 5
-    for ch in prange(n_chunks):
-        qmin = 1.0
-        q0min = 1.0
-        dmin = np.inf
-        dvmin = np.inf
-        ninv = 0
-        esum = 0.0
-        for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
-            emax, bmax, dc, nc, ec, _ = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
-            dmin = min(dmin, dc)
-            if rel:
-                dvmin = min(dvmin, dc / cp.v[c])
-            ninv += nc
-            esum += ec
-            if nc > 0:
-                qmin = 0.0
-                q0min = 0.0
-            else:
-                qmin = min(qmin, 1.0 / emax)
-                q0min = min(q0min, 1.0 / bmax)
-        out[ch, 0] = qmin
-        out[ch, 1] = q0min
-        out[ch, 2] = dmin
-        out[ch, 3] = ninv
-        out[ch, 4] = esum
-        if rel:
-            out[ch, 5] = dvmin
+    kernel = scan_cells_2d if dim == 2 else scan_cells_3d
+    kernel(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
 
 
 class CellValues(NamedTuple):

@@ -38,10 +38,10 @@ from __future__ import annotations
 
 import math
 
-from .._jit import njit_inline as njit
+from .._jit import njit_leaf
 
 
-@njit
+@njit_leaf
 def point_distortion(tr, d, n):
     """``beta`` from ``tr(S^T S)`` and ``det S`` (``d > 0``); ``n`` is 2 or 3."""
     if n == 2:
@@ -50,19 +50,19 @@ def point_distortion(tr, d, n):
     return f * math.sqrt(f) / d
 
 
-@njit
+@njit_leaf
 def energy_from_distortion(beta, d, theta, v):
     """``E_theta = (1 - theta) beta + theta mu`` with ``mu = (v / d + d / v) / 2``."""
     return (1.0 - theta) * beta + theta * 0.5 * (v / d + d / v)
 
 
-@njit
+@njit_leaf
 def point_energy(tr, d, n, theta, v):
     """``E_theta`` from ``tr(S^T S)`` and ``det S`` (``d > 0``)."""
     return energy_from_distortion(point_distortion(tr, d, n), d, theta, v)
 
 
-@njit
+@njit_leaf
 def weighted_energy(tr, d, n, ca, ck, cl):
     """``sigma E_theta = ca beta + ck / d + cl d`` with the point's coefficients
     ``ca = sigma (1 - theta)``, ``ck = sigma theta v / 2``, ``cl = sigma theta / (2 v)``."""
@@ -75,7 +75,7 @@ def weighted_energy(tr, d, n, ca, ck, cl):
     return ca * beta + ck * idd + cl * d
 
 
-@njit
+@njit_leaf
 def weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl):
     """Value, gradient and Hessian (``h00, h01, h11``) of ``sigma E_theta`` at ``delta = 0``, 2D.
 
@@ -103,7 +103,7 @@ def weighted_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl):
 THIRD_15 = 1.0 / (3.0 * math.sqrt(3.0))
 
 
-@njit
+@njit_leaf
 def weighted_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl):
     """Value, gradient and Hessian (upper triangle, row-major) of ``sigma E_theta`` at
     ``delta = 0``, 3D.
@@ -152,7 +152,7 @@ def weighted_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl):
 # eps = 0 gives back the barrier form for d > 0.
 
 
-@njit
+@njit_leaf
 def chi(d, eps):
     """``(d + sqrt(d^2 + eps^2)) / 2``, computed without cancellation for d < 0."""
     r = math.sqrt(d * d + eps * eps)
@@ -161,7 +161,7 @@ def chi(d, eps):
     return 0.5 * eps * eps / (r - d)
 
 
-@njit
+@njit_leaf
 def penalised_energy(tr, d, n, ca, ck, cl, eps):
     """``sigma E`` of the penalised functional (``eps > 0``): finite for every ``d``."""
     if n == 2:
@@ -172,7 +172,7 @@ def penalised_energy(tr, d, n, ca, ck, cl, eps):
     return (ca * fp + ck) / chi(d, eps) + cl * d
 
 
-@njit
+@njit_leaf
 def penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, eps):
     """Value, gradient and Hessian of the penalised ``sigma E`` at ``delta = 0``, 2D."""
     r = math.sqrt(d * d + eps * eps)
@@ -196,7 +196,7 @@ def penalised_derivs_2d(a, b0, b1, gam, d, c0, c1, ca, ck, cl, eps):
     return e, g0, g1, h00, h01, h11
 
 
-@njit
+@njit_leaf
 def penalised_derivs_3d(a, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, eps):
     """Value, gradient and Hessian (upper triangle) of the penalised ``sigma E``, 3D."""
     r = math.sqrt(d * d + eps * eps)

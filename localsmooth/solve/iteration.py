@@ -20,7 +20,7 @@ from .extrapolation import CYCLE_EXTRAPOLATION, extrapolate_cycle
 from .multilevel import coarse_scratch, coarse_sweep
 from .newton import sweep_params
 from .sliding import callable_sweep
-from .sweep import sweep
+from .sweep import sweep_kernel
 from .terms import term_buffers
 
 #: fine sweeps after the coarse levels of a multilevel cycle: the fine sweep is cheap
@@ -84,9 +84,10 @@ class Iterations:
             n_moved += n_l
         n_fine = CYCLE_FINE_SWEEPS if visited else 1
         moved = self.moved
+        sweep = sweep_kernel(plan.family, plan.slide)
         for _ in range(n_fine):
-            sweep(x, topo, TABLES, dim, plan.colour_ptr, plan.block_ptr, plan.colour_nodes,
-                  cp, prm, self.con, self.scratch, moved)
+            sweep(x, topo, TABLES, plan.colour_ptr, plan.block_ptr, plan.colour_nodes, cp, prm, self.con,
+                  self.scratch, moved)
             for fn, ids in plan.projectors:
                 moved[0] += callable_sweep(x, ids, fn, topo, TABLES, cp, prm, self.scratch[0], dim)
             n_moved += int(moved.sum())

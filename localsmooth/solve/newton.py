@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._jit import njit_inline, njit_reduce
+from .._jit import njit_inline, njit_leaf, njit_reduce
 from ..metric.local import chi
 from .terms import (
     ROW_A,
@@ -98,12 +98,17 @@ def patch_value(buf, m, dim, p0, p1, p2, eps):
 
 
 @njit_inline
-def first_step(buf, m, dim, p0, p1, p2, prm):
+def first_step(buf, m, dim, p0, p1, p2, prm, eps):
     """First trial step along ``p``: ``min(1, safety * t_max)`` with the exact
     feasibility cap ``t_max = min_{c_q.p < 0} d_q / (-c_q.p)`` of the barrier form
-    (``det S_q(t p) = d_q + t c_q.p``); 1 in the penalised form, which has no cap."""
+    (``det S_q(t p) = d_q + t c_q.p``); 1 in the penalised form (``eps > 0``), which has
+    no cap. ``eps`` is passed apart from ``prm`` (whose ``eps`` it is) so that a kernel
+    compiled for the barrier form alone can pass the constant 0 and leave the penalised
+    code out."""
     t = 1.0
-    for r in range(m if prm.eps == 0.0 else 0):
+    if eps > 0.0:
+        return t
+    for r in range(m):
         cq = _point_cp(buf, r, dim, p0, p1, p2)
         if buf[ROW_D, r] + t * cq <= (1.0 - prm.safety) * buf[ROW_D, r]:
             t = prm.safety * buf[ROW_D, r] / (-cq)
@@ -134,13 +139,13 @@ def full_step_value_3d(buf, m, p0, p1, p2, keep):
 
 
 @njit_inline
-def first_trial(buf, m, dim, p0, p1, p2, prm):
-    """``(t, E(t p))`` with ``t`` of :func:`first_step` and the patch energy there
-    (:func:`patch_value`), in one pass over the points when the cap does not bind
-    (``t = 1``, the common case): the energy at the full step is summed while ``t`` is 1
-    and evaluated again only if the cap binds."""
-    if prm.eps > 0.0:
-        return 1.0, patch_value(buf, m, dim, p0, p1, p2, prm.eps)
+def first_trial(buf, m, dim, p0, p1, p2, prm, eps):
+    """``(t, E(t p))`` with ``t`` of :func:`first_step` and the patch energy there, in
+    one pass over the points when the cap does not bind (``t = 1``, the common case):
+    the energy at the full step is summed while ``t`` is found to be 1. Where the cap
+    binds, and in the penalised form, the energy is left to the caller: NaN."""
+    if eps > 0.0:
+        return 1.0, np.nan
     keep = 1.0 - prm.safety
     if dim == 3:
         n_capped, total = full_step_value_3d(buf, m, p0, p1, p2, keep)
@@ -148,20 +153,21 @@ def first_trial(buf, m, dim, p0, p1, p2, prm):
         n_capped, total = _full_step_sum(buf, m, 2, p0, p1, p2, keep)
     if n_capped == 0:
         return 1.0, total
-    t = first_step(buf, m, dim, p0, p1, p2, prm)
-    return t, patch_value(buf, m, dim, t * p0, t * p1, t * p2, 0.0)
+    return first_step(buf, m, dim, p0, p1, p2, prm, 0.0), np.nan
 
 
 @njit_inline
-def backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm):
+def backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm, eps):
     """Armijo backtracking along ``p`` (``gp = g.p < 0``) on the patch in ``buf``, from
     the first trial of :func:`first_trial`, halving the step ``prm.max_backtracks`` times
     at most. Returns ``(accepted, t, E(t p))``; a step is accepted only if it strictly
-    decreases the patch energy ``e0``."""
-    t, et = first_trial(buf, m, dim, p0, p1, p2, prm)
+    decreases the patch energy ``e0``. ``eps``: the penalty parameter (``prm.eps``, or the
+    constant 0 in a kernel of the barrier form). The patch energy is evaluated in one
+    place (:func:`patch_value` is inlined once: the kernels compile faster)."""
+    t, et = first_trial(buf, m, dim, p0, p1, p2, prm, eps)
     for it in range(prm.max_backtracks):
-        if it > 0:
-            et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, prm.eps)
+        if it > 0 or et != et:  # not known yet (NaN)
+            et = patch_value(buf, m, dim, t * p0, t * p1, t * p2, eps)
         if et < e0 and et <= e0 + prm.armijo * t * gp:
             return True, t, et
         t *= 0.5
@@ -169,7 +175,7 @@ def backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm):
 
 
 @njit_inline
-def line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
+def line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm, eps):
     """Move node ``i`` along the Newton direction ``p`` by the step :func:`backtrack`
     accepts on its patch (``m`` points in ``buf``, energy ``e0``, gradient ``g``).
     Returns 1 if it moved, 0 if ``p`` is not a descent direction or no step was
@@ -177,7 +183,7 @@ def line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     gp = g0 * p0 + g1 * p1 + g2 * p2
     if not gp < 0.0:
         return 0
-    ok, t, _ = backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm)
+    ok, t, _ = backtrack(buf, m, dim, e0, gp, p0, p1, p2, prm, eps)
     if not ok:
         return 0
     x[i, 0] += t * p0
@@ -187,7 +193,7 @@ def line_search(i, x, buf, m, dim, e0, g0, g1, g2, p0, p1, p2, prm):
     return 1
 
 
-@njit_inline
+@njit_leaf
 def newton_direction_2d(g0, g1, h00, h01, h11):
     """``p = -H^{-1} g`` for the symmetric 2x2 ``H``, with a growing diagonal shift if
     ``H`` is not positive definite (the scaled gradient direction as the last resort)."""
@@ -209,7 +215,7 @@ def newton_direction_2d(g0, g1, h00, h01, h11):
     return p0, p1
 
 
-@njit_inline
+@njit_leaf
 def newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22):
     """3D form of :func:`newton_direction_2d`: ``p = -adj(H + shift I) g / det``, the
     shifted matrix taken as positive definite where its leading minors are (Sylvester's

@@ -31,7 +31,8 @@ import math
 
 import numpy as np
 
-from .._jit import njit, njit_inline
+from .._jit import njit, njit_inline, njit_leaf
+from ..cells import F_MIXED_2D, F_MIXED_3D
 from ..topology.constraints import (  # noqa: F401
     ANALYTIC,
     CALLABLE,
@@ -47,7 +48,7 @@ from .terms import ROW_D, node_terms_2d, node_terms_3d
 # small vector helpers (3-tuples; 2D points have a zero third coordinate)
 
 
-@njit_inline
+@njit_leaf
 def _normalize(a0, a1, a2):
     n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     if n > 0.0:
@@ -55,7 +56,7 @@ def _normalize(a0, a1, a2):
     return 0.0, 0.0, 0.0
 
 
-@njit_inline
+@njit_leaf
 def _perp_basis(n0, n1, n2):
     """Two orthonormal vectors orthogonal to the unit vector ``n``."""
     if abs(n0) < 0.9:
@@ -67,7 +68,7 @@ def _perp_basis(n0, n1, n2):
     return a0, a1, a2, n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0
 
 
-@njit_inline
+@njit_leaf
 def _seg_closest(gx, a, b, y0, y1, y2):
     d0 = gx[b, 0] - gx[a, 0]
     d1 = gx[b, 1] - gx[a, 1]
@@ -81,7 +82,7 @@ def _seg_closest(gx, a, b, y0, y1, y2):
     return (y0 - p0) ** 2 + (y1 - p1) ** 2 + (y2 - p2) ** 2, p0, p1, p2, u
 
 
-@njit_inline
+@njit_leaf
 def _tri_closest(gx, ia, ib, ic, p0, p1, p2):
     """Closest point of triangle (ia, ib, ic) to p (Voronoi regions of the triangle)."""
     a0, a1, a2 = gx[ia, 0], gx[ia, 1], gx[ia, 2]
@@ -123,7 +124,7 @@ def _tri_closest(gx, ia, ib, ic, p0, p1, p2):
     return (p0 - q0) ** 2 + (p1 - q1) ** 2 + (p2 - q2) ** 2, q0, q1, q2, 1.0 - v - w, v, w
 
 
-@njit_inline
+@njit_leaf
 def _tri_normal(gx, ia, ib, ic):
     u0, u1, u2 = gx[ib, 0] - gx[ia, 0], gx[ib, 1] - gx[ia, 1], gx[ib, 2] - gx[ia, 2]
     v0, v1, v2 = gx[ic, 0] - gx[ia, 0], gx[ic, 1] - gx[ia, 1], gx[ic, 2] - gx[ia, 2]
@@ -134,7 +135,7 @@ def _tri_normal(gx, ia, ib, ic):
 # projections
 
 
-@njit_inline
+@njit_leaf
 def _project_polyline(con, i, y0, y1, y2):
     s = con.loc[i]
     best, p0, p1, p2, _ = _seg_closest(con.gx, con.seg[s, 0], con.seg[s, 1], y0, y1, y2)
@@ -157,7 +158,7 @@ def _project_polyline(con, i, y0, y1, y2):
     return s, p0, p1, p2
 
 
-@njit_inline
+@njit_leaf
 def _project_surface(con, i, y0, y1, y2):
     f = con.loc[i]
     patch = con.tri_patch[f]
@@ -180,7 +181,7 @@ def _project_surface(con, i, y0, y1, y2):
     return f, p0, p1, p2
 
 
-@njit_inline
+@njit_leaf
 def _project_analytic(con, i, y0, y1, y2):
     s = con.loc[i]
     code = con.shape_kind[s]
@@ -206,12 +207,13 @@ def _project_analytic(con, i, y0, y1, y2):
 
 
 @njit_inline
-def project(con, i, y0, y1, y2):
-    """Projection of ``y`` onto node ``i``'s constraint: ``(location, point)``."""
+def project(con, i, y0, y1, y2, dim):
+    """Projection of ``y`` onto node ``i``'s constraint: ``(location, point)``. Surfaces
+    exist in 3D only (``dim``, a constant of the compiled kernel, leaves them out in 2D)."""
     kind = con.kind[i]
     if kind == POLYLINE:
         return _project_polyline(con, i, y0, y1, y2)
-    if kind == SURFACE:
+    if dim == 3 and kind == SURFACE:
         return _project_surface(con, i, y0, y1, y2)
     return _project_analytic(con, i, y0, y1, y2)
 
@@ -220,15 +222,16 @@ def project(con, i, y0, y1, y2):
 # tangent spaces
 
 
-@njit_inline
+@njit_leaf
 def _seg_dir(con, s):
     a, b = con.seg[s, 0], con.seg[s, 1]
     return _normalize(con.gx[b, 0] - con.gx[a, 0], con.gx[b, 1] - con.gx[a, 1], con.gx[b, 2] - con.gx[a, 2])
 
 
 @njit_inline
-def tangents(con, i, x0, x1, x2):
-    """``(k, t1, t2)``: the dimension of node ``i``'s tangent space at ``x`` and a basis."""
+def tangents(con, i, x0, x1, x2, dim):
+    """``(k, t1, t2)``: the dimension of node ``i``'s tangent space at ``x`` and a basis
+    (surfaces in 3D only, as in :func:`project`)."""
     kind = con.kind[i]
     if kind == POLYLINE:
         s = con.loc[i]
@@ -252,7 +255,7 @@ def tangents(con, i, x0, x1, x2):
                         t0, t1, t2 = _normalize(t0 + o0, t1 + o1, t2 + o2)
                         break
         return 1, t0, t1, t2, 0.0, 0.0, 0.0
-    if kind == SURFACE:
+    if dim == 3 and kind == SURFACE:
         f = con.loc[i]
         _d, _q0, _q1, _q2, ba, bb, bc = _tri_closest(con.gx, con.tri[f, 0], con.tri[f, 1], con.tri[f, 2], x0, x1, x2)
         n0, n1, n2 = _tri_normal(con.gx, con.tri[f, 0], con.tri[f, 1], con.tri[f, 2])
@@ -304,63 +307,77 @@ def tangents(con, i, x0, x1, x2):
 # the sliding node update
 
 
-@njit
-def slide_step(i, x, buf, m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22, prm, con, dim):
-    """The projected Newton step of sliding node ``i`` from its patch's ``m`` points in
-    ``buf``, energy ``e0``, gradient ``g`` and Hessian ``h`` (upper triangle; the third
-    row and column zero in 2D). Returns 1 if it moved.
+def _slide_step_kernel(dim: int):
+    """The sliding step (:data:`SLIDE_STEP_DOC`) compiled for ``dim``."""
 
-    Compiled as a function of its own (not inlined into the sweep) to keep the
-    sweep's compile time down; only boundary nodes pay for the call.
-    """
-    x2 = 0.0 if dim == 2 else x[i, 2]
-    x0 = x[i, 0]
-    x1 = x[i, 1]
-    k, a0, a1, a2, b0, b1, b2 = tangents(con, i, x0, x1, x2)
-    # reduced gradient and Hessian in the tangent basis
-    ga = g0 * a0 + g1 * a1 + g2 * a2
-    ha0 = h00 * a0 + h01 * a1 + h02 * a2
-    ha1 = h01 * a0 + h11 * a1 + h12 * a2
-    ha2 = h02 * a0 + h12 * a1 + h22 * a2
-    haa = a0 * ha0 + a1 * ha1 + a2 * ha2
-    trh = h00 + h11 + h22
-    if not trh > 0.0:
-        trh = 1.0
-    if k == 1:
-        sa = -ga / haa if haa > 0.0 else -ga / trh
-        p0, p1, p2 = sa * a0, sa * a1, sa * a2
-    else:
-        gb = g0 * b0 + g1 * b1 + g2 * b2
-        hab = b0 * ha0 + b1 * ha1 + b2 * ha2
-        hbb = (b0 * (h00 * b0 + h01 * b1 + h02 * b2) + b1 * (h01 * b0 + h11 * b1 + h12 * b2)
-               + b2 * (h02 * b0 + h12 * b1 + h22 * b2))
-        det = haa * hbb - hab * hab
-        if haa > 0.0 and det > 1e-14 * haa * hbb:
-            sa = -(hbb * ga - hab * gb) / det
-            sb = -(haa * gb - hab * ga) / det
+    def slide_step(i, x, buf, m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22, prm, con):
+        eps = prm.eps
+        x2 = 0.0 if dim == 2 else x[i, 2]
+        x0 = x[i, 0]
+        x1 = x[i, 1]
+        k, a0, a1, a2, b0, b1, b2 = tangents(con, i, x0, x1, x2, dim)
+        # reduced gradient and Hessian in the tangent basis
+        ga = g0 * a0 + g1 * a1 + g2 * a2
+        ha0 = h00 * a0 + h01 * a1 + h02 * a2
+        ha1 = h01 * a0 + h11 * a1 + h12 * a2
+        ha2 = h02 * a0 + h12 * a1 + h22 * a2
+        haa = a0 * ha0 + a1 * ha1 + a2 * ha2
+        trh = h00 + h11 + h22
+        if not trh > 0.0:
+            trh = 1.0
+        if k == 1:
+            sa = -ga / haa if haa > 0.0 else -ga / trh
+            p0, p1, p2 = sa * a0, sa * a1, sa * a2
         else:
-            sa = -ga / trh
-            sb = -gb / trh
-        p0 = sa * a0 + sb * b0
-        p1 = sa * a1 + sb * b1
-        p2 = sa * a2 + sb * b2
-    gp = g0 * p0 + g1 * p1 + g2 * p2
-    if not gp < 0.0:
+            gb = g0 * b0 + g1 * b1 + g2 * b2
+            hab = b0 * ha0 + b1 * ha1 + b2 * ha2
+            hbb = (b0 * (h00 * b0 + h01 * b1 + h02 * b2) + b1 * (h01 * b0 + h11 * b1 + h12 * b2)
+                   + b2 * (h02 * b0 + h12 * b1 + h22 * b2))
+            det = haa * hbb - hab * hab
+            if haa > 0.0 and det > 1e-14 * haa * hbb:
+                sa = -(hbb * ga - hab * gb) / det
+                sb = -(haa * gb - hab * ga) / det
+            else:
+                sa = -ga / trh
+                sb = -gb / trh
+            p0 = sa * a0 + sb * b0
+            p1 = sa * a1 + sb * b1
+            p2 = sa * a2 + sb * b2
+        gp = g0 * p0 + g1 * p1 + g2 * p2
+        if not gp < 0.0:
+            return 0
+        # first trial step: the linear feasibility cap along p (barrier form)
+        t = first_step(buf, m, dim, p0, p1, p2, prm, eps)
+        for _ in range(prm.max_backtracks):
+            loc, q0, q1, q2 = project(con, i, x0 + t * p0, x1 + t * p1, x2 + t * p2, dim)
+            et = patch_value(buf, m, dim, q0 - x0, q1 - x1, q2 - x2, eps)
+            if et < e0 and et <= e0 + prm.armijo * t * gp:
+                x[i, 0] = q0
+                x[i, 1] = q1
+                if dim == 3:
+                    x[i, 2] = q2
+                con.loc[i] = loc
+                return 1
+            t *= 0.5
         return 0
-    # first trial step: the linear feasibility cap along p (barrier form)
-    t = first_step(buf, m, dim, p0, p1, p2, prm)
-    for _ in range(prm.max_backtracks):
-        loc, q0, q1, q2 = project(con, i, x0 + t * p0, x1 + t * p1, x2 + t * p2)
-        et = patch_value(buf, m, dim, q0 - x0, q1 - x1, q2 - x2, prm.eps)
-        if et < e0 and et <= e0 + prm.armijo * t * gp:
-            x[i, 0] = q0
-            x[i, 1] = q1
-            if dim == 3:
-                x[i, 2] = q2
-            con.loc[i] = loc
-            return 1
-        t *= 0.5
-    return 0
+
+    slide_step.__name__ = slide_step.__qualname__ = f"slide_step_{dim}d"
+    slide_step.__doc__ = SLIDE_STEP_DOC
+    return njit(slide_step)
+
+
+SLIDE_STEP_DOC = """The projected Newton step of sliding node ``i`` from its patch's ``m`` points in
+``buf``, energy ``e0``, gradient ``g`` and Hessian ``h`` (upper triangle; the third row
+and column zero in 2D). Returns 1 if it moved.
+
+Compiled as a function of its own (not inlined into the sweep), one per dimension
+(:func:`_slide_step_kernel`): only the sweeps of meshes with sliding nodes compile it,
+and only boundary nodes pay for the call."""
+
+# the sweep calls these by name (a compiled kernel can call a compiled function held in a
+# module global; held in a closure it would not be cached)
+slide_step_2d = _slide_step_kernel(2)
+slide_step_3d = _slide_step_kernel(3)
 
 
 def callable_sweep(x, nodes, projector, topo, tab, cp, prm, buf, dim):
@@ -370,9 +387,9 @@ def callable_sweep(x, nodes, projector, topo, tab, cp, prm, buf, dim):
     the few boundary nodes a caller binds to a geometry of their own.
     """
     moved = 0
-    terms = node_terms_2d if dim == 2 else node_terms_3d
+    terms, fam = (node_terms_2d, F_MIXED_2D) if dim == 2 else (node_terms_3d, F_MIXED_3D)
     for i in nodes:
-        out = terms(i, x, topo, tab, cp, buf, prm.eps)
+        out = terms(i, x, topo, tab, cp, buf, prm.eps, fam)
         m = out[0]
         if m <= 0:
             continue

@@ -7,7 +7,9 @@ has ``S_q(delta) = S_q + delta h_q^T``, so ``det S_q = d_q + c_q . delta`` is af
 coefficients, as one column per point of a term buffer (:func:`term_buffers`), from
 which :mod:`localsmooth.solve.newton` evaluates the patch energy exactly at any step.
 
-* :func:`node_terms_2d`, :func:`node_terms_3d`: any node, per cell family;
+* :func:`node_terms_2d`, :func:`node_terms_3d`: any node, per cell family (``fam``,
+  one of the ``F_*`` of :mod:`localsmooth.cells`: a constant of the compiled kernel,
+  so that the paths of cell types outside the family are left out of it);
 * :func:`hex_corner_points`: the hexahedron's corner rule from the seven vertices
   around the node;
 * :func:`node_terms_hex8`: a node in eight corner-rule hexahedra (the usual interior
@@ -21,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit_inline, njit_reduce
-from ..cells import HEX, HEX_BOUND, QUAD, TETRA, TRIANGLE
+from .._jit import njit_inline, njit_leaf, njit_reduce
+from ..cells import F_HEX, F_MIXED_2D, F_QUAD, F_TETRA, F_TRIANGLE, HEX, HEX_BOUND, QUAD, TETRA, TRIANGLE
 from ..metric.evaluate import (
     coef,
     cross,
@@ -133,7 +135,7 @@ def store_point(buf, m, dim, ca, ck, cl, a, b0, b1, b2, gam, d, c0, c1, c2, ep):
         buf[ROW_EPS, m] = ep
 
 
-@njit_inline
+@njit_leaf
 def _incidence_terms_2d(inc, r, j00, j10, j01, j11):
     """``(a, b0, b1, gamma, d, c0, c1)`` of a point with physical columns ``J`` from row
     ``r`` of the incidence data (:data:`localsmooth.metric.cells.INC_GAM` and following)."""
@@ -164,10 +166,11 @@ def _point_2d(buf, m, ca, ck, cl, a, b0, b1, gam, d, c0, c1, ep, eps):
 
 
 @njit_inline
-def node_terms_2d(i, x, topo, tab, cp, buf, eps):
+def node_terms_2d(i, x, topo, tab, cp, buf, eps, fam):
     """Fill ``buf`` with the terms of every point of node ``i``'s patch and return
     ``(m, E, g0, g1, h00, h01, h11)``. With ``eps = 0`` (barrier form) ``m = -1``
-    if a point is not valid; with ``eps > 0`` the penalised form is used.
+    if a point is not valid; with ``eps > 0`` the penalised form is used. ``fam``: the
+    cell family of the mesh (``F_TRIANGLE``, ``F_QUAD`` or ``F_MIXED_2D``).
 
     The terms come from the physical columns ``J`` and the precomputed reference
     data (:data:`localsmooth.metric.cells.INC_GAM` and following), without forming ``S``.
@@ -194,7 +197,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         else:
             ca, ck, cl = coef(cp, c, t)
         ep = eps * cp.es[c] if eps > 0.0 else 0.0
-        if t == TRIANGLE:  # one point, no column table
+        if fam == F_TRIANGLE or (fam == F_MIXED_2D and t == TRIANGLE):  # one point, no column table
             r = tab.inc_ptr[t * max_v + k]
             j00, j10, j01, j11 = jacobian_triangle(x, conn, c)
             a, b0, b1, gam, d, c0, c1 = _incidence_terms_2d(inc, r, j00, j10, j01, j11)
@@ -212,7 +215,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
         # quadrilateral: every corner's columns are two of its four edges, loaded once
         qe = quad_edges(x, conn, c, t)
         for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-            if t == QUAD:  # first column x1 - x0 (head 1), second x3 - x0 (head 3), or not
+            if fam == F_QUAD or t == QUAD:  # first column x1 - x0 (head 1), second x3 - x0 (head 3), or not
                 j00, j10, j01, j11 = quad_corner(qe, cols[r, 0] == 1, cols[r, 2] == 3)
             else:
                 j00, j10, j01, j11 = jacobian_2d(x, conn, c, cols, r)
@@ -230,7 +233,7 @@ def node_terms_2d(i, x, topo, tab, cp, buf, eps):
     return m, e0, g0, g1, h00, h01, h11
 
 
-@njit_inline
+@njit_leaf
 def _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
     """3D form of :func:`_incidence_terms_2d`: ``(a, b0, b1, b2, gamma, d, c0, c1, c2)``."""
     # <J^T J, M>
@@ -268,7 +271,7 @@ def _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
     return a, b0, b1, b2, inc[r, 0], d, c0, c1, c2
 
 
-@njit_inline
+@njit_leaf
 def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
     """:func:`_incidence_terms_3d` of a hexahedron point (either rule). Its reference
     columns are the unit axes (``W = I``), so ``M = I``, ``u = w = h`` with entries -1, 0
@@ -312,7 +315,7 @@ def _hex_terms(inc, r, j00, j10, j20, j01, j11, j21, j02, j12, j22):
     return a, s * p0, s * p1, s * p2, gam, d, s * k0, s * k1, s * k2
 
 
-@njit_inline
+@njit_leaf
 def _hex_neighbour_corner(sg, ex, ey, ez, ne, px, py, pz, ux_, uy_, uz_, wx_, wy_, wz_):
     """``(a, d, k)`` of the corner point of ``k``'s neighbour ``n_a`` at ``p`` (see
     :func:`hex_corner_points`): ``e`` is the edge from ``k`` to ``n_a`` (``ne = |e|^2``),
@@ -329,7 +332,7 @@ def _hex_neighbour_corner(sg, ex, ey, ez, ne, px, py, pz, ux_, uy_, uz_, wx_, wy
     return a, sg * (ex * k0 + ey * k1 + ez * k2), k0, k1, k2
 
 
-@njit_inline
+@njit_leaf
 def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
     """The terms ``(a, b, gamma, d, c)`` of the four corner points of hexahedron ``c``
     (corner rule) that involve its corner ``k`` at ``(x0, y0, z0)``, from the seven
@@ -358,7 +361,7 @@ def hex_corner_points(x, conn, c, adj, k, x0, y0, z0):
                              f0x, f0y, f0z, f1x, f1y, f1z, f2x, f2y, f2z)
 
 
-@njit_inline
+@njit_leaf
 def _hex_corner_terms(sg, x0, y0, z0, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z,
                       f0x, f0y, f0z, f1x, f1y, f1z, f2x, f2y, f2z):
     """The 36 values of :func:`hex_corner_points` from the corner's sign ``sg``, its
@@ -393,7 +396,7 @@ def _hex_corner_terms(sg, x0, y0, z0, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2
     )
 
 
-@njit_inline
+@njit_leaf
 def _hex_corner_store(buf, m, x, conn, c, adj, k, x0, y0, z0, ca, ck, cl, ep):
     """Columns ``m .. m + 3`` of ``buf``: the corner points of hexahedron ``c`` that
     involve its corner ``k`` (:func:`hex_corner_points`)."""
@@ -405,8 +408,9 @@ def _hex_corner_store(buf, m, x, conn, c, adj, k, x0, y0, z0, ca, ck, cl, ep):
 
 
 @njit_inline
-def node_terms_3d(i, x, topo, tab, cp, buf, eps):
-    """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``.
+def node_terms_3d(i, x, topo, tab, cp, buf, eps, fam):
+    """3D form of :func:`node_terms_2d`: ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``;
+    ``fam`` is ``F_TETRA``, ``F_HEX`` or ``F_MIXED_3D``.
 
     The terms of the patch's points go to ``buf`` first; value, gradient and Hessian are
     then summed over them in one pass (:func:`patch_derivs_3d`)."""
@@ -420,7 +424,7 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
     xi0 = x[i, 0]
     xi1 = x[i, 1]
     xi2 = x[i, 2]
-    if cp.one_type == HEX:  # hexahedra only, one theta and v: no dispatch per cell
+    if fam != F_TETRA and cp.one_type == HEX:  # hexahedra only, one theta and v: no dispatch per cell
         for e in range(topo.node_ptr[i], topo.node_ptr[i + 1]):
             c = topo.node_cell[e]
             ep = eps * cp.es[c] if eps > 0.0 else 0.0
@@ -436,12 +440,14 @@ def node_terms_3d(i, x, topo, tab, cp, buf, eps):
             else:
                 ca, ck, cl = coef(cp, c, t)
             ep = eps * cp.es[c] if eps > 0.0 else 0.0
-            if t == HEX:  # the four corner points from the cell's seven vertices around k
+            if fam != F_TETRA and t == HEX:  # the four corner points from the cell's seven vertices around k
                 _hex_corner_store(buf, m, x, conn, c, tab.hex_adj, k, xi0, xi1, xi2, ca, ck, cl, ep)
                 m += 4
                 continue
+            if fam == F_HEX:  # (every cell is a hexahedron of the corner rule)
+                continue
             for r in range(tab.inc_ptr[t * max_v + k], tab.inc_ptr[t * max_v + k + 1]):
-                if t == TETRA:
+                if fam == F_TETRA or t == TETRA:
                     j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_tetra(x, conn, c)
                     a, b0, b1, b2, gam, d, c0, c1, c2 = _incidence_terms_3d(inc, r, j00, j10, j20, j01, j11, j21, j02,
                                                                             j12, j22)

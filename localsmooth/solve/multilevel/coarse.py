@@ -657,7 +657,7 @@ def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi
     if not gp < 0.0:
         return 0.0
     if store:
-        ok, t, et = backtrack(buf, m, dim, e0, gp, d0, d1, d2, prm)
+        ok, t, et = backtrack(buf, m, dim, e0, gp, d0, d1, d2, prm, prm.eps)
         if not ok:
             return 0.0
         _apply(a_dof, x, lev, dim, t, d0, d1, d2)

@@ -1,0 +1,194 @@
+"""Compiling the kernels ahead of time (``localsmooth compile``), for images and CI.
+
+numba compiles a kernel the first time a mesh needs it and caches it on disk; a run
+compiles only the kernels of its mesh's cell family (:data:`localsmooth.cells.FAMILY_NAMES`),
+of the options it uses (sliding nodes, untangling) and, when a cycle first runs, the
+multilevel kernels. :func:`compile_kernels` runs each kernel of the families asked for
+once on a small mesh, so that later runs load them all from the cache.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from . import generate as g
+from .cells import (
+    F_HEX,
+    F_MIXED_2D,
+    F_MIXED_3D,
+    F_QUAD,
+    F_TETRA,
+    F_TRIANGLE,
+    FAMILY_NAMES,
+    TABLES,
+)
+from .driver import Smoother
+from .metric.evaluate import cell_params, scan_cells_2d
+from .solve.multilevel import coarse_scratch, coarse_sweep
+from .solve.newton import sweep_params
+from .solve.sweep import kernel_name, sweep_kernel
+from .solve.terms import term_buffers
+
+#: the cell names ``localsmooth compile --cells`` takes, and the family of a mesh of that type alone
+CELL_FAMILIES = {"triangle": F_TRIANGLE, "quad": F_QUAD, "tetra": F_TETRA, "hexahedron": F_HEX,
+                 "wedge": F_MIXED_3D, "pyramid": F_MIXED_3D}
+
+
+def families_for(cells) -> list:
+    """The families a mesh of some of ``cells`` (names of :data:`CELL_FAMILIES`) may
+    need: each type's own, and the mixed family of a dimension with two types named."""
+    unknown = [c for c in cells if c not in CELL_FAMILIES]
+    if unknown:
+        raise ValueError(f"unknown cell type {unknown[0]!r}; expected some of {', '.join(CELL_FAMILIES)}")
+    fams = {CELL_FAMILIES[c] for c in cells}
+    if len({c for c in cells if c in ("triangle", "quad")}) > 1:
+        fams.add(F_MIXED_2D)
+    if len({c for c in cells if c in ("tetra", "hexahedron", "wedge", "pyramid")}) > 1:
+        fams.add(F_MIXED_3D)
+    return sorted(fams)
+
+
+def _split_quads(quads: np.ndarray, every: int = 2) -> dict:
+    """Every ``every``-th quadrilateral cut into two triangles: a conforming mixed mesh."""
+    cut = np.arange(len(quads)) % every == 0
+    q = quads[cut]
+    tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    return {"triangle": tris, "quad": quads[~cut]}
+
+
+def sample_mesh(fam: int, n: int = 4):
+    """A small valid mesh of family ``fam``: ``(points, cells)``."""
+    if fam == F_TRIANGLE:
+        return g.rectangle_triangles(n, n)
+    if fam == F_QUAD:
+        p, q = g.rectangle_quads(n, n)
+        return p, {"quad": q}
+    if fam == F_MIXED_2D:
+        p, q = g.rectangle_quads(n, n)
+        return p, _split_quads(q)
+    kind = {F_TETRA: "tet", F_HEX: "hex", F_MIXED_3D: "hybrid"}[fam]
+    return g.box_mesh(max(n - 1, 3) if fam != F_MIXED_3D else 3, kind)
+
+
+class Step(NamedTuple):
+    name: str  # what was compiled
+    seconds: float
+    compiled: int  # functions numba compiled (0: everything came from the cache)
+
+
+@contextmanager
+def _counting():
+    """Counts numba's compilations in the block (top-level and nested alike)."""
+    from numba.core import event
+
+    seen = []
+
+    class Listener(event.Listener):
+        def on_start(self, ev):
+            seen.append(1)
+
+        def on_end(self, ev):
+            pass
+
+    listener = Listener()
+    event.register("numba:compile", listener)
+    try:
+        yield seen
+    finally:
+        event.unregister("numba:compile", listener)
+
+
+def _timed(name: str, fn: Callable[[], object], report) -> Step:
+    with _counting() as seen:
+        t0 = time.perf_counter()
+        fn()
+        step = Step(name, time.perf_counter() - t0, len(seen))
+    if report is not None:
+        report(step)
+    return step
+
+
+def _internal_points(sm) -> np.ndarray:
+    """The smoother's points in its internal numbering (the kernels run on any
+    coordinates of the mesh: only the compiled code matters here)."""
+    return np.ascontiguousarray(sm.model.points[sm.node_order][:, : sm.model.dim], dtype=np.float64)
+
+
+def _run_variants(fam: int, report) -> list:
+    steps = []
+    name = FAMILY_NAMES[fam]
+    p, cells = sample_mesh(fam)
+    holder = {}
+
+    def setup():
+        holder["free"] = Smoother(p, cells)
+        holder["slide"] = Smoother(p, cells, boundary="slide")
+
+    steps.append(_timed(f"set-up and quality scan ({name})", setup, report))
+    for slide in (False, True):
+        sm = holder["slide" if slide else "free"]
+        tp = sm.topology
+        x = _internal_points(sm)
+        n = tp.ctype.size
+        cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
+        chunks = 8
+        scratch = term_buffers(sm.plan.max_points, chunks)
+        moved = np.zeros(chunks, np.int64)
+        kernel = sweep_kernel(fam, slide)
+
+        def call(kernel=kernel, x=x, sm=sm, tp=tp, cp=cp, scratch=scratch, moved=moved):
+            for eps in (0.0, 1e-3):  # the barrier and the penalised form
+                kernel(x.copy(), tp, TABLES, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp,
+                       sweep_params(0.9, eps), sm.constraints, scratch, moved)
+
+        steps.append(_timed(kernel_name(fam, slide), call, report))
+    return steps
+
+
+def _run_multilevel(report) -> Step:
+    p, tri = g.rectangle_triangles(24, 24)
+    sm = Smoother(p, {"triangle": tri})
+
+    def call():
+        hier = sm.hierarchy()
+        x = _internal_points(sm)
+        tp = sm.topology
+        n = tp.ctype.size
+        cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
+        if not hier.levels:
+            return
+        rows = max(int(lev.dof_points.max(initial=1)) for lev in hier.levels)
+        scratch = coarse_scratch(16, x.shape[0], rows)
+        for eps in (0.0, 1e-3):
+            coarse_sweep(x, tp, TABLES, 2, hier.levels[0], cp, sweep_params(0.9, eps), *scratch)
+
+    return _timed("multilevel (hierarchy and coarse levels)", call, report)
+
+
+def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> list:
+    """Compile (or load from the cache) every kernel that meshes of ``families``
+    (``F_*`` codes; default all) need: the set-up kernels and the quality scan of each
+    dimension, each sweep variant and, with ``multilevel``, the multilevel kernels.
+    ``report(step)`` is called after each step; returns the :class:`Step` list."""
+    fams = sorted(set(range(len(FAMILY_NAMES)) if families is None else families))
+    steps = []
+    for fam in fams:
+        steps.extend(_run_variants(fam, report))
+    if multilevel and fams:
+        steps.append(_run_multilevel(report))
+    return steps
+
+
+def cache_location() -> str:
+    """Where numba keeps this package's compiled kernels (the first kernel's cache
+    directory; ``NUMBA_CACHE_DIR`` if set)."""
+    try:
+        return str(scan_cells_2d._cache._cache_path)
+    except AttributeError:  # pragma: no cover - numba internals moved
+        import numba
+
+        return numba.config.CACHE_DIR or "(next to the package, or the user cache directory)"

@@ -1,0 +1,118 @@
+"""First use: a run compiles only the kernels its mesh needs, the numba cache works
+when the package directory cannot be written, and ``localsmooth compile`` compiles
+ahead of time what it is asked for."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import localsmooth as ls
+from localsmooth import warmup
+from localsmooth.cells import F_HEX, F_MIXED_2D, F_MIXED_3D, F_QUAD, F_TETRA, F_TRIANGLE
+from localsmooth.cli import EXIT_OK, EXIT_USAGE, main
+
+PKG = Path(ls.__file__).resolve().parent
+
+# the child: smooth a small mesh of one family, print how many functions numba compiled
+CHILD = """
+import sys
+from numba.core import event
+n = [0]
+class L(event.Listener):
+    def on_start(self, ev): n[0] += 1
+    def on_end(self, ev): pass
+event.register("numba:compile", L())
+import numpy as np
+import localsmooth as ls
+from localsmooth import generate as g
+if sys.argv[1] == "tri":
+    p, c = g.rectangle_triangles(6, 6)
+    cells = {"triangle": c}
+else:
+    p, cells = g.box_mesh(3, "tet")
+fixed = np.any((p == 0.0) | (p == 1.0), axis=1)
+p = g.perturb(p, 0.02, fixed, seed=1)
+r = ls.smooth(p, cells, max_iterations=3)
+assert r.after.n_inverted_points == 0 and r.iterations > 0
+print(ls.__file__)
+print("COMPILED", n[0])
+"""
+
+
+def _entries(cache: Path) -> list:
+    """The names of the kernels in a numba cache (``module.function`` of each index)."""
+    return sorted(p.name.split("-")[0] for p in cache.rglob("*.nbi"))
+
+
+def test_runs_compile_only_their_family_and_the_cache_works_without_a_writable_package(tmp_path):
+    """A copy of the package whose ``__pycache__`` folders cannot be made (files stand in
+    their place), run with no ``NUMBA_CACHE_DIR``: numba falls back to the user cache
+    directory (``$XDG_CACHE_HOME/numba``), so a second run compiles nothing. Smoothing
+    a triangle mesh leaves no kernel of 3D, quadrilaterals, hexahedra, sliding or the
+    multilevel cycle there; a tetrahedral mesh then adds 3D kernels
+    but none of hexahedra."""
+    site = tmp_path / "site"
+    shutil.copytree(PKG, site / "localsmooth", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    for folder in [site / "localsmooth", *(p for p in (site / "localsmooth").rglob("*") if p.is_dir())]:
+        (folder / "__pycache__").write_text("not a folder: nothing can be cached here\n")
+    home = tmp_path / "home"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(site), XDG_CACHE_HOME=str(home), HOME=str(home))
+
+    def run(case):
+        r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, capture_output=True, text=True, check=False,
+                           cwd=tmp_path)  # not the checkout: its package would come first
+        assert r.returncode == 0, r.stderr[-3000:]
+        lines = r.stdout.splitlines()
+        assert lines[-2] == str(site / "localsmooth" / "__init__.py")  # the copy ran
+        return int(lines[-1].split()[1])
+
+    assert run("tri") > 0
+    cache = home / "numba"
+    names = _entries(cache)
+    assert any(n.endswith("sweep.sweep_triangle") for n in names), names  # the fallback cache holds the kernels
+    assert any(n.endswith("scan_cells_2d") for n in names), names
+    for word in ("3d", "tetra", "hex", "quad", "mixed", "slide", "coarse", "hierarchy", "multilevel"):
+        assert not [n for n in names if word in n.lower()], (word, names)
+    assert run("tri") == 0  # everything loaded from the cache
+    assert run("tet") > 0
+    names = _entries(cache)
+    assert any(n.endswith("sweep.sweep_tetra") for n in names) and any(n.endswith("scan_cells_3d") for n in names)
+    assert not [n for n in names if "hex" in n.lower()], names
+
+
+def test_families_for_cell_names():
+    assert warmup.families_for(["triangle"]) == [F_TRIANGLE]
+    assert warmup.families_for(["triangle", "quad"]) == [F_TRIANGLE, F_QUAD, F_MIXED_2D]
+    assert warmup.families_for(["hexahedron"]) == [F_HEX]
+    assert warmup.families_for(["tetra", "hexahedron"]) == [F_TETRA, F_HEX, F_MIXED_3D]
+    assert warmup.families_for(["wedge"]) == [F_MIXED_3D]
+    with pytest.raises(ValueError, match="unknown cell type 'hexagon'"):
+        warmup.families_for(["hexagon"])
+
+
+def test_compile_command(capsys):
+    """``localsmooth compile --cells triangle``: a line per kernel (the set-up, then the
+    two sweep variants of triangles) and the total; nothing of other families. A second
+    call finds everything in the cache."""
+    import io
+
+    out = io.StringIO()
+    assert main(["compile", "--cells", "triangle", "--no-multilevel"], out=out) == EXIT_OK
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("compiling the kernels into ")
+    steps = [ln.split()[0] for ln in lines[1:-1]]
+    assert steps == ["set-up", "sweep_triangle", "sweep_triangle_slide"], lines
+    assert lines[-1].startswith("done in ") and "of 3 step(s) compiled" in lines[-1]
+    out = io.StringIO()
+    assert main(["compile", "--cells", "triangle", "--no-multilevel", "-q"], out=out) == EXIT_OK
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and "0 of 3 step(s) compiled" in lines[-1], lines
+    err = io.StringIO()
+    assert main(["compile", "--cells", "hexagon"], out=io.StringIO(), err=err) == EXIT_USAGE
+    assert "unknown cell type 'hexagon'" in err.getvalue()
+    assert main(["compile", "--all", "--cells", "quad"], out=io.StringIO(), err=err) == EXIT_USAGE
