@@ -302,11 +302,13 @@ def _hex_corner_tr_det(x, conn, c, adj, k):
 
 
 @njit_inline
-def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
+def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, hexes):
     """``(max E_theta, max beta, min det S, inverted points, sum sigma E, sum sigma det S)``
     over the quadrature points of cell ``c``; the maxima skip inverted points. The
     energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0`` and the
-    penalised form of the untangling phase for ``eps > 0``."""
+    penalised form of the untangling phase for ``eps > 0``. ``hexes``: whether the mesh
+    may have hexahedra of the corner rule (a constant of the kernel: without them their
+    path is left out)."""
     max_q = tab.col_head.shape[1]
     t = ctype[c]
     w = tab.sigma[t]
@@ -319,7 +321,7 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
     esum = 0.0
     dsum = 0.0
     for q in range(tab.n_q[t]):
-        if dim == 3 and t == HEX:  # corner q's matrix from q and its three neighbours
+        if hexes and t == HEX:  # corner q's matrix from q and its three neighbours
             tr, d = _hex_corner_tr_det(x, conn, c, tab.hex_adj, q)
         else:
             tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
@@ -345,7 +347,7 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c):
     return emax, bmax, dmin, ninv, esum, dsum
 
 
-def _scan_kernel(dim: int):
+def _scan_kernel(dim: int, hexes: bool):
     def scan_cells(x, conn, ctype, tab, cp, eps, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
         n_chunks = out.shape[0]
         n = conn.shape[0]
@@ -359,7 +361,7 @@ def _scan_kernel(dim: int):
             ninv = 0
             esum = 0.0
             for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
-                emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c)
+                emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, hexes)
                 qc = 0.0 if nc > 0 else 1.0 / emax
                 q0c = 0.0 if nc > 0 else 1.0 / bmax
                 if per_cell:
@@ -384,16 +386,28 @@ def _scan_kernel(dim: int):
             if rel:
                 out[ch, 5] = dvmin
 
-    scan_cells.__name__ = scan_cells.__qualname__ = f"scan_cells_{dim}d"
+    scan_cells.__name__ = scan_cells.__qualname__ = f"scan_cells_{dim}d" + ("_hex" if hexes else "")
     scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``) and, where the per-cell
     arrays are not empty, every cell's values (:func:`evaluate_cells`)."""
     return njit_parallel(scan_cells)
 
 
-# one compiled kernel per dimension, for the monitor and the per-cell values alike: a 2D
-# mesh compiles no 3D code, and a run compiles one kernel, not two
-scan_cells_2d = _scan_kernel(2)
-scan_cells_3d = _scan_kernel(3)
+# one compiled kernel per dimension (and in 3D with or without the hexahedron corner
+# rule), for the monitor and the per-cell values alike: a 2D mesh compiles no 3D code, a
+# tetrahedral one no hexahedron code, and a run compiles one kernel, not two
+scan_cells_2d = _scan_kernel(2, False)
+scan_cells_3d = _scan_kernel(3, False)
+scan_cells_3d_hex = _scan_kernel(3, True)
+
+
+def scan_kernel(dim: int, ctype, hexes=None):
+    """The scan kernel of a mesh of dimension ``dim`` with cell types ``ctype`` (``hexes``:
+    whether a cell is a corner-rule hexahedron, if known)."""
+    if dim == 2:
+        return scan_cells_2d
+    if hexes is None:
+        hexes = bool(np.any(ctype == HEX))
+    return scan_cells_3d_hex if hexes else scan_cells_3d
 _NO_CELLS = (np.empty(0), np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0), np.empty(0))
 
 
@@ -404,19 +418,19 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_i
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
-    kernel = scan_cells_2d if dim == 2 else scan_cells_3d
+    kernel = scan_kernel(dim, ctype)
     kernel(x, conn, ctype, tab, cp, eps, np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0, det_min, n_inv, energy, det_sum)
 
 
-def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out):
+def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, hexes=None):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
     sum sigma E)`` (as in :func:`evaluate_cells`) and, if ``out`` has a sixth column,
     the minimum over cells of ``min det S / v`` (the untangling phase's measure of
     progress relative to each cell's target size). Chunk boundaries depend only on the
-    mesh, so combining the chunks in order is deterministic."""
-    kernel = scan_cells_2d if dim == 2 else scan_cells_3d
-    kernel(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
+    mesh, so combining the chunks in order is deterministic. ``hexes``: as in
+    :func:`scan_kernel` (a caller that monitors many times gives it)."""
+    scan_kernel(dim, ctype, hexes)(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
 
 
 class CellValues(NamedTuple):

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ..cells import TABLES
+from ..cells import HEX, TABLES
 from ..metric.evaluate import MONITOR_CHUNKS, monitor_cells
 from ..result import IterationRecord
 from .extrapolation import CYCLE_EXTRAPOLATION, extrapolate_cycle
@@ -55,6 +55,7 @@ class Iterations:
         self.scratch = term_buffers(plan.max_points, n_chunks)
         self.moved = np.zeros(n_chunks, np.int64)
         self.monitor = np.empty((MONITOR_CHUNKS, 6))
+        self._hexes = plan.dim == 3 and bool(np.any(plan.topology.ctype == HEX))  # which scan kernel
         self._spare = np.empty_like(self.monitor)
         self._coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
         self._x_start = self._trial = self._unconstrained = None  # the extrapolation's, made at its first cycle
@@ -92,7 +93,7 @@ class Iterations:
                 moved[0] += callable_sweep(x, ids, fn, topo, TABLES, cp, prm, self.scratch[0], dim)
             n_moved += int(moved.sum())
         monitor = self.monitor
-        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor)
+        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, self._hexes)
         e_cycle = float(monitor[:, 4].sum())
         factor = 0.0
         if extrap and monitor[:, 3].sum() == 0:
