@@ -28,6 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
+import meshio  # noqa: E402
 import numpy as np  # noqa: E402
 
 from multilevel import bulge  # noqa: E402
@@ -62,7 +63,7 @@ def inputs(case: str, folder: str):
         if case == "slide":
             extra = ["--boundary", "slide"]
         if case == "tangled":
-            p = g.tangle(p, ~fixed, fraction=0.02, h=1.0 / 40, seed=3)
+            p, _ = g.tangle(p, ~fixed, fraction=0.02, h=1.0 / 40, seed=3)
     elif case == "quad":
         p, c = g.rectangle_quads(40, 40)
         p = g.perturb(p, 0.2 / 40, g.boundary_mask_rectangle(p), seed=1)
@@ -77,7 +78,9 @@ def inputs(case: str, folder: str):
     else:
         raise ValueError(case)
     src = os.path.join(folder, "in.vtu")
-    io.write(src, __import__("meshio").Mesh(p, list(cells.items())))
+    if p.shape[1] == 2:  # VTU holds 3D points
+        p = np.column_stack([p, np.zeros(len(p))])
+    io.write(src, meshio.Mesh(p, list(cells.items())))
     return ["smooth", src, out, "-q"] + extra
 
 
@@ -97,7 +100,7 @@ def main():
     ap.add_argument("--root", default=ROOT, help="checkout whose localsmooth package runs the cases")
     ap.add_argument("--label", default="this checkout")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "cold_start"))
-    ap.add_argument("--merge", action="store_true", help="keep the other labels' rows of an existing result")
+    ap.add_argument("--merge", action="store_true", help="keep the rows of an existing result that this run does not remeasure")
     a = ap.parse_args()
     root = os.path.abspath(a.root)
     rows = []
@@ -113,7 +116,7 @@ def main():
     old = []
     if a.merge and os.path.exists(a.out + ".json"):
         with open(a.out + ".json") as fh:
-            old = [r for r in json.load(fh)["rows"] if r["label"] != a.label]
+            old = [r for r in json.load(fh)["rows"] if (r["label"], r["case"]) not in {(a.label, c) for c in a.cases}]
     rows = old + rows
     result = {"machine": machine(), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M")}
     with open(a.out + ".json", "w") as fh:
