@@ -56,6 +56,12 @@ TRIAL_BATCH = 4
 #: rows its supports fill
 COARSE_BUFFER = 262144
 
+# coarse families: the kernels of a cycle are compiled per family, the dimension a
+# constant of each; triangles and quadrilaterals with one set of coefficients per type
+# take their own compact paths
+CF_TRIANGLE, CF_QUAD, CF_2D, CF_3D = range(4)
+CF_NAMES = ("triangle", "quad", "2d", "3d")
+
 
 # The helpers below take arrays, not the NamedTuples: reading an array out of a tuple
 # inside a hot loop costs a reference count update each time. ``dense`` holds the
@@ -452,155 +458,227 @@ def _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi
     return s_min
 
 
-@njit
-def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
-    """Value, gradient and Hessian in ``delta`` of the weighted energy of the cells
+def _gather_kernel(cf: int):
+    dim = 3 if cf == CF_3D else 2
+
+    def gather(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi):
+        if cf == CF_TRIANGLE:  # (cp.one_type is TRIANGLE)
+            m, e0, g0, g1, h00, h01, h11 = _gather_triangles(dense, x, topo, lev, cp, eps, tab.q_winv[TRIANGLE * MAX_Q],
+                                                             buf, store, e_lo, e_hi)
+            return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
+        if cf == CF_QUAD:  # (cp.one_type is QUAD)
+            m, e0, g0, g1, h00, h01, h11 = _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi)
+            return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
+        conn = topo.conn
+        ctype = topo.ctype
+        node_ptr = topo.node_ptr
+        node_cell = topo.node_cell
+        node_corner = topo.node_corner
+        n_verts = tab.n_verts
+        n_q = tab.n_q
+        htab = tab.h
+        cols = tab.q_cols
+        wd = tab.q_winv
+        dof_node = lev.dof_node
+        cpe = cp.es
+        m = 0
+        e0 = 0.0
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        h00 = 0.0
+        h01 = 0.0
+        h02 = 0.0
+        h11 = 0.0
+        h12 = 0.0
+        h22 = 0.0
+        for e in range(e_lo, e_hi):
+            j = dof_node[e]
+            for r in range(node_ptr[j], node_ptr[j + 1]):
+                c = node_cell[r]
+                if not _first_in_support(dense, conn, c, node_corner[r]):
+                    continue
+                t = ctype[c]
+                nv = n_verts[t]
+                if not _cell_weights(dense, conn, c, nv, wk):
+                    continue
+                ca, ck, cl = coef(cp, c, t)
+                ep = eps * cpe[c]
+                qe = quad_edges(x, conn, c, t)
+                for q in range(n_q[t]):
+                    v0, v1, v2 = _point_h(htab, t, q, nv, wk)
+                    if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+                        continue
+                    pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, t, q, qe, cols, wd, t * MAX_Q + q, dim,
+                                                                      v0, v1, v2)
+                    if not d > 0.0 and eps == 0.0:
+                        return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                    if store:
+                        store_point(buf, m, dim, ca, ck, cl, pa, b0, b1, b2, gam, d, c0, c1, c2, ep)
+                    m += 1
+                    if dim == 2:
+                        if eps > 0.0:
+                            pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+                        else:
+                            pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
+                        e0 += pe
+                        g0 += p0
+                        g1 += p1
+                        h00 += q00
+                        h01 += q01
+                        h11 += q11
+                    else:
+                        if eps > 0.0:
+                            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
+                                pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, ep)
+                        else:
+                            pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
+                                pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl)
+                        e0 += pe
+                        g0 += p0
+                        g1 += p1
+                        g2 += p2
+                        h00 += q00
+                        h01 += q01
+                        h02 += q02
+                        h11 += q11
+                        h12 += q12
+                        h22 += q22
+        return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+
+    gather.__name__ = gather.__qualname__ = "gather_" + CF_NAMES[cf]
+    gather.__doc__ = GATHER_DOC
+    return njit(gather)
+
+
+GATHER_DOC = """Value, gradient and Hessian in ``delta`` of the weighted energy of the cells
     reached from the nodes ``lev.dof_node[e_lo:e_hi]`` of one dof (weights in
     ``dense``; a cell is counted from its first vertex in the support) over the points that change
     (``h != 0``). Returns ``(m, E, g0, g1, g2, h00, h01, h02, h11, h12, h22)``; with
     ``store`` the points' terms go to the columns ``0 .. m-1`` of ``buf`` (the layout of
     :func:`localsmooth.solve.terms.node_terms_2d`). ``m = -1`` if a point is not
     valid in the barrier form."""
-    if cp.one_type == TRIANGLE:
-        m, e0, g0, g1, h00, h01, h11 = _gather_triangles(dense, x, topo, lev, cp, eps, tab.q_winv[TRIANGLE * MAX_Q],
-                                                         buf, store, e_lo, e_hi)
-        return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
-    if cp.one_type == QUAD:
-        m, e0, g0, g1, h00, h01, h11 = _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi)
-        return m, e0, g0, g1, 0.0, h00, h01, 0.0, h11, 0.0, 0.0
-    conn = topo.conn
-    ctype = topo.ctype
-    node_ptr = topo.node_ptr
-    node_cell = topo.node_cell
-    node_corner = topo.node_corner
-    n_verts = tab.n_verts
-    n_q = tab.n_q
-    htab = tab.h
-    cols = tab.q_cols
-    wd = tab.q_winv
-    dof_node = lev.dof_node
-    cpe = cp.es
-    m = 0
-    e0 = 0.0
-    g0 = 0.0
-    g1 = 0.0
-    g2 = 0.0
-    h00 = 0.0
-    h01 = 0.0
-    h02 = 0.0
-    h11 = 0.0
-    h12 = 0.0
-    h22 = 0.0
-    for e in range(e_lo, e_hi):
-        j = dof_node[e]
-        for r in range(node_ptr[j], node_ptr[j + 1]):
-            c = node_cell[r]
-            if not _first_in_support(dense, conn, c, node_corner[r]):
-                continue
-            t = ctype[c]
-            nv = n_verts[t]
-            if not _cell_weights(dense, conn, c, nv, wk):
-                continue
-            ca, ck, cl = coef(cp, c, t)
-            ep = eps * cpe[c]
-            qe = quad_edges(x, conn, c, t)
-            for q in range(n_q[t]):
-                v0, v1, v2 = _point_h(htab, t, q, nv, wk)
-                if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+
+
+def _trials_kernel(cf: int):
+    dim = 3 if cf == CF_3D else 2
+
+    def trials(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
+        if cf == CF_TRIANGLE:  # (cp.one_type is TRIANGLE)
+            return _trials_triangles(dense, x, topo, lev, cp, prm, tab.q_winv[TRIANGLE * MAX_Q], de, lo, s_min, d0, d1,
+                                     e_lo, e_hi)
+        if cf == CF_QUAD:  # (cp.one_type is QUAD)
+            return _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi)
+        conn = topo.conn
+        ctype = topo.ctype
+        node_ptr = topo.node_ptr
+        node_cell = topo.node_cell
+        node_corner = topo.node_corner
+        n_verts = tab.n_verts
+        n_q = tab.n_q
+        htab = tab.h
+        cols = tab.q_cols
+        wd = tab.q_winv
+        dof_node = lev.dof_node
+        cpe = cp.es
+        eps = prm.eps
+        safety = prm.safety
+        pp = d0 * d0 + d1 * d1 + d2 * d2
+        t_lo = 0.5 ** lo
+        acc = (0.0, 0.0, 0.0, 0.0)
+        for e in range(e_lo, e_hi):
+            j = dof_node[e]
+            for r in range(node_ptr[j], node_ptr[j + 1]):
+                c = node_cell[r]
+                if not _first_in_support(dense, conn, c, node_corner[r]):
                     continue
-                pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, t, q, qe, cols, wd, t * MAX_Q + q, dim,
-                                                                  v0, v1, v2)
-                if not d > 0.0 and eps == 0.0:
-                    return -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-                if store:
-                    store_point(buf, m, dim, ca, ck, cl, pa, b0, b1, b2, gam, d, c0, c1, c2, ep)
-                m += 1
-                if dim == 2:
+                t = ctype[c]
+                nv = n_verts[t]
+                if not _cell_weights(dense, conn, c, nv, wk):
+                    continue
+                ca, ck, cl = coef(cp, c, t)
+                ep = eps * cpe[c]
+                qe = quad_edges(x, conn, c, t)
+                for q in range(n_q[t]):
+                    v0, v1, v2 = _point_h(htab, t, q, nv, wk)
+                    if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+                        continue
+                    pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, t, q, qe, cols, wd, t * MAX_Q + q, dim,
+                                                                      v0, v1, v2)
                     if eps > 0.0:
-                        pe, p0, p1, q00, q01, q11 = penalised_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl, ep)
+                        acc, s_min = _trial_point(acc, lo, s_min, t_lo, True, safety, dim, ca, ck, cl, ep, pa, d,
+                                                  b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
                     else:
-                        pe, p0, p1, q00, q01, q11 = weighted_derivs_2d(pa, b0, b1, gam, d, c0, c1, ca, ck, cl)
-                    e0 += pe
-                    g0 += p0
-                    g1 += p1
-                    h00 += q00
-                    h01 += q01
-                    h11 += q11
-                else:
-                    if eps > 0.0:
-                        pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = penalised_derivs_3d(
-                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl, ep)
-                    else:
-                        pe, p0, p1, p2, q00, q01, q02, q11, q12, q22 = weighted_derivs_3d(
-                            pa, b0, b1, b2, gam, d, c0, c1, c2, ca, ck, cl)
-                    e0 += pe
-                    g0 += p0
-                    g1 += p1
-                    g2 += p2
-                    h00 += q00
-                    h01 += q01
-                    h02 += q02
-                    h11 += q11
-                    h12 += q12
-                    h22 += q22
-    return m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22
+                        acc, s_min = _trial_point(acc, lo, s_min, t_lo, False, safety, dim, ca, ck, cl, ep, pa, d,
+                                                  b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
+        _add_trials(de, acc)
+        return s_min
+
+    trials.__name__ = trials.__qualname__ = "trials_" + CF_NAMES[cf]
+    trials.__doc__ = TRIALS_DOC
+    return njit(trials)
 
 
-@njit
-def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
-    """Add to ``de[s]`` the exact energy change of the cells of ``e_lo:e_hi`` (as in
+TRIALS_DOC = """Add to ``de[s]`` the exact energy change of the cells of ``e_lo:e_hi`` (as in
     :func:`_gather`) at the trial step ``2^-(lo + s)``, ``s < TRIAL_BATCH``, and return
     ``s_min`` raised past the infeasible steps (barrier form; :func:`_trial_point`).
     Only the entries of the steps from ``s_min`` on have a meaning."""
-    if cp.one_type == TRIANGLE:
-        return _trials_triangles(dense, x, topo, lev, cp, prm, tab.q_winv[TRIANGLE * MAX_Q], de, lo, s_min, d0, d1,
-                                 e_lo, e_hi)
-    if cp.one_type == QUAD:
-        return _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi)
-    conn = topo.conn
-    ctype = topo.ctype
-    node_ptr = topo.node_ptr
-    node_cell = topo.node_cell
-    node_corner = topo.node_corner
-    n_verts = tab.n_verts
-    n_q = tab.n_q
-    htab = tab.h
-    cols = tab.q_cols
-    wd = tab.q_winv
-    dof_node = lev.dof_node
-    cpe = cp.es
-    eps = prm.eps
-    safety = prm.safety
-    pp = d0 * d0 + d1 * d1 + d2 * d2
-    t_lo = 0.5 ** lo
-    acc = (0.0, 0.0, 0.0, 0.0)
-    for e in range(e_lo, e_hi):
-        j = dof_node[e]
-        for r in range(node_ptr[j], node_ptr[j + 1]):
-            c = node_cell[r]
-            if not _first_in_support(dense, conn, c, node_corner[r]):
-                continue
-            t = ctype[c]
-            nv = n_verts[t]
-            if not _cell_weights(dense, conn, c, nv, wk):
-                continue
-            ca, ck, cl = coef(cp, c, t)
-            ep = eps * cpe[c]
-            qe = quad_edges(x, conn, c, t)
-            for q in range(n_q[t]):
-                v0, v1, v2 = _point_h(htab, t, q, nv, wk)
-                if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
-                    continue
-                pa, b0, b1, b2, gam, d, c0, c1, c2 = _point_terms(x, conn, c, t, q, qe, cols, wd, t * MAX_Q + q, dim,
-                                                                  v0, v1, v2)
-                if eps > 0.0:
-                    acc, s_min = _trial_point(acc, lo, s_min, t_lo, True, safety, dim, ca, ck, cl, ep, pa, d,
-                                              b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
-                else:
-                    acc, s_min = _trial_point(acc, lo, s_min, t_lo, False, safety, dim, ca, ck, cl, ep, pa, d,
-                                              b0 * d0 + b1 * d1 + b2 * d2, gam * pp, c0 * d0 + c1 * d1 + c2 * d2)
-    _add_trials(de, acc)
-    return s_min
+
+
+# per coarse family: the kernels below call them by name (a compiled function held in a
+# closure would not be cached)
+gather_triangle = _gather_kernel(CF_TRIANGLE)
+gather_quad = _gather_kernel(CF_QUAD)
+gather_2d = _gather_kernel(CF_2D)
+gather_3d = _gather_kernel(CF_3D)
+trials_triangle = _trials_kernel(CF_TRIANGLE)
+trials_quad = _trials_kernel(CF_QUAD)
+trials_2d = _trials_kernel(CF_2D)
+trials_3d = _trials_kernel(CF_3D)
+
+
+@njit_inline
+def _gather_cf(cf, dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi):
+    """The gather of coarse family ``cf`` (a constant of the caller)."""
+    if cf == CF_TRIANGLE:
+        return gather_triangle(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi)
+    if cf == CF_QUAD:
+        return gather_quad(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi)
+    if cf == CF_2D:
+        return gather_2d(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi)
+    return gather_3d(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi)
+
+
+@njit_inline
+def _trials_cf(cf, dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
+    """The trial steps of coarse family ``cf`` (a constant of the caller)."""
+    if cf == CF_TRIANGLE:
+        return trials_triangle(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+    if cf == CF_QUAD:
+        return trials_quad(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+    if cf == CF_2D:
+        return trials_2d(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+    return trials_3d(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+
+
+def _cf_of(dim, cp) -> int:
+    """The coarse family of a mesh of dimension ``dim`` with parameters ``cp``: the
+    triangle and quadrilateral paths need one set of coefficients per type."""
+    if dim == 3:
+        return CF_3D
+    return CF_TRIANGLE if cp.one_type == TRIANGLE else CF_QUAD if cp.one_type == QUAD else CF_2D
+
+
+def _gather(dense, x, topo, tab, dim, lev, cp, eps, wk, buf, store, e_lo, e_hi):
+    """:data:`GATHER_DOC`, by the compiled gather of the mesh's coarse family."""
+    fn = (gather_triangle, gather_quad, gather_2d, gather_3d)[_cf_of(dim, cp)]
+    return fn(dense, x, topo, tab, lev, cp, eps, wk, buf, store, e_lo, e_hi)
+
+
+def _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi):
+    """:data:`TRIALS_DOC`, by the compiled trials of the mesh's coarse family."""
+    fn = (trials_triangle, trials_quad, trials_2d, trials_3d)[_cf_of(dim, cp)]
+    return fn(dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
 
 
 @njit_inline
@@ -624,32 +702,40 @@ def _apply(a_dof, x, lev, dim, t, d0, d1, d2):
             x[j, 2] += w * d2
 
 
-@njit
-def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
-    """One damped Newton move of dof ``a_dof``; returns the decrease of the weighted
+def _coarse_update_kernel(cf: int):
+    dim = 3 if cf == CF_3D else 2
+
+    def coarse_update(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense):
+        e_lo = lev.dof_ptr[a_dof]
+        e_hi = lev.dof_ptr[a_dof + 1]
+        dof_node = lev.dof_node
+        dof_w = lev.dof_w
+        for e in range(e_lo, e_hi):
+            dense[dof_node[e]] = dof_w[e]
+        gain = _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi)
+        for e in range(e_lo, e_hi):
+            dense[dof_node[e]] = 0.0
+        return gain
+
+    coarse_update.__name__ = coarse_update.__qualname__ = "coarse_update_" + CF_NAMES[cf]
+    coarse_update.__doc__ = COARSE_UPDATE_DOC
+    return njit(coarse_update)
+
+
+COARSE_UPDATE_DOC = """One damped Newton move of dof ``a_dof``; returns the decrease of the weighted
     energy (0 if it did not move, > 0 if it did). ``wk`` (at
     least ``MAX_V``), ``de`` (``TRIAL_BATCH``), ``buf`` (``N_TERMS`` x points) are
     scratch and ``dense`` (one value per node) is zero on entry and on return. A
     support with at most ``buf.shape[1]`` points keeps their terms in ``buf`` and
     takes the exact backtracking line search of a node move; a larger one evaluates
     batches of trial steps (module docstring)."""
-    e_lo = lev.dof_ptr[a_dof]
-    e_hi = lev.dof_ptr[a_dof + 1]
-    dof_node = lev.dof_node
-    dof_w = lev.dof_w
-    for e in range(e_lo, e_hi):
-        dense[dof_node[e]] = dof_w[e]
-    gain = _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi)
-    for e in range(e_lo, e_hi):
-        dense[dof_node[e]] = 0.0
-    return gain
 
 
 @njit_inline
-def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi):
+def _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi):
     store = lev.dof_points[a_dof] <= buf.shape[1]
-    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather(
-        dense, x, topo, tab, dim, lev, cp, prm.eps, wk, buf, store, e_lo, e_hi)
+    m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather_cf(
+        cf, dense, x, topo, tab, lev, cp, prm.eps, wk, buf, store, e_lo, e_hi)
     if m <= 0:
         return 0.0
     d0, d1, d2 = _direction(dim, g0, g1, g2, h00, h01, h02, h11, h12, h22)
@@ -669,7 +755,7 @@ def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi
             continue
         for s in range(n_tr):
             de[s] = 0.0
-        s_min = _trials(dense, x, topo, tab, dim, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
+        s_min = _trials_cf(cf, dense, x, topo, tab, lev, cp, prm, wk, de, lo, s_min, d0, d1, d2, e_lo, e_hi)
         tt = 0.5 ** lo
         for s in range(n_tr):
             if lo + s >= s_min and de[s] < 0.0 and de[s] <= prm.armijo * tt * gp:
@@ -679,43 +765,51 @@ def _move(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi
     return 0.0
 
 
-@njit_parallel
-def wide_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense):
-    """:func:`coarse_update` of one dof with its nodes split into ``part.shape[0]``
+def _wide_update_kernel(cf: int):
+    dim = 3 if cf == CF_3D else 2
+
+    def wide_update(a_dof, x, topo, tab, lev, cp, prm, wk, de, part, dense):
+        n_chunks = part.shape[0]
+        e_lo = lev.dof_ptr[a_dof]
+        count = lev.dof_ptr[a_dof + 1] - e_lo
+        dof_node = lev.dof_node
+        dof_w = lev.dof_w
+        for e in range(e_lo, e_lo + count):
+            dense[dof_node[e]] = dof_w[e]
+        for ch in prange(n_chunks):
+            m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather_cf(
+                cf, dense, x, topo, tab, lev, cp, prm.eps, wk[ch], part[ch:ch + 1], False,
+                e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
+            part[ch, 0] = m
+            part[ch, 1] = e0
+            part[ch, 2] = g0
+            part[ch, 3] = g1
+            part[ch, 4] = g2
+            part[ch, 5] = h00
+            part[ch, 6] = h01
+            part[ch, 7] = h02
+            part[ch, 8] = h11
+            part[ch, 9] = h12
+            part[ch, 10] = h22
+        moved = _wide_line_search(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count)
+        for e in range(e_lo, e_lo + count):
+            dense[dof_node[e]] = 0.0
+        return moved
+
+    wide_update.__name__ = wide_update.__qualname__ = "wide_update_" + CF_NAMES[cf]
+    wide_update.__doc__ = WIDE_UPDATE_DOC
+    return njit_parallel(wide_update)
+
+
+WIDE_UPDATE_DOC = """:func:`coarse_update` of one dof with its nodes split into ``part.shape[0]``
     fixed chunks processed in parallel (for colours with fewer dofs than chunks and a
     support too large for the buffer). The chunks' partial sums are combined in
     chunk order, so the result does not depend on the number of threads. ``dense``
     is one row of zeros per node, shared by the chunks."""
-    n_chunks = part.shape[0]
-    e_lo = lev.dof_ptr[a_dof]
-    count = lev.dof_ptr[a_dof + 1] - e_lo
-    dof_node = lev.dof_node
-    dof_w = lev.dof_w
-    for e in range(e_lo, e_lo + count):
-        dense[dof_node[e]] = dof_w[e]
-    for ch in prange(n_chunks):
-        m, e0, g0, g1, g2, h00, h01, h02, h11, h12, h22 = _gather(
-            dense, x, topo, tab, dim, lev, cp, prm.eps, wk[ch], part[ch:ch + 1], False,
-            e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
-        part[ch, 0] = m
-        part[ch, 1] = e0
-        part[ch, 2] = g0
-        part[ch, 3] = g1
-        part[ch, 4] = g2
-        part[ch, 5] = h00
-        part[ch, 6] = h01
-        part[ch, 7] = h02
-        part[ch, 8] = h11
-        part[ch, 9] = h12
-        part[ch, 10] = h22
-    moved = _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count)
-    for e in range(e_lo, e_lo + count):
-        dense[dof_node[e]] = 0.0
-    return moved
 
 
 @njit_inline
-def _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count):
+def _wide_line_search(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dense, e_lo, count):
     n_chunks = part.shape[0]
     tot = np.zeros(11)
     for ch in range(n_chunks):
@@ -738,8 +832,8 @@ def _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dens
         for ch in prange(n_chunks):
             for s in range(n_tr):
                 de[ch, s] = 0.0
-            part[ch, 0] = _trials(dense, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], lo, s_min, d0, d1, d2,
-                                  e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
+            part[ch, 0] = _trials_cf(cf, dense, x, topo, tab, lev, cp, prm, wk[ch], de[ch], lo, s_min, d0, d1, d2,
+                                     e_lo + (count * ch) // n_chunks, e_lo + (count * (ch + 1)) // n_chunks)
         for ch in range(n_chunks):
             s_min = max(s_min, int(part[ch, 0]))
         tt = 0.5 ** lo
@@ -754,40 +848,74 @@ def _wide_line_search(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, dens
     return 0.0
 
 
-@njit_parallel
-def colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
-    """Moves of the dofs of the blocks ``start:start + count`` (one colour): the blocks in
+coarse_update_triangle = _coarse_update_kernel(CF_TRIANGLE)
+coarse_update_quad = _coarse_update_kernel(CF_QUAD)
+coarse_update_2d = _coarse_update_kernel(CF_2D)
+coarse_update_3d = _coarse_update_kernel(CF_3D)
+
+
+@njit_inline
+def _coarse_update_cf(cf, a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense):
+    """The dof move of coarse family ``cf`` (a constant of the caller)."""
+    if cf == CF_TRIANGLE:
+        return coarse_update_triangle(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
+    if cf == CF_QUAD:
+        return coarse_update_quad(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
+    if cf == CF_2D:
+        return coarse_update_2d(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
+    return coarse_update_3d(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
+
+
+def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
+    """:data:`COARSE_UPDATE_DOC`, by the compiled move of the mesh's coarse family."""
+    fn = (coarse_update_triangle, coarse_update_quad, coarse_update_2d, coarse_update_3d)[_cf_of(dim, cp)]
+    return fn(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
+
+
+def _colour_update_kernel(cf: int):
+    def colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
+        n_chunks = wk.shape[0]
+        cap = scratch.shape[2]
+        block_ptr = lev.block_ptr
+        dofs = lev.dofs
+        if count < n_chunks:
+            for ch in prange(count):
+                tid = numba.get_thread_id()
+                row = dense[tid]
+                for jj in range(block_ptr[start + ch], block_ptr[start + ch + 1]):
+                    a = dofs[jj]
+                    if lev.dof_points[a] <= cap:
+                        g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
+                        if g > 0.0:
+                            gain[ch, 0] += g
+                            gain[ch, 1] += 1.0
+            return
+        for ch in prange(n_chunks):
+            lo = start + (count * ch) // n_chunks
+            hi = start + (count * (ch + 1)) // n_chunks
+            tid = numba.get_thread_id()
+            row = dense[tid]
+            for jj in range(block_ptr[lo], block_ptr[hi]):
+                g = _coarse_update_cf(cf, dofs[jj], x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
+                if g > 0.0:
+                    gain[ch, 0] += g
+                    gain[ch, 1] += 1.0
+
+    colour_update.__name__ = colour_update.__qualname__ = "colour_update_" + CF_NAMES[cf]
+    colour_update.__doc__ = COLOUR_UPDATE_DOC
+    return njit_parallel(colour_update)
+
+
+COLOUR_UPDATE_DOC = """Moves of the dofs of the blocks ``start:start + count`` (one colour): the blocks in
     parallel over ``wk.shape[0]`` fixed chunks, the dofs of a block one after another,
     adding each chunk's energy decrease and number of moved dofs to ``gain[chunk]``;
     with ``count`` below the number of chunks, one block per chunk, skipping dofs whose
     support does not fit the buffer (see :func:`coarse_sweep`). ``dense`` has one zero
     row per thread, ``scratch`` one buffer per thread."""
-    n_chunks = wk.shape[0]
-    cap = scratch.shape[2]
-    block_ptr = lev.block_ptr
-    dofs = lev.dofs
-    if count < n_chunks:
-        for ch in prange(count):
-            tid = numba.get_thread_id()
-            row = dense[tid]
-            for jj in range(block_ptr[start + ch], block_ptr[start + ch + 1]):
-                a = dofs[jj]
-                if lev.dof_points[a] <= cap:
-                    g = coarse_update(a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
-                    if g > 0.0:
-                        gain[ch, 0] += g
-                        gain[ch, 1] += 1.0
-        return
-    for ch in prange(n_chunks):
-        lo = start + (count * ch) // n_chunks
-        hi = start + (count * (ch + 1)) // n_chunks
-        tid = numba.get_thread_id()
-        row = dense[tid]
-        for jj in range(block_ptr[lo], block_ptr[hi]):
-            g = coarse_update(dofs[jj], x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
-            if g > 0.0:
-                gain[ch, 0] += g
-                gain[ch, 1] += 1.0
+
+# the parallel kernels of each coarse family (called from Python by coarse_sweep)
+WIDE_UPDATE = tuple(_wide_update_kernel(cf) for cf in range(len(CF_NAMES)))
+COLOUR_UPDATE = tuple(_colour_update_kernel(cf) for cf in range(len(CF_NAMES)))
 
 
 def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, part) -> tuple:
@@ -804,6 +932,8 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
     ``(threads, nodes)`` of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)``
     scratch; :func:`coarse_scratch` makes them all."""
     n_chunks = wk.shape[0]
+    cf = _cf_of(dim, cp)
+    wide_update, colour_update = WIDE_UPDATE[cf], COLOUR_UPDATE[cf]
     gain[:] = 0.0
     for col in range(lev.colour_ptr.size - 1):
         start = int(lev.colour_ptr[col])
@@ -811,11 +941,11 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
         if count < n_chunks:
             for a in lev.dofs[lev.block_ptr[start]:lev.block_ptr[start + count]]:
                 if lev.dof_points[a] > scratch.shape[2]:
-                    g = wide_update(int(a), x, topo, tab, dim, lev, cp, prm, wk, de, part, dense[0])
+                    g = wide_update(int(a), x, topo, tab, lev, cp, prm, wk, de, part, dense[0])
                     if g > 0.0:
                         gain[0, 0] += g
                         gain[0, 1] += 1.0
-        colour_update(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, start, count)
+        colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count)
     return float(gain[:, 0].sum()), int(gain[:, 1].sum())
 
 
