@@ -150,6 +150,15 @@ _LOSSY_HELP = ("write even if the output format cannot hold all of the mesh (cel
                "leaving that out; without it such a write is refused with exit code 5")
 
 
+def _add_compression_option(p):
+    from .io import AUTO_COMPRESS_MAX_CELLS, COMPRESSIONS
+
+    p.add_argument("--compression", choices=COMPRESSIONS, default="auto",
+                   help="compression of VTU (none, zlib, lzma) and XDMF (none, zlib) output; auto: zlib up to "
+                        f"{AUTO_COMPRESS_MAX_CELLS} cells, none above, where zlib takes longer than the smoothing "
+                        "(default auto)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -197,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="allow OUTPUT to be the input file (never --history, --plot or --steps)")
     p.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
+    _add_compression_option(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress lines")
 
     q = sub.add_parser("quality", help="print the quality report of a mesh file")
@@ -206,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--plot", metavar="FILE.png", help="write a histogram of the cell quality")
     q.add_argument("--write", metavar="OUT", help="write the mesh with quality cell data")
     q.add_argument("--allow-lossy", action="store_true", help=_LOSSY_HELP)
+    _add_compression_option(q)
 
     c = sub.add_parser("compile", help="compile the kernels ahead of time (for images and CI)",
                        description="Compile the numba kernels now, so that later runs load them from the cache. "
@@ -342,7 +353,7 @@ def _step_names(pattern, n):
     return list(names)
 
 
-def _steps_writer(mesh, pattern, allow_lossy=False):
+def _steps_writer(mesh, pattern, allow_lossy=False, compression="auto"):
     """Snapshot callback writing the mesh after each sweep to ``pattern.format(sweep)``."""
     import meshio
 
@@ -351,7 +362,8 @@ def _steps_writer(mesh, pattern, allow_lossy=False):
     _step_names(pattern, 0)
 
     def write(k, points):
-        io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data), allow_lossy=allow_lossy)
+        io.write(pattern.format(k), meshio.Mesh(points, mesh.cells, point_data=mesh.point_data),
+                 allow_lossy=allow_lossy, compression=compression)
 
     write(0, mesh.points)
     return write
@@ -441,6 +453,19 @@ def _check_outputs(source, outputs, err, overwrite=()) -> int | None:
     return None
 
 
+def _check_compression(paths, compression, err) -> int | None:
+    """:data:`EXIT_USAGE` and a message if a mesh output cannot take ``compression``."""
+    from . import io
+
+    for path in paths:
+        try:
+            io.check_compression(path, compression)
+        except io.MeshWriteError as exc:
+            print(f"localsmooth: error: {exc}", file=err)
+            return EXIT_USAGE
+    return None
+
+
 def _smooth_outputs(args):
     outputs = [("OUT", args.output)]
     if args.history:
@@ -458,21 +483,33 @@ def _smooth_file(args, out, err, stop=None) -> int:
 
     stop = stop or _Interrupts(err)
     code = _check_outputs(args.input, _smooth_outputs(args), err, overwrite=("OUT",) if args.overwrite else ())
+    if code is None:
+        code = _check_compression([args.output] + ([args.steps] if getattr(args, "steps", None) else []),
+                                  args.compression, err)
     if code is not None:
         return code
+    t_read = time.perf_counter()
     mesh = io.read(args.input)
     if stop.count:
         return _stopped_in_setup(err)
     t0 = time.perf_counter()
     started = None if args.quiet else _SlowStart(err).start()
     try:
-        return _smooth_mesh(args, mesh, t0, started, out, err, stop)
+        return _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=t0 - t_read)
     finally:
         if started is not None:
             started.cancel()
 
 
-def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
+def _phase_line(timings) -> str:
+    """The per-phase wall times of a run, as the summary prints them."""
+    names = (("read", "read"), ("setup", "set-up"), ("before", "report before"), ("iterations", "smoothing"),
+             ("hierarchy", "multilevel set-up"), ("after", "report after"), ("write", "write"))
+    parts = [f"{label} {timings[k]:.2f} s" for k, label in names if k in timings and (k != "hierarchy" or timings[k])]
+    return "time: " + ", ".join(parts) + f"; total {sum(timings.values()):.2f} s"
+
+
+def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
     from . import io
     from .driver import Smoother
     from .plot import before_after
@@ -486,7 +523,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
           f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
-    snapshot = _steps_writer(mesh, args.steps, args.allow_lossy) if getattr(args, "steps", None) else None
+    snapshot = _steps_writer(mesh, args.steps, args.allow_lossy, args.compression) if getattr(args, "steps", None) else None
     progress = None if args.quiet else _progress(err, started)
 
     def callback(rec):
@@ -501,9 +538,12 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop) -> int:
         res = dataclasses.replace(res, reason="interrupted")
     _report_result(res, out)
     _note_kept_cell_data(args.input, mesh, err)
+    t_write = time.perf_counter()
     io.write(args.output, res.mesh, overwrite_input=None if args.overwrite else args.input,
-             allow_lossy=args.allow_lossy)
-    print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)", file=out)
+             allow_lossy=args.allow_lossy, compression=args.compression)
+    now = time.perf_counter()
+    print(f"wrote {args.output} ({now - t0:.2f} s)", file=out)
+    print(_phase_line({"read": read_s, **res.timings, "write": now - t_write}), file=out)
     if args.history:
         res.write_history(args.history)
         print(f"wrote {args.history}", file=out)
@@ -541,6 +581,8 @@ def _quality_file(args, out, err, stop=None) -> int:
     stop = stop or _Interrupts(err)
     outputs = [(option, path) for option, path in (("--write", args.write), ("--plot", args.plot)) if path]
     code = _check_outputs(args.input, outputs, err)
+    if code is None and args.write:
+        code = _check_compression([args.write], args.compression, err)
     if code is not None:
         return code
     mesh = io.read(args.input)
@@ -563,7 +605,8 @@ def _quality_file(args, out, err, stop=None) -> int:
         out_mesh = result_mesh(sm.model, mesh.points, rep)
         io.keep_input_cell_data(out_mesh, mesh)
         _note_kept_cell_data(args.input, mesh, err)
-        io.write(args.write, out_mesh, overwrite_input=args.input, allow_lossy=args.allow_lossy)
+        io.write(args.write, out_mesh, overwrite_input=args.input, allow_lossy=args.allow_lossy,
+                 compression=args.compression)
         print(f"wrote {args.write}", file=out)
     if stop.count:
         print("localsmooth: interrupted: the files were written all the same", file=err)

@@ -22,6 +22,7 @@ then largest min ``det S``; never one with more inverted points than the input) 
 
 from __future__ import annotations
 
+import time
 import warnings
 from contextlib import contextmanager
 from dataclasses import replace
@@ -182,6 +183,7 @@ class Smoother:
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, regions=None, geometry=(), entities=None,
                  name: str | None = None, options: Options | None = None, **kwargs):
+        t_start = time.perf_counter()
         self.options = opts = Options.from_kwargs(options, **kwargs)
         hex_rule, boundary, feature_angle = opts.hex_rule, opts.boundary, opts.feature_angle
         if isinstance(mesh_or_points, MeshModel):
@@ -218,7 +220,8 @@ class Smoother:
             held |= model.lower_dim_nodes[self.node_order]
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
-        bf, _, bad = boundary_facets(conn, ctype)
+        known = None if model.facet_neighbours is None else model.facet_neighbours[self.cell_order]
+        bf, _, bad = boundary_facets(conn, ctype, (ptr, ncell), known)
         if bad.size and entities is None and opts.detect_boundary:
             warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
                           LocalsmoothWarning, stacklevel=2)
@@ -271,6 +274,9 @@ class Smoother:
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                               tuple(self._projectors), self._max_pts, self._unconstrained, self.family,
                               slides(self.constraints, self.colour_nodes))
+        #: wall time of building this smoother (model, ordering, adjacency, boundary, colouring), s
+        self.setup_seconds = time.perf_counter() - t_start
+        self._hierarchy_seconds = 0.0
 
     def _regions(self, regions):
         m = self.model
@@ -394,14 +400,19 @@ class Smoother:
         'initial', a number or an array, on ``points`` (caller's numbering)."""
         return self._target(self._points(points), target)[self._cell_rank] * self._unit
 
-    def _target(self, x, target) -> np.ndarray:
-        """Target sizes in the internal cell order, for internal coordinates ``x``."""
+    def _target(self, x, target, own_points=False) -> np.ndarray:
+        """Target sizes in the internal cell order, for internal coordinates ``x``
+        (``own_points``: ``x`` are the model's own points, whose cell measures the
+        model holds)."""
         t = self.topology
         if not isinstance(target, str):  # a size in the caller's units
             target = np.asarray(target, dtype=float) / self._unit
             if target.ndim == 1 and len(target) == self.model.n_cells:
                 target = target[self.cell_order]
-        return np.ascontiguousarray(target_sizes(x, t.conn, t.ctype, self.model.dim, target))
+        measures = None
+        if own_points and isinstance(target, str) and self.model.cell_measures is not None:
+            measures = self.model.cell_measures[self.cell_order]  # the same frame: shift, scale = frame(points)
+        return np.ascontiguousarray(target_sizes(x, t.conn, t.ctype, self.model.dim, target, measures))
 
     def _evaluate(self, x, th, v, eps=0.0):
         t = self.topology
@@ -458,12 +469,13 @@ class Smoother:
         receives the coordinates (caller's numbering and layout) after every iteration,
         for time series of the convergence.
         """
+        t_start = time.perf_counter()
         opts = self._run_options(options, kwargs)
         m = self.model
         x = self._points(points)
         n_levels = self._levels(opts.levels)
         th, th_scalar = self._theta(opts.theta)
-        v = self._target(x, opts.target)
+        v = self._target(x, opts.target, own_points=points is None)
         vals = self._evaluate(x, th, v)
         before = self._report(vals, th_scalar)
         if before.n_inverted_points and opts.untangle == "never":
@@ -488,6 +500,8 @@ class Smoother:
         if self.colour_nodes.size == 0:
             reason, converged, max_iterations, max_untangle = "no_free_nodes", before.n_inverted_points == 0, 0, 0
         n_untangle = 0
+        t_loop = time.perf_counter()
+        hierarchy_before = self._hierarchy_seconds
         with _threads(opts.threads):
             # the stopping rule's energy test, which the probe's horizon is measured against
             e_tol = float(opts.energy_tol) if opts.criterion != "qmin" and opts.tol != 0 else 0.0
@@ -560,7 +574,12 @@ class Smoother:
                     raise
                 reason = "interrupted"
                 x[:] = best.x if in_untangle else x_rec
-        return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle)
+        t_end = time.perf_counter()
+        hierarchy = self._hierarchy_seconds - hierarchy_before
+        timings = {"setup": self.setup_seconds, "before": t_loop - t_start,
+                   "iterations": t_end - t_loop - hierarchy, "hierarchy": hierarchy}
+        return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings,
+                            t_end)
 
     def _run_options(self, options, kwargs) -> Options:
         """The options of one call: ``options`` (default: the smoother's) with ``kwargs``
@@ -577,7 +596,7 @@ class Smoother:
         xs = x[self._node_rank] * self._scale + self._shift
         return self.model.full_points(xs) if points is None else restore_layout(points, xs)
 
-    def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle):
+    def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings, t_end):
         m = self.model
         after = self._report(self._evaluate(x, th, v), th_scalar)
         out_points = self._caller_points(x, points)
@@ -587,8 +606,9 @@ class Smoother:
             keep_input_cell_data(mesh, m.source)  # the input's own 'quality' & co. stay
         start_points = m.points if points is None else np.asarray(points)
         inverted = self.describe_inverted(after, out_points) if after.n_inverted_points else ()
+        timings["after"] = time.perf_counter() - t_end
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
-                            start_points, n_untangle, inverted)
+                            start_points, n_untangle, inverted, timings)
 
     def _unconstrained(self) -> np.ndarray:
         """Mask of the moving nodes that are free (not sliding on a constraint)."""
@@ -611,7 +631,9 @@ class Smoother:
         built on first use and kept: they depend on the connectivity only. Nodes that
         slide or are fixed take no part in coarse moves."""
         if self._hierarchy is None:
+            t0 = time.perf_counter()
             self._hierarchy = build_hierarchy(self.topology, self._unconstrained())
+            self._hierarchy_seconds += time.perf_counter() - t0
         return self._hierarchy
 
     def _levels(self, levels) -> int:

@@ -42,29 +42,86 @@ def read(path, file_format: str | None = None):
     raise MeshReadError(f"{path}: cannot be read as a mesh ({'; '.join(errors)})")
 
 
+#: values of ``compression`` (:func:`write`, ``--compression``)
+COMPRESSIONS = ("auto", "none", "zlib", "lzma")
+#: ``compression='auto'`` compresses meshes of at most this many cells and leaves larger
+#: ones uncompressed: zlib is single-threaded and takes several times as long as the
+#: smoothing of a large mesh (README, "Large meshes"; bench/results/end_to_end.md)
+AUTO_COMPRESS_MAX_CELLS = 200_000
+#: the formats that compress, and how meshio names each compression in their writers
+_COMPRESSORS = {
+    "vtu": {"none": {"compression": None}, "zlib": {"compression": "zlib"}, "lzma": {"compression": "lzma"}},
+    "xdmf": {"none": {"compression": None}, "zlib": {"compression": "gzip"}},
+}
+
+
+def compression_options(file_format: str | None, mesh, compression: str = "auto", name: str = "") -> dict:
+    """The writer arguments of ``compression`` for ``file_format`` (meshio's name).
+
+    ``'auto'`` is zlib (meshio's default) for meshes of at most
+    :data:`AUTO_COMPRESS_MAX_CELLS` cells and none above; ``'none'``, ``'zlib'`` and
+    ``'lzma'`` ask for that compression, and a format that cannot give it is refused
+    (:class:`MeshWriteError` naming ``name``). Formats without compression take
+    ``'auto'`` and ``'none'``."""
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
+    kinds = _COMPRESSORS.get(file_format, {"none": {}})
+    if compression == "auto":
+        n_cells = sum(len(b.data) for b in mesh.cells)
+        compression = "zlib" if n_cells <= AUTO_COMPRESS_MAX_CELLS and "zlib" in kinds else "none"
+    if compression not in kinds:
+        label = FORMAT_RULES[file_format].label if file_format in FORMAT_RULES else (file_format or "this format")
+        have = ", ".join(k for k in COMPRESSIONS if k == "auto" or k in kinds)
+        raise MeshWriteError(f"{name}: {label} files cannot be written with {compression} compression "
+                             f"(possible: {have})")
+    return dict(kinds[compression])
+
+
+def check_compression(path, compression: str) -> None:
+    """Raise (:class:`MeshWriteError`, naming ``path``) if a file of ``path``'s format
+    cannot be written with ``compression``: a check made before a long run, which
+    :func:`write` repeats."""
+    name = os.fspath(path).lower()
+    fmt = "gmsh" if name.endswith(".msh") else _EXTENSIONS.get(os.path.splitext(name)[1])
+    if compression != "auto":
+        compression_options(fmt, _NO_CELLS, compression, os.fspath(path))
+
+
+class _NoCells:
+    cells = ()
+
+
+_NO_CELLS = _NoCells()
+
+
 def write(path, mesh, file_format: str | None = None, *, overwrite_input: str | None = None,
-          allow_lossy: bool = False) -> None:
+          allow_lossy: bool = False, compression: str = "auto") -> None:
     """Write a :class:`meshio.Mesh` (``.msh`` as Gmsh 4.1, or 2.2 without entity data); refuses to replace ``overwrite_input``.
 
     ``overwrite_input``, if given, is the path the mesh was read from: writing onto
     it raises unless the caller has decided to overwrite (pass ``None``).
+    ``compression`` (VTU: ``'none'``, ``'zlib'``, ``'lzma'``; XDMF: ``'none'``,
+    ``'zlib'``): ``'auto'`` compresses meshes up to :data:`AUTO_COMPRESS_MAX_CELLS` cells
+    and writes larger ones uncompressed, which is several times faster and a few times
+    larger (see :func:`compression_options`).
     """
-    mesh = for_format(mesh, target_format(path, mesh, file_format), allow_lossy=allow_lossy, name=os.fspath(path))
+    name = os.fspath(path)
+    fmt = target_format(path, mesh, file_format)
+    mesh = for_format(mesh, fmt, allow_lossy=allow_lossy, name=name)
     import meshio
 
-    path = os.fspath(path)
+    path = name
     if overwrite_input is not None and os.path.exists(path) and os.path.samefile(path, overwrite_input):
         raise MeshWriteError(f"{path}: refusing to overwrite the input file")
     if file_format is None and path.lower().endswith(".msh"):
         # Gmsh 4.1 needs entity information; without it write the 2.2 format
         file_format = "gmsh" if "gmsh:dim_tags" in mesh.point_data else "gmsh22"
+    kwargs = compression_options(fmt or file_format, mesh, compression, name)
     try:
         with replacing(path) as tmp:
-            meshio.write(tmp, mesh, file_format=file_format)
+            meshio.write(tmp, mesh, file_format=file_format, **kwargs)
     except Exception as exc:
         raise MeshWriteError(f"{path}: cannot be written ({type(exc).__name__}: {exc})") from exc
-
-
 
 
 # --- what each format holds -------------------------------------------------------

@@ -54,6 +54,12 @@ class MeshModel:
     point_shape: tuple[int, int] = (0, 0)  # shape of the input points
     flipped: tuple[str, ...] = ()
     warnings: tuple[str, ...] = field(default=())
+    #: per cell and local facet (this model's cells and orientation): the other cell on
+    #: the facet, or NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`)
+    facet_neighbours: np.ndarray | None = None
+    #: ``sum_q sigma_q det S_q`` of every cell, for the points in their frame
+    #: (:func:`frame`): each cell's signed measure, as the orientation found it
+    cell_measures: np.ndarray | None = None
 
     @property
     def n_points(self) -> int:
@@ -243,7 +249,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used))
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
-    conn, flipped, orient_msgs = _orient(xy, conn, ctype, dim)
+    conn, flipped, orient_msgs, nbr, measures = _orient(xy, conn, ctype, dim)
     msgs += orient_msgs
     for m in msgs:
         warnings.warn(where + m, LocalsmoothWarning, stacklevel=3)
@@ -251,7 +257,8 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     model = MeshModel(
         points=xy, dim=dim, conn=conn, ctype=ctype, blocks=tuple(refs), lower_dim_nodes=lower,
         source=source, z=z, point_shape=pts.shape,
-        flipped=tuple(flipped), warnings=tuple(msgs),
+        flipped=tuple(flipped), warnings=tuple(msgs), facet_neighbours=nbr,
+        cell_measures=measures,
     )
     return model
 
@@ -317,6 +324,16 @@ def _shared_coordinates(xy, idx):
     """Number of distinct coordinates that several of the points ``idx`` share, and
     those points (ascending): a lexicographic sort and a comparison of neighbours."""
     v = xy[idx]
+    # sorted by x first: points of distinct x (most meshes) share no coordinates
+    by_x = np.argsort(v[:, 0], kind="stable")
+    sx = v[by_x, 0]
+    eq = sx[1:] == sx[:-1]
+    if not eq.any():
+        return 0, np.zeros(0, np.int64)
+    run = np.zeros(len(sx), bool)
+    run[1:] |= eq
+    run[:-1] |= eq
+    idx, v = idx[np.sort(by_x[run])], v[np.sort(by_x[run])]  # the points whose x another point has
     order = np.lexsort(v.T[::-1])
     s = v[order]
     same = np.all(s[1:] == s[:-1], axis=1)  # row k+1 repeats row k
@@ -374,7 +391,10 @@ def frame(points) -> tuple[np.ndarray, float]:
 def _orient(xy, conn, ctype, dim):
     """Orient the cells consistently per connected component, each component with a
     positive signed measure (:mod:`localsmooth.orientation`); returns the internal
-    connectivity, the names of the types with reversed cells and messages for the user."""
+    connectivity, the names of the types with reversed cells, messages for the user and
+    the facet neighbours and signed measures (in the frame of ``xy``) of the cells of
+    the internal connectivity."""
+    from .incidence import facet_neighbours
     from .metric.evaluate import evaluate
     from .orientation import apply, orient
 
@@ -382,7 +402,8 @@ def _orient(xy, conn, ctype, dim):
     shift, scale = frame(xy)
     xy = np.ascontiguousarray((xy - shift) / scale)  # signs of determinants at any scale
     vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-    o = orient(conn, ctype, vals.det_sum)
+    nbr, same = facet_neighbours(conn, ctype)
+    o = orient(conn, ctype, vals.det_sum, neighbours=(nbr, same))
     msgs = []
     if o.n_mixed:
         msgs.append(f"{o.n_mixed} cell(s) are written in the reverse vertex order of their neighbours; they are "
@@ -397,6 +418,7 @@ def _orient(xy, conn, ctype, dim):
     if o.flip.any():
         conn = apply(conn, ctype, o.flip)
         vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
+        nbr = facet_neighbours(conn, ctype)[0]  # the reversed cells' facets are numbered anew
     q = ct.TABLES.n_q[ctype]
     twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
     if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
@@ -404,7 +426,7 @@ def _orient(xy, conn, ctype, dim):
                     "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
                     "4-5-6-7 above them in the same order)")
     flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype[o.flip])})
-    return conn, flipped, msgs
+    return conn, flipped, msgs, nbr, vals.det_sum
 
 
 def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None) -> MeshModel:

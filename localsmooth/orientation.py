@@ -19,6 +19,7 @@ import numpy as np
 
 from ._jit import njit
 from .cells import FACETS, FLIP
+from .incidence import facet_neighbours
 
 
 def _oriented_facets(conn, ctype):
@@ -49,10 +50,27 @@ def _oriented_facets(conn, ctype):
     return np.concatenate(keys), np.concatenate(dirs), np.concatenate(cells)
 
 
+def neighbour_pairs(nbr, same):
+    """:func:`facet_pairs` from the facet neighbours ``(nbr, same)``
+    (:func:`localsmooth.incidence.facet_neighbours`), each pair once, in the order of
+    the first cell and its facet."""
+    c, f = np.nonzero(nbr >= 0)
+    other = nbr[c, f]
+    # each pair once: from its lower cell (a cell whose two facets match each other: from the first)
+    f_other = np.zeros_like(f)
+    self_pair = other == c
+    if self_pair.any():  # degenerate cells only: which facet of c is the partner
+        for i in np.flatnonzero(self_pair):
+            f_other[i] = next(g for g in np.flatnonzero(nbr[c[i]] == c[i]) if g != f[i])
+    keep = (c < other) | (self_pair & (f < f_other))
+    return c[keep], other[keep], same[c[keep], f[keep]]
+
+
 def facet_pairs(conn, ctype):
     """Pairs of cells that share a facet used by exactly two cells: ``(a, b, same)``,
     ``same`` true where both traverse the facet in the same direction (their
-    orientations disagree)."""
+    orientations disagree). By sorting every facet's vertex list: the reference form of
+    :func:`neighbour_pairs`, which :func:`orient` uses."""
     key, d, cell = _oriented_facets(conn, ctype)
     order = np.lexsort(key.T[::-1])
     ks = key[order]
@@ -113,13 +131,15 @@ class Orientation:
         self.conflicts = conflicts  # facet pairs no orientation can satisfy (non-orientable)
 
 
-def orient(conn, ctype, signed) -> Orientation:
+def orient(conn, ctype, signed, neighbours=None) -> Orientation:
     """Which cells to reverse so that neighbours agree and every component has a
-    positive signed measure (``signed``: each cell's signed measure)."""
+    positive signed measure (``signed``: each cell's signed measure). ``neighbours``:
+    :func:`localsmooth.incidence.facet_neighbours` of the cells, if known."""
     n = conn.shape[0]
-    a, b, same = facet_pairs(conn, ctype)
-    if not same.any() and np.all(signed > 0):  # the common case: nothing to do
+    nbr, same_f = facet_neighbours(conn, ctype) if neighbours is None else neighbours
+    if not same_f.any() and np.all(signed > 0):  # the common case: nothing to do
         return Orientation(np.zeros(n, bool), -1, 0, 0, 0)
+    a, b, same = neighbour_pairs(nbr, same_f)
     root, rel, conflicts = _components(n, a.astype(np.int64), b.astype(np.int64), same)
     roots, comp = np.unique(root, return_inverse=True)
     # the orientation of each component that gives it a positive total measure

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -52,6 +52,12 @@ class SmoothResult:
     input_points: np.ndarray | None = None  # the coordinates smoothing started from (not a copy)
     untangle_iterations: int = 0  # iterations of the untangle phase
     inverted: tuple = ()  # descriptions (type, index, block, centroid) of cells still inverted
+    #: wall time of each phase, s: ``setup`` (building the Smoother, once per Smoother and
+    #: shared by its runs), ``before`` (validation, target sizes, the report before),
+    #: ``iterations`` (sweeps, cycles and their monitor), ``hierarchy`` (the multilevel
+    #: hierarchy, built by the first cycle that needs it), ``after`` (the report after
+    #: and the result mesh)
+    timings: dict = field(default_factory=dict)
 
     @property
     def valid(self) -> bool:

@@ -489,23 +489,24 @@ def theta_per_cell(theta, n_cells: int) -> tuple[np.ndarray, float | None]:
     return arr, scalar
 
 
-def target_sizes(x, conn, ctype, dim, target) -> np.ndarray:
+def target_sizes(x, conn, ctype, dim, target, measures=None) -> np.ndarray:
     """Per-cell target size ``v`` (in the order of ``conn``): ``'mean'``, the mean
     ``det S`` of the mesh ``x`` (the paper's default); ``'initial'``, each cell's own
     mean ``det S`` (the mean where it is not positive); a positive number; or one
-    positive value per cell."""
+    positive value per cell. ``measures``: the cells' ``sum_q sigma_q det S_q`` on
+    ``x`` (:func:`cell_measures`), if known."""
     n = conn.shape[0]
     if isinstance(target, str):
         if target not in ("mean", "initial"):
             raise ValueError(f"target must be 'mean', 'initial', a positive number or an array, got {target!r}")
-        vals = evaluate(x, conn, ctype, dim, np.zeros(n), np.ones(n))
+        det_sum = cell_measures(x, conn, ctype, dim) if measures is None else measures
         weights = cell_weights(ctype)
-        mean = float(vals.det_sum.sum() / weights.sum())
+        mean = float(det_sum.sum() / weights.sum())
         if not mean > 0:
             raise InvalidMeshError("the mean cell size of the mesh is not positive")
         if target == "mean":
             return np.full(n, mean)
-        v = vals.det_sum / weights
+        v = det_sum / weights
         return np.where(v > 0, v, mean)
     arr = np.asarray(target, dtype=float)
     v = np.full(n, float(arr)) if arr.ndim == 0 else np.ascontiguousarray(arr)

@@ -7,6 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..cells import TABLES
+from ..incidence import node_cells
 
 
 class Topology(NamedTuple):
@@ -23,23 +24,10 @@ def node_adjacency(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     """CSR arrays ``(node_ptr, node_cell, node_corner)`` of the incidences of each node.
 
     For node ``i``, ``node_cell[node_ptr[i]:node_ptr[i+1]]`` are the cells that use it
-    (ascending) and ``node_corner`` its local vertex number in each.
+    (ascending) and ``node_corner`` its local vertex number in each
+    (:func:`localsmooth.incidence.node_cells`).
     """
-    nv = TABLES.n_verts[ctype]
-    max_v = conn.shape[1]
-    mask = np.arange(max_v)[None, :] < nv[:, None]
-    cell_idx = np.broadcast_to(np.arange(conn.shape[0])[:, None], conn.shape)[mask]
-    corner = np.broadcast_to(np.arange(max_v)[None, :], conn.shape)[mask]
-    nodes = conn[mask]
-    order = np.argsort(nodes, kind="stable")
-    counts = np.bincount(nodes, minlength=n_nodes)
-    node_ptr = np.zeros(n_nodes + 1, np.int64)
-    np.cumsum(counts, out=node_ptr[1:])
-    return (
-        node_ptr,
-        np.ascontiguousarray(cell_idx[order], dtype=np.int64),
-        np.ascontiguousarray(corner[order], dtype=np.int64),
-    )
+    return node_cells(conn, ctype, n_nodes)
 
 
 def patch_points(ctype, node_ptr, node_cell, node_corner) -> np.ndarray:

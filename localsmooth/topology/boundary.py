@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..cells import facets
+from ..incidence import N_FACETS, NO_NEIGHBOUR, SHARED, facet_neighbours, facet_vertices, facet_width
 
 
 def _facet_keys(f: np.ndarray, n_nodes: int):
@@ -16,12 +17,40 @@ def _facet_keys(f: np.ndarray, n_nodes: int):
     return [srt[:, 0] * n_nodes + srt[:, 1], srt[:, 2] * n_nodes + srt[:, 3]]
 
 
-def boundary_facets(conn: np.ndarray, ctype: np.ndarray):
+def boundary_facets(conn: np.ndarray, ctype: np.ndarray, adjacency=None, neighbours=None):
     """Facets used by exactly one cell, and facets used by more than two.
 
     Returns ``(boundary (m, w), boundary_cell (m,), nonmanifold (k, w))`` (``w`` as in
-    :func:`facets`); the vertex lists keep the owning cell's orientation.
+    :func:`facets`); the vertex lists keep the owning cell's orientation. Both are in
+    the order of their sorted vertex lists, and a non-manifold facet is given by the
+    first of its cells in the order of :func:`facets`, as
+    :func:`boundary_facets_by_sorting` gives them. ``adjacency``: ``(node_ptr,
+    node_cell)`` if already built (:func:`localsmooth.incidence.node_cells`);
+    ``neighbours``: the cells' facet neighbours
+    (:func:`localsmooth.incidence.facet_neighbours`; only which facets have no or
+    several neighbours is read), if known.
     """
+    conn = np.asarray(conn)
+    width = facet_width(ctype)
+    if conn.shape[0] == 0:
+        return np.empty((0, width), np.int64), np.empty(0, np.int64), np.empty((0, width), np.int64)
+    nbr = facet_neighbours(conn, ctype, adjacency)[0] if neighbours is None else neighbours
+    cells, local = np.nonzero(nbr == NO_NEIGHBOUR)
+    real = local < N_FACETS[np.asarray(ctype)[cells]]
+    cells, local = cells[real], local[real]
+    f = facet_vertices(conn, ctype, cells, local, width)
+    keys = _facet_keys(f, int(conn.max()) + 2)
+    order = np.lexsort(keys[::-1]) if len(keys) > 1 else np.argsort(keys[0], kind="stable")
+    bad = np.empty((0, width), np.int64)
+    shared = np.unique(np.nonzero(nbr == SHARED)[0])
+    if shared.size:  # rare: the cells of the non-manifold facets, through the sorting form
+        _, _, bad = boundary_facets_by_sorting(conn[shared], np.asarray(ctype)[shared])
+    return f[order], cells[order], bad
+
+
+def boundary_facets_by_sorting(conn: np.ndarray, ctype: np.ndarray):
+    """:func:`boundary_facets` by sorting every facet's vertex list (the reference form,
+    and the one for the non-manifold facets)."""
     f, owner = facets(conn, ctype)
     if f.shape[0] == 0:
         return f, owner, f

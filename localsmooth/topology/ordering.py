@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._jit import njit
+
 
 def _spread(v: np.ndarray, dim: int) -> np.ndarray:
     """Insert ``dim - 1`` zero bits between the bits of ``v`` (uint64)."""
@@ -46,6 +48,52 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(key, kind="stable")
 
 
+@njit
+def _cell_order(conn, rank, n_nodes):
+    """Cells sorted by their vertex ranks, each cell's sorted ascending (``-1`` padding
+    last), compared lexicographically; ties keep the input order. A counting sort by the
+    smallest rank, then an insertion sort of each (small) bucket."""
+    n, w = conn.shape
+    key = np.empty((n, w), np.int64)
+    big = np.iinfo(np.int64).max
+    for c in range(n):
+        for j in range(w):
+            v = conn[c, j]
+            r = rank[v] if v >= 0 else big
+            i = j
+            while i > 0 and key[c, i - 1] > r:
+                key[c, i] = key[c, i - 1]
+                i -= 1
+            key[c, i] = r
+    ptr = np.zeros(n_nodes + 1, np.int64)
+    for c in range(n):
+        ptr[key[c, 0] + 1] += 1
+    for i in range(n_nodes):
+        ptr[i + 1] += ptr[i]
+    order = np.empty(n, np.int64)
+    fill = ptr[:-1].copy()
+    for c in range(n):
+        order[fill[key[c, 0]]] = c
+        fill[key[c, 0]] += 1
+    for b in range(n_nodes):
+        for i in range(ptr[b] + 1, ptr[b + 1]):
+            c = order[i]
+            k = i
+            while k > ptr[b]:
+                o = order[k - 1]
+                later = False  # whether o sorts after c
+                for j in range(1, w):
+                    if key[o, j] != key[c, j]:
+                        later = key[o, j] > key[c, j]
+                        break
+                if not later:
+                    break
+                order[k] = o
+                k -= 1
+            order[k] = c
+    return order
+
+
 def locality_orders(points: np.ndarray, conn: np.ndarray):
     """``(node_order, cell_order)``: internal-to-caller permutations of nodes and cells.
 
@@ -55,6 +103,12 @@ def locality_orders(points: np.ndarray, conn: np.ndarray):
     node_order = morton_order(points)
     rank = np.empty_like(node_order)
     rank[node_order] = np.arange(node_order.size)
-    key = np.sort(np.where(conn >= 0, rank[np.maximum(conn, 0)], np.iinfo(np.int64).max), axis=1)
-    cell_order = np.lexsort(key.T[::-1])
+    cell_order = _cell_order(np.ascontiguousarray(conn, dtype=np.int64), rank, node_order.size)
     return node_order, cell_order
+
+
+def cell_order_by_sorting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """The cell order of :func:`locality_orders` by a lexicographic sort of the cells'
+    sorted vertex ranks (the reference form)."""
+    key = np.sort(np.where(conn >= 0, rank[np.maximum(conn, 0)], np.iinfo(np.int64).max), axis=1)
+    return np.lexsort(key.T[::-1])

@@ -1,0 +1,173 @@
+"""The compiled incidences (node to cells, facet neighbours, the cell order) against
+plain NumPy and Python forms that sort or hash every facet."""
+
+from collections import defaultdict
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from localsmooth import generate as g
+from localsmooth.cells import FACETS, FLIP, TABLES
+from localsmooth.incidence import SHARED, facet_neighbours, node_cells
+from localsmooth.mesh import build_model
+from localsmooth.orientation import facet_pairs, neighbour_pairs
+from localsmooth.topology.boundary import boundary_facets, boundary_facets_by_sorting
+from localsmooth.topology.ordering import _cell_order, cell_order_by_sorting, morton_order
+
+
+def _meshes():
+    out = {}
+    p, c = g.rectangle_triangles(5, 4)
+    out["tri"] = (p, {"triangle": c})
+    p, c = g.rectangle_quads(5, 4)
+    out["quad"] = (p, {"quad": c})
+    d = g.demo_mesh()
+    out["mixed2d"] = (d.points[:, :2], {b.type: b.data for b in d.cells})
+    for kind in ("tet", "hex", "wedge", "pyramid", "hybrid"):
+        out[kind] = g.box_mesh(3, kind)
+    return out
+
+
+MESHES = _meshes()
+
+
+def _model(name):
+    p, cells = MESHES[name]
+    return build_model(p, cells)
+
+
+def _shuffled(conn, ctype, seed, reverse=0.0):
+    """The cells in a random order, a fraction of them in reverse vertex order."""
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(conn.shape[0])
+    conn, ctype = conn[perm].copy(), ctype[perm].copy()
+    for c in np.flatnonzero(rng.random(conn.shape[0]) < reverse):
+        f = FLIP[int(ctype[c])]
+        conn[c, : len(f)] = conn[c, f]
+    return conn, ctype
+
+
+def _oracle_neighbours(conn, ctype):
+    """Per (cell, facet): the other cells with the same vertex set and the senses, by a
+    dictionary of sorted vertex tuples."""
+    groups = defaultdict(list)
+    for c in range(conn.shape[0]):
+        for f, verts in enumerate(FACETS[int(ctype[c])]):
+            v = [int(conn[c, j]) for j in verts]
+            k = v.index(min(v))
+            if len(v) == 2:
+                sense = 1 if v[0] < v[1] else -1
+            else:
+                sense = 1 if v[(k + 1) % len(v)] < v[(k - 1) % len(v)] else -1
+            groups[tuple(sorted(v))].append((c, f, sense))
+    return groups
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_facet_neighbours_match_a_dictionary_of_facets(name, seed):
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, seed, reverse=0.3)
+    nbr, same = facet_neighbours(conn, ctype)
+    groups = _oracle_neighbours(conn, ctype)
+    seen = 0
+    for members in groups.values():
+        for c, f, sense in members:
+            others = [(c2, s2) for c2, f2, s2 in members if (c2, f2) != (c, f)]
+            if not others:
+                assert nbr[c, f] == -1
+            elif len(others) == 1:
+                assert nbr[c, f] == others[0][0]
+                assert same[c, f] == (sense == others[0][1])
+            else:
+                assert nbr[c, f] == SHARED
+            seen += 1
+    assert seen == sum(len(FACETS[int(t)]) for t in ctype)
+    # the columns past a type's facets say "no neighbour"
+    n_f = np.array([len(FACETS[int(t)]) for t in ctype])
+    assert np.all(nbr[np.arange(nbr.shape[1])[None, :] >= n_f[:, None]] == -1)
+
+
+def test_facet_neighbours_of_a_non_manifold_edge_and_a_degenerate_cell():
+    tris = np.array([[0, 1, 2, -1], [1, 0, 3, -1], [0, 1, 4, -1], [2, 3, 5, -1], [6, 6, 7, -1]])
+    nbr, same = facet_neighbours(tris, np.zeros(5, np.int64))
+    # edge (0, 1) has three cells; cell 3 shares none of its edges; cell 4 repeats node 6:
+    # its edges (6, 7) and (7, 6) are one edge traversed both ways
+    assert nbr[0, 0] == nbr[1, 0] == nbr[2, 0] == SHARED
+    assert np.all(nbr[3] == -1)
+    assert nbr[4, 0] == -1 and nbr[4, 1] == 4 and nbr[4, 2] == 4 and not same[4, 1]
+    a, b, s = neighbour_pairs(nbr, same)
+    assert [(int(x), int(y)) for x, y in zip(a, b)] == [(4, 4)]
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_neighbour_pairs_are_the_sorted_facet_pairs(name):
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, 3, reverse=0.4)
+    a, b, same = neighbour_pairs(*facet_neighbours(conn, ctype))
+    ra, rb, rsame = facet_pairs(conn, ctype)
+    got = {(min(x, y), max(x, y), bool(s)) for x, y, s in zip(a, b, same)}
+    want = {(min(x, y), max(x, y), bool(s)) for x, y, s in zip(ra, rb, rsame)}
+    assert got == want and len(a) == len(ra)
+    assert same.any()  # the reversed cells disagree with some neighbour
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_boundary_facets_are_those_of_the_sorting_form(name, seed):
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, seed, reverse=0.2)
+    keep = np.random.default_rng(seed).random(conn.shape[0]) < 0.8  # holes: inner boundaries
+    conn, ctype = conn[keep], ctype[keep]
+    got = boundary_facets(conn, ctype)
+    want = boundary_facets_by_sorting(conn, ctype)
+    for x, y in zip(got, want):
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    # the same with the neighbours and the adjacency given
+    ptr, cell, _ = node_cells(conn, ctype, int(conn.max()) + 1)
+    again = boundary_facets(conn, ctype, (ptr, cell), facet_neighbours(conn, ctype)[0])
+    for x, y in zip(again, want):
+        assert np.array_equal(x, y)
+
+
+def test_boundary_facets_with_non_manifold_faces():
+    p, cells = g.box_mesh(2, "tet")
+    m = build_model(p, cells)
+    # a copy of the first tetrahedron's face (0 1 2) with a new apex: three cells on that face
+    extra = np.array([[m.conn[0, 0], m.conn[0, 2], m.conn[0, 1], m.conn.max() + 1]])
+    conn = np.vstack([m.conn, extra, extra[:, [1, 0, 2, 3]]])
+    ctype = np.full(conn.shape[0], m.ctype[0])
+    got, want = boundary_facets(conn, ctype), boundary_facets_by_sorting(conn, ctype)
+    assert want[2].shape[0] >= 1
+    for x, y in zip(got, want):
+        assert np.array_equal(x, y)
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)))
+def test_node_cells_are_the_stable_sort_of_the_incidences(seed, name):
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, seed)
+    n = m.n_points
+    ptr, cell, corner = node_cells(conn, ctype, n)
+    nv = TABLES.n_verts[ctype]
+    mask = np.arange(conn.shape[1])[None, :] < nv[:, None]
+    nodes = conn[mask]
+    order = np.argsort(nodes, kind="stable")
+    cells_of = np.broadcast_to(np.arange(conn.shape[0])[:, None], conn.shape)[mask]
+    corners = np.broadcast_to(np.arange(conn.shape[1])[None, :], conn.shape)[mask]
+    assert np.array_equal(ptr, np.r_[0, np.cumsum(np.bincount(nodes, minlength=n))])
+    assert np.array_equal(cell, cells_of[order]) and np.array_equal(corner, corners[order])
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)), st.booleans())
+def test_cell_order_is_the_lexicographic_sort(seed, name, duplicates):
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, seed, reverse=0.5)
+    if duplicates:  # ties keep the input order
+        conn = np.vstack([conn, conn[::3]])
+    order = morton_order(m.points)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    assert np.array_equal(_cell_order(conn, rank, order.size), cell_order_by_sorting(conn, rank))
