@@ -15,6 +15,9 @@ about ``--nodes-3d``, each with a random (uniform +-0.2 h per coordinate) and a 
 kernel cache) for an old/new comparison in one session: ``--root A --root B`` runs
 every case with A, then with B, back to back.
 
+``--writers`` adds the trade-off of the output formats: seconds and megabytes of
+writing the smoothed random triangles with each writer and compression.
+
 Results: ``bench/results/end_to_end.{md,json}`` (``--out``).
 
 Usage: ``python bench/end_to_end.py [--cases tri-random-1 ...] [--root PATH ...] [--nodes-2d 1e6] [--nodes-3d 3e5]``
@@ -114,9 +117,40 @@ def run_case(name, root, nodes_2d, nodes_3d, work):
                 outside_share=(wall - records) / wall)
 
 
-def write_report(rows, info, path_md, path_json, command):
+#: the writers of the trade-off table: (file suffix, compression)
+WRITERS = (("vtu", "none"), ("vtu", "zlib"), ("vtu", "lzma"), ("vtk", "auto"), ("xdmf", "none"), ("xdmf", "zlib"))
+
+
+def writer_rows(nodes, work, writers=WRITERS):
+    """Seconds and megabytes of writing the smoothed random triangle mesh (one sweep, this
+    checkout, in this process) with each writer, and of reading it back with meshio."""
+    import meshio
+
+    sys.path.insert(0, ROOT)
+    import localsmooth as ls
+
+    res = ls.smooth(ls.read(_input("tri", "random", nodes, work)), max_iterations=1)
+    rows = []
+    for suffix, compression in writers:
+        path = os.path.join(work, f"writer.{suffix}")
+        t0 = time.perf_counter()
+        ls.write(path, res.mesh, compression=compression)
+        t1 = time.perf_counter()
+        meshio.read(path)
+        t2 = time.perf_counter()
+        size = sum(os.path.getsize(os.path.join(work, f)) for f in os.listdir(work) if f.startswith("writer."))
+        for f in os.listdir(work):
+            if f.startswith("writer."):
+                os.remove(os.path.join(work, f))
+        rows.append(dict(format=suffix, compression=compression, cells=int(sum(len(b.data) for b in res.mesh.cells)),
+                         write_s=t1 - t0, read_s=t2 - t1, megabytes=size / 1e6))
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def write_report(rows, info, path_md, path_json, command, writers=()):
     with open(path_json, "w") as fh:
-        json.dump(dict(machine=info, command=command, rows=rows), fh, indent=1)
+        json.dump(dict(machine=info, command=command, rows=rows, writers=list(writers)), fh, indent=1)
     lines = ["# The command line end to end (bench/end_to_end.py)", "",
              f"Machine: {info['cpu']}, {info['cores']} cores; numba {info['numba']}, meshio {info['meshio']}; "
              f"measured {info['date']}; `{command}`.", "",
@@ -132,6 +166,12 @@ def write_report(rows, info, path_md, path_json, command):
         lines.append(f"| {r['case']} | {r['commit']} | {r['nodes']} | {r['iterations']} | {r['q_min']:.4f} | "
                      f"{r['wall_s']:.2f} | {r['records_s']:.2f} | {100 * r['outside_share']:.0f} % | "
                      + " | ".join(ph) + " |")
+    if writers:
+        lines += ["", f"Writing the smoothed random triangle mesh ({writers[0]['cells']} cells, this checkout, "
+                  "`localsmooth.write`; read back with `meshio.read`):", "",
+                  "| format | compression | write s | size MB | read s |", "|---|---|---:|---:|---:|"]
+        lines += [f"| {w['format']} | {w['compression']} | {w['write_s']:.2f} | {w['megabytes']:.0f} | "
+                  f"{w['read_s']:.2f} |" for w in writers]
     with open(path_md, "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
@@ -144,6 +184,7 @@ def main(argv=None):
     ap.add_argument("--nodes-3d", type=float, default=3e5)
     ap.add_argument("--work", default=None, help="folder for the input meshes (kept between runs)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "end_to_end"))
+    ap.add_argument("--writers", action="store_true", help="also time every writer and compression")
     args = ap.parse_args(argv)
     roots = [os.path.abspath(r) for r in (args.root or [ROOT])]
     work = args.work or os.path.join(tempfile.gettempdir(), "localsmooth-end-to-end")
@@ -159,8 +200,9 @@ def main(argv=None):
             row = run_case(name, root, args.nodes_2d, args.nodes_3d, work)
             print(json.dumps(row), flush=True)
             rows.append(row)
+    writers = writer_rows(args.nodes_2d, work) if args.writers else []
     command = "python bench/end_to_end.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    write_report(rows, info, args.out + ".md", args.out + ".json", command.strip())
+    write_report(rows, info, args.out + ".md", args.out + ".json", command.strip(), writers)
 
 
 if __name__ == "__main__":

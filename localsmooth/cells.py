@@ -321,7 +321,8 @@ def _edges(code: int) -> np.ndarray:
 def family(dim: int, types) -> int:
     """The cell family (``F_*``) of a mesh of dimension ``dim`` whose cells have the
     type codes ``types`` (any iterable; repeats allowed)."""
-    present = {int(t) for t in np.unique(np.asarray(types, dtype=np.int64))}
+    counts = np.bincount(np.asarray(types, dtype=np.int64).ravel(), minlength=N_TYPES)
+    present = {int(t) for t in np.flatnonzero(counts)}
     if dim == 2:
         return F_TRIANGLE if present == {TRIANGLE} else F_QUAD if present == {QUAD} else F_MIXED_2D
     return F_TETRA if present == {TETRA} else F_HEX if present == {HEX} else F_MIXED_3D

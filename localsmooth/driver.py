@@ -416,7 +416,7 @@ class Smoother:
 
     def _evaluate(self, x, th, v, eps=0.0):
         t = self.topology
-        return evaluate(x, t.conn, t.ctype, self.model.dim, th, v, eps)
+        return evaluate(x, t.conn, t.ctype, self.model.dim, th, v, eps, fam=self.family)
 
     def _report(self, vals, th_scalar) -> QualityReport:
         """Quality report with per-cell arrays in the caller's cell order."""
@@ -490,7 +490,7 @@ class Smoother:
             eps = penalty(float(np.min(vals.det_min / es, initial=np.inf)), v_mean)
             if eps:
                 mon0 = np.empty((MONITOR_CHUNKS, 5))
-                monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0)
+                monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0, self.family)
                 e0 = float(mon0[:, 4].sum())
         unit = self._unit
         history = [IterationRecord(0, before.q_theta_min, before.q0_min, before.det_min,

@@ -107,6 +107,7 @@ def write(path, mesh, file_format: str | None = None, *, overwrite_input: str | 
     """
     name = os.fspath(path)
     fmt = target_format(path, mesh, file_format)
+    kwargs = compression_options(fmt or file_format, mesh, compression, name)
     mesh = for_format(mesh, fmt, allow_lossy=allow_lossy, name=name)
     import meshio
 
@@ -116,7 +117,6 @@ def write(path, mesh, file_format: str | None = None, *, overwrite_input: str | 
     if file_format is None and path.lower().endswith(".msh"):
         # Gmsh 4.1 needs entity information; without it write the 2.2 format
         file_format = "gmsh" if "gmsh:dim_tags" in mesh.point_data else "gmsh22"
-    kwargs = compression_options(fmt or file_format, mesh, compression, name)
     try:
         with replacing(path) as tmp:
             meshio.write(tmp, mesh, file_format=file_format, **kwargs)

@@ -27,7 +27,7 @@ from .cells import (
     TABLES,
 )
 from .driver import Smoother
-from .metric.evaluate import cell_params, scan_cells_2d
+from .metric.evaluate import SCAN_KERNELS, cell_params
 from .solve.multilevel import coarse_scratch, coarse_sweep
 from .solve.newton import sweep_params
 from .solve.sweep import kernel_name, sweep_kernel
@@ -187,7 +187,7 @@ def cache_location() -> str:
     """Where numba keeps this package's compiled kernels (the first kernel's cache
     directory; ``NUMBA_CACHE_DIR`` if set)."""
     try:
-        return str(scan_cells_2d._cache._cache_path)
+        return str(SCAN_KERNELS[F_TRIANGLE]._cache._cache_path)
     except AttributeError:  # pragma: no cover - numba internals moved
         import numba
 

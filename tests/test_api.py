@@ -80,7 +80,7 @@ def test_repeated_calls_reuse_topology_and_compiled_kernels(monkeypatch):
     monkeypatch.setattr(driver, "node_adjacency", lambda *a: built.append(1) or real(*a))
     sm = ls.Smoother(pts, cells)
     sm.smooth(max_iterations=2)
-    kernels_used = (sweep_module.sweep_kernel(sm.family, False), evaluate_mod.scan_cells_2d)
+    kernels_used = (sweep_module.sweep_kernel(sm.family, False), evaluate_mod.SCAN_KERNELS[sm.family])
     compiled = [len(k.signatures) for k in kernels_used]
     for seed in range(3):
         p2, _, _ = perturbed("mixed", 10, 0.2, 10 + seed)
@@ -204,3 +204,20 @@ def test_free_nodes_and_unconstrained_nodes_are_named_apart():
     kind[sm.node_order] = sm.constraints.kind  # caller's numbering
     interior = sm.node_class[sm.free] == "interior"
     assert np.all((kind[sm.free] == constraints.UNCONSTRAINED) == interior)
+
+
+def test_timings_of_a_run():
+    from localsmooth import generate as g
+
+    p, c = g.rectangle_triangles(12, 12)
+    q = g.perturb(p, 0.02, g.boundary_mask_rectangle(p), seed=3)
+    sm = ls.Smoother(q, c)
+    res = sm.smooth(max_iterations=4, tol=0, levels=3, cycle="full")
+    t = res.timings
+    assert set(t) == {"setup", "before", "iterations", "hierarchy", "after"}
+    assert all(v >= 0 for v in t.values()) and t["setup"] == sm.setup_seconds
+    assert t["hierarchy"] > 0  # the first cycle built it
+    records = sum(r.seconds for r in res.history[1:])
+    assert records <= t["iterations"] + t["hierarchy"] + 1e-3
+    again = sm.smooth(max_iterations=4, tol=0, levels=3, cycle="full")
+    assert again.timings["hierarchy"] == 0.0  # kept by the smoother

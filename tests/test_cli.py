@@ -346,3 +346,28 @@ def test_console_entry_exit_code_on_an_internal_error(tmp_path):
     assert p.returncode == 1
     assert p.stderr.splitlines() == ["localsmooth: internal error: RuntimeError: no luck "
                                      "(set LOCALSMOOTH_DEBUG=1 for the traceback)"]
+
+
+def test_compression_option_and_the_phase_times(tmp_path, mesh_file):
+    out_path = tmp_path / "out.vtu"
+    code, out, err = run("smooth", mesh_file, out_path, "--compression", "none", "-q")
+    assert code == EXIT_OK
+    with open(out_path, "rb") as fh:
+        head = fh.read(400)
+    assert b"<VTKFile" in head and b"compressor" not in head
+    line = [ln for ln in out.splitlines() if ln.startswith("time: ")]
+    assert len(line) == 1
+    for phase in ("read", "set-up", "report before", "smoothing", "report after", "write"):
+        assert f" {phase} " in line[0]
+    parts = dict((p.rsplit(" ", 2)[0], float(p.rsplit(" ", 2)[1])) for p in line[0][6:].split("; ")[0].split(", "))
+    total = float(line[0].rsplit("total ", 1)[1].split()[0])
+    assert all(v >= 0 for v in parts.values()) and abs(sum(parts.values()) - total) < 0.02
+    meshio.read(out_path)
+
+
+@pytest.mark.parametrize("name,compression", [("out.xdmf", "lzma"), ("out.msh", "zlib")])
+def test_compression_a_format_cannot_give_stops_before_the_run(tmp_path, mesh_file, name, compression):
+    code, out, err = run("smooth", mesh_file, tmp_path / name, "--compression", compression)
+    assert code == EXIT_USAGE
+    assert f"{name}: " in err and f"cannot be written with {compression} compression" in err
+    assert "iteration" not in err and not (tmp_path / name).exists()

@@ -75,13 +75,13 @@ def test_runs_compile_only_their_family_and_the_cache_works_without_a_writable_p
     cache = home / "numba"
     names = _entries(cache)
     assert any(n.endswith("sweep.sweep_triangle") for n in names), names  # the fallback cache holds the kernels
-    assert any(n.endswith("scan_cells_2d") for n in names), names
+    assert any(n.endswith("scan_cells_triangle") for n in names), names
     for word in ("3d", "tetra", "hex", "quad", "mixed", "slide", "coarse", "hierarchy", "multilevel"):
         assert not [n for n in names if word in n.lower()], (word, names)
     assert run("tri") == 0  # everything loaded from the cache
     assert run("tet") > 0
     names = _entries(cache)
-    assert any(n.endswith("sweep.sweep_tetra") for n in names) and any(n.endswith("scan_cells_3d") for n in names)
+    assert any(n.endswith("sweep.sweep_tetra") for n in names) and any(n.endswith("scan_cells_tetra") for n in names)
     assert not [n for n in names if "hex" in n.lower()], names
 
 

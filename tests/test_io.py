@@ -131,3 +131,86 @@ def test_bundled_demo_mesh_matches_its_generator():
     assert [b.type for b in m.cells] == [b.type for b in ref.cells]
     rep = ls.quality(m)
     assert rep.n_inverted_points == 0 and rep.n_cells == 864
+
+
+def _vtu_compressor(path):
+    """The ``compressor`` attribute of a VTU file's root element, '' if none."""
+    import xml.etree.ElementTree as ET
+
+    with open(path, "rb") as fh:
+        head = fh.read(4096).decode("latin-1")
+    start = head.index("<VTKFile")
+    root = ET.fromstring(head[start: head.index(">", start) + 1].rstrip(">") + "/>")
+    return root.get("compressor", "")
+
+
+def _same_data(a, b):
+    assert np.allclose(a.points, b.points, rtol=0, atol=0)
+    assert [c.type for c in a.cells] == [c.type for c in b.cells]
+    assert all(np.array_equal(x.data, y.data) for x, y in zip(a.cells, b.cells))
+    assert set(a.point_data) == set(b.point_data) and set(a.cell_data) == set(b.cell_data)
+    for k in a.point_data:
+        assert np.array_equal(a.point_data[k], b.point_data[k])
+    for k in a.cell_data:  # NaN: the quality of the line and vertex cells
+        assert all(np.array_equal(x, y, equal_nan=x.dtype.kind == "f") for x, y in zip(a.cell_data[k], b.cell_data[k]))
+
+
+@pytest.mark.parametrize("compression,compressor", [("none", ""), ("zlib", "vtkZLibDataCompressor"),
+                                                    ("lzma", "vtkLZMADataCompressor")])
+def test_vtu_compression_is_what_was_asked_and_loses_nothing(tmp_path, compression, compressor):
+    m = ls.smooth(mesh_2d("mixed", z=0.5), max_iterations=3, tol=0).mesh
+    path = tmp_path / "out.vtu"
+    ls.write(path, m, compression=compression)
+    assert _vtu_compressor(path) == compressor
+    back = meshio.read(path)
+    ref_path = tmp_path / "ref.vtu"
+    ls.write(ref_path, m)  # meshio's own default (zlib) at this size
+    assert _vtu_compressor(ref_path) == "vtkZLibDataCompressor"
+    _same_data(back, meshio.read(ref_path))
+    assert "left" in back.cell_data and "temperature" in back.point_data and "quality" in back.cell_data
+
+
+def test_auto_compression_leaves_large_meshes_uncompressed(tmp_path, monkeypatch):
+    from localsmooth import io as lio
+
+    m = mesh_2d("tri")
+    n_cells = sum(len(b.data) for b in m.cells)
+    monkeypatch.setattr(lio, "AUTO_COMPRESS_MAX_CELLS", n_cells)
+    ls.write(tmp_path / "small.vtu", m)
+    assert _vtu_compressor(tmp_path / "small.vtu") == "vtkZLibDataCompressor"
+    monkeypatch.setattr(lio, "AUTO_COMPRESS_MAX_CELLS", n_cells - 1)
+    ls.write(tmp_path / "large.vtu", m)
+    assert _vtu_compressor(tmp_path / "large.vtu") == ""
+    assert (tmp_path / "large.vtu").stat().st_size > (tmp_path / "small.vtu").stat().st_size
+    _same_data(meshio.read(tmp_path / "large.vtu"), meshio.read(tmp_path / "small.vtu"))
+
+
+@pytest.mark.parametrize("compression", ["none", "zlib"])
+def test_xdmf_compression_round_trips(tmp_path, compression):
+    pytest.importorskip("h5py")
+    m = ls.smooth(mesh_2d("quad"), max_iterations=2, tol=0).mesh
+    m = meshio.Mesh(m.points, [b for b in m.cells if b.type == "quad"],
+                    point_data=m.point_data,
+                    cell_data={k: [v[i] for i, b in enumerate(m.cells) if b.type == "quad"]
+                               for k, v in m.cell_data.items()})
+    ls.write(tmp_path / "out.xdmf", m, compression=compression)
+    import h5py
+
+    with h5py.File(tmp_path / "out.h5") as h5:
+        filters = {h5[k].compression for k in h5}
+    assert filters == ({None} if compression == "none" else {"gzip"})
+    _same_data(meshio.read(tmp_path / "out.xdmf"), m)
+
+
+@pytest.mark.parametrize("name,compression", [("out.xdmf", "lzma"), ("out.msh", "zlib"), ("out.vtk", "lzma"),
+                                              ("out.mesh", "none")])
+def test_compression_a_format_cannot_give_is_refused(tmp_path, name, compression):
+    m = mesh_2d("tri")
+    if name.endswith(".mesh"):  # Medit has no compression: 'none' is what it writes anyway
+        ls.write(tmp_path / name, m, compression=compression, allow_lossy=True)
+        return
+    with pytest.raises(ls.MeshWriteError, match=rf"{name}: .* cannot be written with {compression} compression"):
+        ls.write(tmp_path / name, m, compression=compression)
+    assert not (tmp_path / name).exists()
+    with pytest.raises(ValueError, match="compression must be one of"):
+        ls.write(tmp_path / "x.vtu", m, compression="gzip")

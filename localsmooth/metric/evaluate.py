@@ -21,7 +21,8 @@ import numpy as np
 from numba import prange
 
 from .._jit import njit_inline, njit_leaf, njit_parallel
-from ..cells import HEX, QUAD, TABLES
+from ..cells import F_HEX, F_MIXED_3D, F_QUAD, F_TETRA, F_TRIANGLE, FAMILY_NAMES, HEX, QUAD, TABLES, TETRA, TRIANGLE
+from ..cells import family as cell_family
 from ..errors import InvalidMeshError
 from .local import energy_from_distortion, penalised_energy, point_distortion
 
@@ -208,62 +209,67 @@ def quad_corner(qe, first, second):
 
 
 @njit_leaf
-def _s_2d(x, conn, c, tab, r):
-    """``S = J W^{-1}`` of cell ``c`` at point row ``r = type * MAX_Q + q``."""
-    j00, j10, j01, j11 = jacobian_2d(x, conn, c, tab.q_cols, r)
-    wd = tab.q_winv
-    w00 = wd[r, 0]
-    w01 = wd[r, 1]
-    w10 = wd[r, 3]
-    w11 = wd[r, 4]
-    return j00 * w00 + j01 * w10, j00 * w01 + j01 * w11, j10 * w00 + j11 * w10, j10 * w01 + j11 * w11
+def _tr_det_2d(j00, j10, j01, j11, winv, r):
+    """``(tr(S^T S), det S)`` of ``S = J W^{-1}`` from the columns of ``J`` (point row ``r``)."""
+    w00 = winv[r, 0]
+    w01 = winv[r, 1]
+    w10 = winv[r, 3]
+    w11 = winv[r, 4]
+    s00 = j00 * w00 + j01 * w10
+    s01 = j00 * w01 + j01 * w11
+    s10 = j10 * w00 + j11 * w10
+    s11 = j10 * w01 + j11 * w11
+    return s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11, s00 * s11 - s01 * s10
 
 
 @njit_leaf
-def _s_3d(x, conn, c, tab, r):
-    """3D form of :func:`_s_2d`."""
-    j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_3d(x, conn, c, tab.q_cols, r)
-    wd = tab.q_winv
-    w00 = wd[r, 0]
-    w01 = wd[r, 1]
-    w02 = wd[r, 2]
-    w10 = wd[r, 3]
-    w11 = wd[r, 4]
-    w12 = wd[r, 5]
-    w20 = wd[r, 6]
-    w21 = wd[r, 7]
-    w22 = wd[r, 8]
-    return (
-        j00 * w00 + j01 * w10 + j02 * w20,
-        j00 * w01 + j01 * w11 + j02 * w21,
-        j00 * w02 + j01 * w12 + j02 * w22,
-        j10 * w00 + j11 * w10 + j12 * w20,
-        j10 * w01 + j11 * w11 + j12 * w21,
-        j10 * w02 + j11 * w12 + j12 * w22,
-        j20 * w00 + j21 * w10 + j22 * w20,
-        j20 * w01 + j21 * w11 + j22 * w21,
-        j20 * w02 + j21 * w12 + j22 * w22,
+def _tr_det_3d(j00, j10, j20, j01, j11, j21, j02, j12, j22, winv, r):
+    """3D form of :func:`_tr_det_2d`."""
+    w00 = winv[r, 0]
+    w01 = winv[r, 1]
+    w02 = winv[r, 2]
+    w10 = winv[r, 3]
+    w11 = winv[r, 4]
+    w12 = winv[r, 5]
+    w20 = winv[r, 6]
+    w21 = winv[r, 7]
+    w22 = winv[r, 8]
+    s00 = j00 * w00 + j01 * w10 + j02 * w20
+    s01 = j00 * w01 + j01 * w11 + j02 * w21
+    s02 = j00 * w02 + j01 * w12 + j02 * w22
+    s10 = j10 * w00 + j11 * w10 + j12 * w20
+    s11 = j10 * w01 + j11 * w11 + j12 * w21
+    s12 = j10 * w02 + j11 * w12 + j12 * w22
+    s20 = j20 * w00 + j21 * w10 + j22 * w20
+    s21 = j20 * w01 + j21 * w11 + j22 * w21
+    s22 = j20 * w02 + j21 * w12 + j22 * w22
+    tr = (
+        s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
+        + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
     )
+    d = (
+        s00 * (s11 * s22 - s12 * s21)
+        - s01 * (s10 * s22 - s12 * s20)
+        + s02 * (s10 * s21 - s11 * s20)
+    )
+    return tr, d
 
 
 @njit_inline
-def _point_tr_det(x, conn, c, r, tab, dim):
+def _point_tr_det(x, conn, c, r, tab, dim, simplex):
+    """``(tr(S^T S), det S)`` at point row ``r`` of cell ``c``; ``simplex`` (a constant):
+    the cell is a triangle or tetrahedron, whose one point's columns are ``x_k - x_0``."""
     if dim == 2:
-        s00, s01, s10, s11 = _s_2d(x, conn, c, tab, r)
-        tr = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11
-        d = s00 * s11 - s01 * s10
+        if simplex:
+            j00, j10, j01, j11 = jacobian_triangle(x, conn, c)
+        else:
+            j00, j10, j01, j11 = jacobian_2d(x, conn, c, tab.q_cols, r)
+        return _tr_det_2d(j00, j10, j01, j11, tab.q_winv, r)
+    if simplex:
+        j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_tetra(x, conn, c)
     else:
-        s00, s01, s02, s10, s11, s12, s20, s21, s22 = _s_3d(x, conn, c, tab, r)
-        tr = (
-            s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
-            + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22
-        )
-        d = (
-            s00 * (s11 * s22 - s12 * s21)
-            - s01 * (s10 * s22 - s12 * s20)
-            + s02 * (s10 * s21 - s11 * s20)
-        )
-    return tr, d
+        j00, j10, j20, j01, j11, j21, j02, j12, j22 = jacobian_3d(x, conn, c, tab.q_cols, r)
+    return _tr_det_3d(j00, j10, j20, j01, j11, j21, j02, j12, j22, tab.q_winv, r)
 
 
 @njit_leaf
@@ -301,30 +307,61 @@ def _hex_corner_tr_det(x, conn, c, adj, k):
 # per-cell values and the monitor
 
 
+# the points of the single-type families, constants of their kernels (the loop over a
+# cell's points then has a known length)
+_N_Q_TRIANGLE = int(TABLES.n_q[TRIANGLE])
+_N_Q_QUAD = int(TABLES.n_q[QUAD])
+_N_Q_TETRA = int(TABLES.n_q[TETRA])
+_N_Q_HEX = int(TABLES.n_q[HEX])
+
+
 @njit_inline
-def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, hexes):
+def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v):
     """``(max E_theta, max beta, min det S, inverted points, sum sigma E, sum sigma det S)``
     over the quadrature points of cell ``c``; the maxima skip inverted points. The
     energy is the barrier form (``inf`` if a point is inverted) for ``eps = 0`` and the
-    penalised form of the untangling phase for ``eps > 0``. ``hexes``: whether the mesh
-    may have hexahedra of the corner rule (a constant of the kernel: without them their
-    path is left out)."""
+    penalised form of the untangling phase for ``eps > 0``. ``fam``: the mesh's cell
+    family (a constant of the kernel): a family of one cell type takes that type's
+    points directly (a triangle's and a tetrahedron's one point without the column
+    table, a quadrilateral's corners from its four edges, a hexahedron's corners from
+    their edges), the same numbers as the tables give; the mixed families read the type
+    of each cell, and only the mixed 3D family has the hexahedron corner rule's path.
+    ``th``, ``v``: the cell's ``theta`` and target size."""
     max_q = tab.col_head.shape[1]
-    t = ctype[c]
+    if fam == F_TRIANGLE:
+        t = TRIANGLE
+        n_q = _N_Q_TRIANGLE
+    elif fam == F_QUAD:
+        t = QUAD
+        n_q = _N_Q_QUAD
+    elif fam == F_TETRA:
+        t = TETRA
+        n_q = _N_Q_TETRA
+    elif fam == F_HEX:
+        t = HEX
+        n_q = _N_Q_HEX
+    else:
+        t = ctype[c]
+        n_q = tab.n_q[t]
     w = tab.sigma[t]
-    th = cp.theta[c]
-    v = cp.v[c]
     emax = 0.0
     bmax = 0.0
     dmin = np.inf
     ninv = 0
     esum = 0.0
     dsum = 0.0
-    for q in range(tab.n_q[t]):
-        if hexes and t == HEX:  # corner q's matrix from q and its three neighbours
+    if fam == F_QUAD:
+        qe = quad_edges(x, conn, c, QUAD)
+    for q in range(n_q):
+        if fam == F_TRIANGLE or fam == F_TETRA:
+            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim, True)
+        elif fam == F_QUAD:
+            j00, j10, j01, j11 = quad_corner(qe, q < 2, q == 0 or q == 3)
+            tr, d = _tr_det_2d(j00, j10, j01, j11, tab.q_winv, t * max_q + q)
+        elif (fam == F_HEX or fam == F_MIXED_3D) and t == HEX:  # corner q from q and its three neighbours
             tr, d = _hex_corner_tr_det(x, conn, c, tab.hex_adj, q)
         else:
-            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim)
+            tr, d = _point_tr_det(x, conn, c, t * max_q + q, tab, dim, False)
         dsum += w * d
         if d < dmin:
             dmin = d
@@ -347,90 +384,120 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, hexes):
     return emax, bmax, dmin, ninv, esum, dsum
 
 
-def _scan_kernel(dim: int, hexes: bool):
+def _scan_kernel(fam: int):
+    dim = 2 if fam < F_TETRA else 3
+
     def scan_cells(x, conn, ctype, tab, cp, eps, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
         n_chunks = out.shape[0]
         n = conn.shape[0]
         rel = out.shape[1] > 5
         per_cell = q_theta.shape[0] > 0
+        by_cell = cp.by_cell
+        th_all = cp.theta[0] if n > 0 else 0.0
+        v_all = cp.v[0] if n > 0 else 1.0
         for ch in prange(n_chunks):
-            qmin = 1.0
-            q0min = 1.0
+            # the chunk's worst E and beta of the cells without inverted points: its min Q is
+            # their reciprocal (1/x is monotone under rounding, so this is the min of the cells' Q)
+            emax_all = 0.0
+            bmax_all = 0.0
+            any_inv = False
             dmin = np.inf
             dvmin = np.inf
             ninv = 0
             esum = 0.0
-            for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
-                emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, hexes)
-                qc = 0.0 if nc > 0 else 1.0 / emax
-                q0c = 0.0 if nc > 0 else 1.0 / bmax
-                if per_cell:
+            c0 = (n * ch) // n_chunks
+            c1 = (n * (ch + 1)) // n_chunks
+            if per_cell:  # every cell's values as well (a loop of its own: the monitor's has no stores)
+                for c in range(c0, c1):
+                    th = th_all
+                    v = v_all
+                    if by_cell:  # theta and v per cell (else one of each for the mesh)
+                        th = cp.theta[c]
+                        v = cp.v[c]
+                    emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
                     det_min[c] = dc
                     n_inv[c] = nc
                     det_sum[c] = dsum
                     energy[c] = ec
-                    q_theta[c] = qc
-                    q_0[c] = q0c
-                dmin = min(dmin, dc)
-                if rel:
-                    dvmin = min(dvmin, dc / cp.v[c])
-                ninv += nc
-                esum += ec
-                qmin = min(qmin, qc)
-                q0min = min(q0min, q0c)
-            out[ch, 0] = qmin
-            out[ch, 1] = q0min
+                    q_theta[c] = 0.0 if nc > 0 else 1.0 / emax
+                    q_0[c] = 0.0 if nc > 0 else 1.0 / bmax
+                    dmin = min(dmin, dc)
+                    if rel:
+                        dvmin = min(dvmin, dc / v)
+                    ninv += nc
+                    esum += ec
+                    if nc > 0:
+                        any_inv = True
+                    else:
+                        emax_all = max(emax_all, emax)
+                        bmax_all = max(bmax_all, bmax)
+            else:
+                for c in range(c0, c1):
+                    th = th_all
+                    v = v_all
+                    if by_cell:
+                        th = cp.theta[c]
+                        v = cp.v[c]
+                    emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
+                    dmin = min(dmin, dc)
+                    if rel:
+                        dvmin = min(dvmin, dc / v)
+                    ninv += nc
+                    esum += ec
+                    if nc > 0:
+                        any_inv = True
+                    else:
+                        emax_all = max(emax_all, emax)
+                        bmax_all = max(bmax_all, bmax)
+            out[ch, 0] = 0.0 if any_inv else (min(1.0, 1.0 / emax_all) if emax_all > 0.0 else 1.0)
+            out[ch, 1] = 0.0 if any_inv else (min(1.0, 1.0 / bmax_all) if bmax_all > 0.0 else 1.0)
             out[ch, 2] = dmin
             out[ch, 3] = ninv
             out[ch, 4] = esum
             if rel:
                 out[ch, 5] = dvmin
 
-    scan_cells.__name__ = scan_cells.__qualname__ = f"scan_cells_{dim}d" + ("_hex" if hexes else "")
+    scan_cells.__name__ = scan_cells.__qualname__ = "scan_cells_" + FAMILY_NAMES[fam]
     scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``) and, where the per-cell
     arrays are not empty, every cell's values (:func:`evaluate_cells`)."""
     return njit_parallel(scan_cells)
 
 
-# one compiled kernel per dimension (and in 3D with or without the hexahedron corner
-# rule), for the monitor and the per-cell values alike: a 2D mesh compiles no 3D code, a
-# tetrahedral one no hexahedron code, and a run compiles one kernel, not two
-scan_cells_2d = _scan_kernel(2, False)
-scan_cells_3d = _scan_kernel(3, False)
-scan_cells_3d_hex = _scan_kernel(3, True)
+# one compiled kernel per cell family, for the monitor and the per-cell values alike: a
+# triangle mesh compiles no quadrilateral, 3D or hexahedron code, and a run compiles one
+# scan kernel, not two
+SCAN_KERNELS = tuple(_scan_kernel(f) for f in range(len(FAMILY_NAMES)))
 
 
-def scan_kernel(dim: int, ctype, hexes=None):
-    """The scan kernel of a mesh of dimension ``dim`` with cell types ``ctype`` (``hexes``:
-    whether a cell is a corner-rule hexahedron, if known)."""
-    if dim == 2:
-        return scan_cells_2d
-    if hexes is None:
-        hexes = bool(np.any(ctype == HEX))
-    return scan_cells_3d_hex if hexes else scan_cells_3d
+def scan_kernel(dim: int, ctype, fam=None):
+    """The scan kernel of a mesh of dimension ``dim`` with cell types ``ctype`` (``fam``:
+    its cell family, :func:`localsmooth.cells.family`, if known)."""
+    return SCAN_KERNELS[cell_family(dim, ctype) if fam is None else fam]
+
+
 _NO_CELLS = (np.empty(0), np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0), np.empty(0))
 
 
-def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum):
+def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum, fam=None):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
     ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`),
-    by the scan of dimension ``dim``.
+    by the scan of the mesh's cell family (``fam``, found from ``ctype`` if not given).
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
-    kernel = scan_kernel(dim, ctype)
-    kernel(x, conn, ctype, tab, cp, eps, np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0, det_min, n_inv, energy, det_sum)
+    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0,
+                                 det_min, n_inv, energy, det_sum)
 
 
-def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, hexes=None):
+def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
     sum sigma E)`` (as in :func:`evaluate_cells`) and, if ``out`` has a sixth column,
     the minimum over cells of ``min det S / v`` (the untangling phase's measure of
     progress relative to each cell's target size). Chunk boundaries depend only on the
-    mesh, so combining the chunks in order is deterministic. ``hexes``: as in
-    :func:`scan_kernel` (a caller that monitors many times gives it)."""
-    scan_kernel(dim, ctype, hexes)(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
+    mesh, so combining the chunks in order is deterministic. ``fam``: the mesh's cell
+    family (:func:`scan_kernel`; a caller that monitors many times gives it)."""
+    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
 
 
 class CellValues(NamedTuple):
@@ -442,15 +509,15 @@ class CellValues(NamedTuple):
     det_sum: np.ndarray
 
 
-def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0) -> CellValues:
+def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None) -> CellValues:
     """Run the evaluation kernel; arrays are per cell. ``eps > 0`` evaluates the
-    energy of the penalised (untangling) functional."""
+    energy of the penalised (untangling) functional. ``fam``: the cell family, if known."""
     m = conn.shape[0]
     out = CellValues(
         np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
     )
     cp = cell_params(theta_c, v_c, TABLES.sigma[ctype])
-    evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out)
+    evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out, fam=fam)
     return out
 
 

@@ -57,12 +57,14 @@ def extrapolate(energy: Callable[[float], float], e_prev: float, e0: float) -> f
     return best_s
 
 
-def extrapolate_cycle(x, x_start, trial, unconstrained, e_prev, q_prev, topo, dim, cp, monitor, spare) -> float:
+def extrapolate_cycle(x, x_start, trial, unconstrained, e_prev, q_prev, topo, dim, cp, monitor, spare,
+                      fam=None) -> float:
     """Extrapolate the cycle that took ``x_start`` (energy ``e_prev``, ``Q_min``
     ``q_prev``) to ``x`` (``monitor`` holds its monitor) by :func:`extrapolate`;
     ``x`` and ``monitor`` become those of the factor taken. Returns it (0: ``x`` kept).
     ``x_start`` is overwritten (it holds the displacement); ``trial`` and ``spare`` are
-    scratch of the shapes of ``x`` and ``monitor``."""
+    scratch of the shapes of ``x`` and ``monitor``; ``fam``: the cell family (the scan
+    kernel), if known."""
     d = x_start
     np.subtract(x, x_start, out=d)
     d[~unconstrained] = 0.0
@@ -72,7 +74,7 @@ def extrapolate_cycle(x, x_start, trial, unconstrained, e_prev, q_prev, topo, di
     def energy(s):
         np.multiply(d, s, out=trial)
         np.add(trial, x, out=trial)
-        monitor_cells(trial, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, spare)
+        monitor_cells(trial, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, spare, fam)
         if spare[:, 3].sum() or spare[:, 0].min() < floor:
             return np.inf
         tried[s] = spare.copy()

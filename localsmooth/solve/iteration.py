@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ..cells import HEX, TABLES
+from ..cells import TABLES
 from ..metric.evaluate import MONITOR_CHUNKS, monitor_cells
 from ..result import IterationRecord
 from .extrapolation import CYCLE_EXTRAPOLATION, extrapolate_cycle
@@ -38,8 +38,8 @@ class Iterations:
     """The state of one run between its iterations.
 
     ``x`` (internal numbering) is updated in place by :meth:`step`; ``monitor`` holds the
-    last iteration's chunk values (with the sixth column, min ``det S / v``, used by the
-    untangle phase). ``plan`` is the smoother's sweep plan: ``topology``, ``dim``,
+    last iteration's chunk values (in the untangle phase with the sixth column, min
+    ``det S / v``). ``plan`` is the smoother's sweep plan: ``topology``, ``dim``,
     ``colour_ptr``, ``block_ptr``, ``colour_nodes``, ``projectors``, ``max_points`` and
     ``unconstrained()`` (the mask of the moving nodes that do not slide).
     """
@@ -54,9 +54,11 @@ class Iterations:
         self.safety = float(safety)
         self.scratch = term_buffers(plan.max_points, n_chunks)
         self.moved = np.zeros(n_chunks, np.int64)
-        self.monitor = np.empty((MONITOR_CHUNKS, 6))
-        self._hexes = plan.dim == 3 and bool(np.any(plan.topology.ctype == HEX))  # which scan kernel
-        self._spare = np.empty_like(self.monitor)
+        # the monitor of the untangle phase has a sixth column, min det S / v, which the smooth
+        # phase does not need (and saves a division per cell without)
+        self._monitors = {"untangle": np.empty((MONITOR_CHUNKS, 6)), "smooth": np.empty((MONITOR_CHUNKS, 5))}
+        self.monitor = self._monitors["untangle"]
+        self._spare = np.empty_like(self._monitors["smooth"])
         self._coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
         self._x_start = self._trial = self._unconstrained = None  # the extrapolation's, made at its first cycle
 
@@ -92,13 +94,13 @@ class Iterations:
             for fn, ids in plan.projectors:
                 moved[0] += callable_sweep(x, ids, fn, topo, TABLES, cp, prm, self.scratch[0], dim)
             n_moved += int(moved.sum())
-        monitor = self.monitor
-        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, self._hexes)
+        monitor = self.monitor = self._monitors["untangle" if phase == "untangle" else "smooth"]
+        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, plan.family)
         e_cycle = float(monitor[:, 4].sum())
         factor = 0.0
         if extrap and monitor[:, 3].sum() == 0:
             factor = extrapolate_cycle(x, self._x_start, self._trial, self._unconstrained, prev.energy,
-                                       prev.q_min, topo, dim, cp, monitor, self._spare)
+                                       prev.q_min, topo, dim, cp, monitor, self._spare, plan.family)
         rec = IterationRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
                               float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
                               float(monitor[:, 4].sum()), n_moved, time.perf_counter() - t0, phase,
@@ -111,5 +113,5 @@ class Iterations:
 
     @property
     def min_relative_det(self) -> float:
-        """Min over cells of ``min det S / v`` after the last iteration."""
-        return float(self.monitor[:, 5].min())
+        """Min over cells of ``min det S / v`` after the last iteration (of the untangle phase)."""
+        return float(self._monitors["untangle"][:, 5].min())
