@@ -318,11 +318,15 @@ def _edges(code: int) -> np.ndarray:
     return np.array(sorted(pairs), np.int64)
 
 
+def types_present(ctype) -> np.ndarray:
+    """The type codes that occur in ``ctype``, ascending (``np.unique`` by counting)."""
+    return np.flatnonzero(np.bincount(np.asarray(ctype, dtype=np.int64).ravel(), minlength=N_TYPES))
+
+
 def family(dim: int, types) -> int:
     """The cell family (``F_*``) of a mesh of dimension ``dim`` whose cells have the
     type codes ``types`` (any iterable; repeats allowed)."""
-    counts = np.bincount(np.asarray(types, dtype=np.int64).ravel(), minlength=N_TYPES)
-    present = {int(t) for t in np.flatnonzero(counts)}
+    present = {int(t) for t in types_present(types)}
     if dim == 2:
         return F_TRIANGLE if present == {TRIANGLE} else F_QUAD if present == {QUAD} else F_MIXED_2D
     return F_TETRA if present == {TETRA} else F_HEX if present == {HEX} else F_MIXED_3D
@@ -339,7 +343,7 @@ TABLES = _build_tables()
 def facets(conn: np.ndarray, ctype: np.ndarray):
     """All facets of all cells: ``(vertices (m, w), cell of each)``; ``w`` is 2 for
     edges (2D) and 4 for faces (3D, triangles padded with -1)."""
-    types = [int(t) for t in np.unique(ctype)]
+    types = [int(t) for t in types_present(ctype)]
     width = max((len(f) for t in types for f in FACETS[t]), default=2)
     width = 2 if width == 2 else 4
     out = []

@@ -15,7 +15,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import njit, njit_leaf, njit_parallel
-from .cells import FACETS, N_TYPES, TABLES
+from .cells import FACETS, N_TYPES, TABLES, types_present
 
 #: most facets of one cell (a hexahedron's six faces)
 MAX_FACETS = max(len(f) for f in FACETS.values())
@@ -123,6 +123,8 @@ def _has(conn, c, nv, v):
 def _facet_neighbours(conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same):
     for c in prange(conn.shape[0]):
         t = ctype[c]
+        for f in range(nfac[t], nbr.shape[1]):  # the columns past the type's facets
+            nbr[c, f] = -1
         # a cell that lists a vertex twice may match a facet of its own
         repeats = False
         for i in range(nv[t]):
@@ -186,8 +188,8 @@ def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
         n_nodes = int(conn.max()) + 1 if n else 0
         adjacency = node_cells(conn, ctype, n_nodes)[:2]
     ptr, cell = adjacency
-    width = int(N_FACETS[np.unique(ctype)].max()) if n else 1
-    nbr = np.full((n, width), NO_NEIGHBOUR, np.int64)
+    width = int(N_FACETS[types_present(ctype)].max()) if n else 1
+    nbr = np.empty((n, width), np.int64)  # every entry written by the kernel
     same = np.zeros((n, width), np.bool_)
     if n:
         _facet_neighbours(conn, ctype, TABLES.n_verts, ptr, cell, FACET_VERTS, FACET_LEN, N_FACETS, nbr, same)
@@ -197,7 +199,7 @@ def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
 def facet_width(ctype) -> int:
     """Columns of a facet's vertex list for cells of types ``ctype``: 2 (edges, 2D) or 4
     (faces, 3D; triangles padded with ``-1``)."""
-    types = np.unique(np.asarray(ctype))
+    types = types_present(ctype)
     return 2 if types.size == 0 or int(FACET_LEN[types].max()) == 2 else 4
 
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from . import cells as ct
+from ._jit import njit
 from .cells import BY_VERTEX_COUNT, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, LocalsmoothWarning, UnsupportedCellTypeError
 
@@ -205,11 +206,12 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
                 raise InvalidMeshError(
                     f"{where}cell block {bi} ({t}) must be a 2D integer array, got {arr.dtype} {arr.shape}"
                 )
-        out_of_range = np.argwhere((arr < 0) | (arr >= n))
-        if out_of_range.size:
-            ci, k = out_of_range[0]
+        arr = np.ascontiguousarray(arr, dtype=np.int64)
+        n_bad, first, repeats = _check_cells(arr, n)
+        if n_bad:
+            ci, k = divmod(int(first), arr.shape[1])
             raise InvalidMeshError(
-                f"{where}{len(out_of_range)} node index(es) out of range [0, {n}) in cell block {bi} "
+                f"{where}{n_bad} node index(es) out of range [0, {n}) in cell block {bi} "
                 f"({t}); first: cell {ci} vertex {k} is {arr[ci, k]}"
             )
         if t not in smooth_types:
@@ -220,8 +222,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         nv = ct.N_VERTS[code]
         if arr.shape[1] != nv:
             raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, expected {nv}")
-        srt = np.sort(arr, axis=1)
-        rep = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
+        rep = np.flatnonzero(repeats)
         if rep.size:
             raise InvalidMeshError(
                 f"{where}{rep.size} degenerate {t} cell(s) repeat a node, first: "
@@ -265,6 +266,26 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
 
 _CELL_DIMS = {"vertex": 0, "line": 1, "triangle": 2, "quad": 2, "polygon": 2,
               "tetra": 3, "hexahedron": 3, "wedge": 3, "pyramid": 3}
+
+
+@njit
+def _check_cells(arr, n):
+    """Node indices of the cells ``arr`` outside ``[0, n)`` (their number and the flat
+    position of the first), and which cells list a node twice."""
+    n_bad = 0
+    first = -1
+    repeats = np.zeros(arr.shape[0], np.bool_)
+    for c in range(arr.shape[0]):
+        for j in range(arr.shape[1]):
+            v = arr[c, j]
+            if v < 0 or v >= n:
+                if n_bad == 0:
+                    first = c * arr.shape[1] + j
+                n_bad += 1
+            for i in range(j):
+                if arr[c, i] == v:
+                    repeats[c] = True
+    return n_bad, first, repeats
 
 
 def _cell_dim(t: str):

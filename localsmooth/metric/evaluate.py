@@ -516,7 +516,7 @@ def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None)
     out = CellValues(
         np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
     )
-    cp = cell_params(theta_c, v_c, TABLES.sigma[ctype])
+    cp = cell_params(theta_c, v_c, TABLES.sigma[ctype], ctype=ctype)
     evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out, fam=fam)
     return out
 

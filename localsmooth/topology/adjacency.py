@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._jit import njit
 from ..cells import TABLES
 from ..incidence import node_cells
 
@@ -30,11 +31,21 @@ def node_adjacency(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     return node_cells(conn, ctype, n_nodes)
 
 
+@njit
+def _patch_points(vq_count, ctype, node_ptr, node_cell, node_corner):
+    n = node_ptr.shape[0] - 1
+    out = np.zeros(n, np.int64)
+    for i in range(n):
+        s = 0
+        for k in range(node_ptr[i], node_ptr[i + 1]):
+            s += vq_count[ctype[node_cell[k]], node_corner[k]]
+        out[i] = s
+    return out
+
+
 def patch_points(ctype, node_ptr, node_cell, node_corner) -> np.ndarray:
     """Number of quadrature points involving each node (the points its update visits)."""
-    per = TABLES.vq_count[ctype[node_cell], node_corner]
-    node_of = np.repeat(np.arange(node_ptr.size - 1), np.diff(node_ptr))
-    return np.bincount(node_of, weights=per, minlength=node_ptr.size - 1).astype(np.int64)
+    return _patch_points(TABLES.vq_count, ctype, node_ptr, node_cell, node_corner)
 
 
 def max_patch_points(conn, ctype, node_ptr, node_cell, node_corner) -> int:
