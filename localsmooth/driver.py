@@ -132,6 +132,14 @@ def _node_mask(spec, n, what) -> np.ndarray:
     return mask
 
 
+def _caller_order(a, rank) -> np.ndarray:
+    """Per-cell values ``a`` (internal order) in the caller's order (``rank``: internal
+    index of each caller cell); an array of one value is made, not gathered."""
+    if a.size and a[0] == a[-1] and np.all(a == a[0]):
+        return np.full(a.shape, a[0])
+    return a[rank]
+
+
 class Smoother:
     """Reusable node-local variational smoother for one connectivity.
 
@@ -418,18 +426,25 @@ class Smoother:
         t = self.topology
         return evaluate(x, t.conn, t.ctype, self.model.dim, th, v, eps, fam=self.family)
 
-    def _report(self, vals, th_scalar) -> QualityReport:
-        """Quality report with per-cell arrays in the caller's cell order."""
-        user = type(vals)(*(a[self._cell_rank] for a in vals))
+    def _report(self, x, th, v, th_scalar):
+        """Quality report of internal coordinates ``x`` (``theta`` and ``v`` in the internal
+        cell order), and its per-cell values: evaluated on the model's connectivity, so
+        that the per-cell arrays come in the caller's cell order without a gather of
+        each (the values are those of the internal order, cell by cell)."""
+        m = self.model
+        xc = np.ascontiguousarray(x[self._node_rank])
+        vals = evaluate(xc, m.conn, m.ctype, m.dim, _caller_order(th, self._cell_rank),
+                        _caller_order(v, self._cell_rank), fam=self.family)
+        user = vals
         if self._unit != 1.0:  # determinants in the caller's units
             user = user._replace(det_min=user.det_min * self._unit, det_sum=user.det_sum * self._unit)
-        return QualityReport.from_values(user, self.model.ctype, th_scalar, self.class_counts())
+        return QualityReport.from_values(user, m.ctype, th_scalar, self.class_counts()), vals
 
     def quality(self, points=None, *, theta=DEFAULTS.theta, target=DEFAULTS.target) -> QualityReport:
         """Quality report of ``points`` (default: the model's own points)."""
         x = self._points(points)
         th, th_scalar = self._theta(theta)
-        return self._report(self._evaluate(x, th, self._target(x, target)), th_scalar)
+        return self._report(x, th, self._target(x, target), th_scalar)[0]
 
     def inverted_error(self, report: QualityReport) -> InvertedCellsError:
         bad = np.flatnonzero(report.cell_inverted)
@@ -476,8 +491,7 @@ class Smoother:
         n_levels = self._levels(opts.levels)
         th, th_scalar = self._theta(opts.theta)
         v = self._target(x, opts.target, own_points=points is None)
-        vals = self._evaluate(x, th, v)
-        before = self._report(vals, th_scalar)
+        before, vals = self._report(x, th, v, th_scalar)  # vals: per cell, the caller's order
         if before.n_inverted_points and opts.untangle == "never":
             raise self.inverted_error(before)
         phase = "untangle" if (opts.untangle == "always" or before.n_inverted_points) else "smooth"
@@ -487,7 +501,7 @@ class Smoother:
         eps = 0.0
         e0 = before.energy
         if phase == "untangle":
-            eps = penalty(float(np.min(vals.det_min / es, initial=np.inf)), v_mean)
+            eps = penalty(float(np.min(vals.det_min / es[self._cell_rank], initial=np.inf)), v_mean)
             if eps:
                 mon0 = np.empty((MONITOR_CHUNKS, 5))
                 monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0, self.family)
@@ -598,7 +612,7 @@ class Smoother:
 
     def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings, t_end):
         m = self.model
-        after = self._report(self._evaluate(x, th, v), th_scalar)
+        after = self._report(x, th, v, th_scalar)[0]
         out_points = self._caller_points(x, points)
         mesh = None
         if m.source is not None and points is None:

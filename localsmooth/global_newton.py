@@ -769,7 +769,7 @@ def newton(
     x = smoother._points(points)
     th, th_scalar = smoother._theta(theta)
     v = smoother._target(x, target)
-    before = smoother._report(smoother._evaluate(x, th, v), th_scalar)
+    before = smoother._report(x, th, v, th_scalar)[0]
     if before.n_inverted_points:
         raise smoother.inverted_error(before)
     cp = evaluate_mod.cell_params(th, v, TABLES.sigma[topo.ctype], ctype=topo.ctype)
@@ -839,7 +839,7 @@ def newton(
                 break
     except KeyboardInterrupt:
         reason = "interrupted"
-    after = smoother._report(smoother._evaluate(x, th, v), th_scalar)
+    after = smoother._report(x, th, v, th_scalar)[0]
     out_points = smoother._caller_points(x, points)
     start = m.points if points is None else np.asarray(points)
     if not np.all(np.isfinite(out_points)):
