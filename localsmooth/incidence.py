@@ -134,24 +134,47 @@ def _facet_neighbours(conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same)
         for f in range(nfac[t]):
             L = flen[t, f]
             k0, k1, k2, k3 = _facet_key(conn, c, fverts, t, f, L)
-            # the smallest vertex, whose cells are searched, and the others, which they must have
-            v = k2 if L == 2 else (k1 if L == 3 else k0)
-            w0 = k3
-            w1 = k2 if L > 2 else k3
-            w2 = k1 if L > 3 else w1
+            # the cells of the facet's vertex with the fewest (and of a second vertex) are
+            # searched; they must have the others
+            a = k2 if L == 2 else (k1 if L == 3 else k0)  # the real vertices: a, b, e, k3
+            b = k3 if L == 2 else (k2 if L == 3 else k1)
+            e = k3 if L < 4 else k2
+            v, w0, w1, w2 = a, b, e, k3
+            best = ptr[a + 1] - ptr[a]
+            if ptr[b + 1] - ptr[b] < best:
+                v, w0, w1, w2 = b, a, e, k3
+                best = ptr[b + 1] - ptr[b]
+            if L > 2 and ptr[e + 1] - ptr[e] < best:
+                v, w0, w1, w2 = e, a, b, k3
+                best = ptr[e + 1] - ptr[e]
+            if L > 3 and ptr[k3 + 1] - ptr[k3] < best:
+                v, w0, w1, w2 = k3, a, b, e
             count = 0
             other = -1
             f_other = -1
             prev = -1
-            for i in range(ptr[v], ptr[v + 1]):
-                c2 = cell[i]
+            # the cells of both v and w0: the two ascending lists merged
+            i = ptr[v]
+            i_end = ptr[v + 1]
+            j = ptr[w0]
+            j_end = ptr[w0 + 1]
+            while i < i_end and j < j_end:
+                ci = cell[i]
+                cj = cell[j]
+                if ci < cj:
+                    i += 1
+                    continue
+                if cj < ci:
+                    j += 1
+                    continue
+                i += 1
+                j += 1
+                c2 = ci
                 if c2 == prev or (c2 == c and not repeats):  # listed twice; itself
                     continue
                 prev = c2
                 t2 = ctype[c2]
                 n2 = nv[t2]
-                if not _has(conn, c2, n2, w0):
-                    continue
                 if L > 2 and not (_has(conn, c2, n2, w1) and (L == 3 or _has(conn, c2, n2, w2))):
                     continue
                 for f2 in range(nfac[t2]):
@@ -162,6 +185,8 @@ def _facet_neighbours(conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same)
                         count += 1
                         other = c2
                         f_other = f2
+                if count > 1:  # two other cells on the facet: non-manifold, whatever the rest
+                    break
             if count == 0:
                 nbr[c, f] = -1
             elif count == 1:
