@@ -23,6 +23,7 @@ Usage: ``python bench/sweep_rate.py [--sizes 1e4 1e5 1e6 4e6] [--threads 1 2]``
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import platform
@@ -136,9 +137,12 @@ def time_kernels(kind, n_nodes, threads, repeats):
             tl.append(time.perf_counter() - t0)
         te = []
         mon = np.empty((64, 5))
+        # the monitor's kernel for the mesh's family, as the driver gives it (older checkouts
+        # take no family: their monitor has one kernel per dimension)
+        monitor_family = (sm.family,) if "fam" in inspect.signature(evaluate_mod.monitor_cells).parameters else ()
         for _ in range(repeats):
             t0 = time.perf_counter()
-            evaluate_mod.monitor_cells(x, tp.conn, tp.ctype, TABLES, m.dim, cp, 0.0, mon)
+            evaluate_mod.monitor_cells(x, tp.conn, tp.ctype, TABLES, m.dim, cp, 0.0, mon, *monitor_family)
             te.append(time.perf_counter() - t0)
         # the same mesh with sliding boundary nodes (curves in 2D, surfaces and ridges in 3D)
         sms = ls.Smoother(pts, cells, hex_rule=rule, boundary="slide")
