@@ -15,7 +15,8 @@ about ``--nodes-3d``, each with a random (uniform +-0.2 h per coordinate) and a 
 kernel cache) for an old/new comparison in one session: ``--root A --root B`` runs
 every case with A, then with B, back to back.
 
-``--writers`` adds the trade-off of the output formats: seconds and megabytes of
+``--relax`` adds the quick relaxation of a mesh generator against Gmsh's Relocate2D
+(needs gmsh). ``--writers`` adds the trade-off of the output formats: seconds and megabytes of
 writing the smoothed random triangles with each writer and compression.
 
 Results: ``bench/results/end_to_end.{md,json}`` (``--out``).
@@ -148,9 +149,42 @@ def writer_rows(nodes, work, writers=WRITERS):
     return rows
 
 
-def write_report(rows, info, path_md, path_json, command, writers=()):
+def relax_row(nodes):
+    """The quick relaxation, side by side in this process: Gmsh's Relocate2D with its
+    default single pass on bench/compare.py's random triangles (its ``optimize()`` call
+    alone), then this checkout from ``Smoother(...)`` until a record's min ``Q_0``
+    reaches Relocate2D's (both measured by localsmooth's evaluator, boundary held)."""
+    sys.path.insert(0, ROOT)
+    import localsmooth as ls
+    from bench.compare import make_case
+    from bench.peers import gmsh_opt
+
+    p, cells, fixed, _ = make_case({"kind": "triangle", "nodes": nodes, "distortion": "random"})
+    r = gmsh_opt.optimize(p, cells["triangle"], "triangle", "Relocate2D", niter=1)
+    target = ls.quality(r.points, cells).q0_min
+    warm = ls.Smoother(p, cells, fixed=fixed)  # kernels loaded before the clock starts
+    warm.smooth(max_iterations=1)
+    t0 = time.perf_counter()
+    sm = ls.Smoother(p, cells, fixed=fixed)
+    reached = []
+
+    def stop(rec):
+        if rec.q0_min >= target:
+            reached.append(time.perf_counter() - t0)
+            return False
+        return True
+
+    res = sm.smooth(callback=stop)
+    row = dict(nodes=int(len(p)), relocate2d_s=r.seconds, relocate2d_q0_min=float(target),
+               localsmooth_s=reached[0] if reached else None, localsmooth_iterations=res.iterations,
+               localsmooth_q0_min=float(res.history[-1].q0_min), setup_s=sm.setup_seconds)
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def write_report(rows, info, path_md, path_json, command, writers=(), relax=None):
     with open(path_json, "w") as fh:
-        json.dump(dict(machine=info, command=command, rows=rows, writers=list(writers)), fh, indent=1)
+        json.dump(dict(machine=info, command=command, rows=rows, writers=list(writers), relax=relax), fh, indent=1)
     lines = ["# The command line end to end (bench/end_to_end.py)", "",
              f"Machine: {info['cpu']}, {info['cores']} cores; numba {info['numba']}, meshio {info['meshio']}; "
              f"measured {info['date']}; `{command}`.", "",
@@ -172,19 +206,28 @@ def write_report(rows, info, path_md, path_json, command, writers=()):
                   "| format | compression | write s | size MB | read s |", "|---|---|---:|---:|---:|"]
         lines += [f"| {w['format']} | {w['compression']} | {w['write_s']:.2f} | {w['megabytes']:.0f} | "
                   f"{w['read_s']:.2f} |" for w in writers]
+    if relax:
+        t = relax["localsmooth_s"]
+        lines += ["", f"The quick relaxation ({relax['nodes']} random triangles of bench/compare.py, this checkout, "
+                  "one process, localsmooth with 2 threads): Gmsh's Relocate2D, one pass (its default), "
+                  f"{relax['relocate2d_s']:.2f} s to min Q_0 {relax['relocate2d_q0_min']:.4f}; localsmooth from "
+                  f"`Smoother(...)` to the first record at or above it: "
+                  + (f"{t:.2f} s ({relax['localsmooth_iterations']} iteration(s), set-up {relax['setup_s']:.2f} s), "
+                     f"{t / relax['relocate2d_s']:.2f} times Relocate2D's time." if t is not None else "not reached.")]
     with open(path_md, "w") as fh:
         fh.write("\n".join(lines) + "\n")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--root", action="append", help="checkout to run (repeatable; default this one)")
     ap.add_argument("--nodes-2d", type=float, default=1e6)
     ap.add_argument("--nodes-3d", type=float, default=3e5)
     ap.add_argument("--work", default=None, help="folder for the input meshes (kept between runs)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "end_to_end"))
     ap.add_argument("--writers", action="store_true", help="also time every writer and compression")
+    ap.add_argument("--relax", action="store_true", help="also the quick relaxation against Gmsh's Relocate2D")
     args = ap.parse_args(argv)
     roots = [os.path.abspath(r) for r in (args.root or [ROOT])]
     work = args.work or os.path.join(tempfile.gettempdir(), "localsmooth-end-to-end")
@@ -201,8 +244,9 @@ def main(argv=None):
             print(json.dumps(row), flush=True)
             rows.append(row)
     writers = writer_rows(args.nodes_2d, work) if args.writers else []
+    relax = relax_row(args.nodes_2d) if args.relax else None
     command = "python bench/end_to_end.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    write_report(rows, info, args.out + ".md", args.out + ".json", command.strip(), writers)
+    write_report(rows, info, args.out + ".md", args.out + ".json", command.strip(), writers, relax)
 
 
 if __name__ == "__main__":
