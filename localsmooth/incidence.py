@@ -30,6 +30,18 @@ for _t, _fs in FACETS.items():
         FACET_LEN[_t, _f] = len(_verts)
         FACET_VERTS[_t, _f, : len(_verts)] = _verts
 
+#: meshes of fewer cells find their facet neighbours, orientation pairs and boundary by
+#: sorting (the reference forms) rather than by the compiled kernels: below this size the
+#: sort takes well under a second, and a first run then does not spend seconds compiling
+#: the kernels (:func:`use_compiled`)
+COMPILED_MIN_CELLS = 100_000
+
+
+def use_compiled(n_cells: int) -> bool:
+    """Whether a mesh of ``n_cells`` cells uses the compiled facet neighbours."""
+    return n_cells >= COMPILED_MIN_CELLS
+
+
 #: ``facet_neighbours`` for a facet that no other cell has
 NO_NEIGHBOUR = -1
 #: ``facet_neighbours`` for a facet that two or more other cells have (non-manifold)
@@ -66,7 +78,7 @@ def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), nv, int(n_nodes))
 
 
-@njit_leaf
+@njit
 def _sort4(a, b, c, d):
     """``(a, b, c, d)`` in ascending order (a sorting network)."""
     if a > b:
@@ -82,7 +94,7 @@ def _sort4(a, b, c, d):
     return a, b, c, d
 
 
-@njit_leaf
+@njit
 def _facet_key(conn, c, fverts, t, f, L):
     """The sorted vertex list of facet ``f`` of cell ``c`` (type ``t``), ``-1`` padded in front."""
     v0 = conn[c, fverts[t, f, 0]]
@@ -92,7 +104,7 @@ def _facet_key(conn, c, fverts, t, f, L):
     return _sort4(v0, v1, v2, v3)
 
 
-@njit_leaf
+@njit
 def _facet_sense(conn, c, fverts, t, f, L):
     """The sense in which cell ``c`` traverses its facet ``f``: ``+1`` if its vertex
     cycle goes on from the smallest vertex to a smaller neighbour than it comes from
@@ -110,7 +122,7 @@ def _facet_sense(conn, c, fverts, t, f, L):
     return 1 if nxt < prv else -1
 
 
-@njit_leaf
+@njit
 def _has(conn, c, nv, v):
     """Whether cell ``c`` (``nv`` vertices) has vertex ``v``."""
     for j in range(nv):
@@ -119,82 +131,89 @@ def _has(conn, c, nv, v):
     return False
 
 
+@njit
+def _cell_facet_neighbours(c, conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same):
+    """:func:`facet_neighbours` of cell ``c`` (a function of its own, called by the
+    parallel loop: compiled once, and far faster to compile than the loop's body)."""
+    t = ctype[c]
+    for f in range(nfac[t], nbr.shape[1]):  # the columns past the type's facets
+        nbr[c, f] = -1
+    # a cell that lists a vertex twice may match a facet of its own
+    repeats = False
+    for i in range(nv[t]):
+        for j in range(i):
+            if conn[c, i] == conn[c, j]:
+                repeats = True
+    for f in range(nfac[t]):
+        L = flen[t, f]
+        k0, k1, k2, k3 = _facet_key(conn, c, fverts, t, f, L)
+        # the cells of the facet's vertex with the fewest (and of a second vertex) are
+        # searched; they must have the others
+        a = k2 if L == 2 else (k1 if L == 3 else k0)  # the real vertices: a, b, e, k3
+        b = k3 if L == 2 else (k2 if L == 3 else k1)
+        e = k3 if L < 4 else k2
+        v, w0, w1, w2 = a, b, e, k3
+        best = ptr[a + 1] - ptr[a]
+        if ptr[b + 1] - ptr[b] < best:
+            v, w0, w1, w2 = b, a, e, k3
+            best = ptr[b + 1] - ptr[b]
+        if L > 2 and ptr[e + 1] - ptr[e] < best:
+            v, w0, w1, w2 = e, a, b, k3
+            best = ptr[e + 1] - ptr[e]
+        if L > 3 and ptr[k3 + 1] - ptr[k3] < best:
+            v, w0, w1, w2 = k3, a, b, e
+        count = 0
+        other = -1
+        f_other = -1
+        prev = -1
+        # the cells of both v and w0: the two ascending lists merged
+        i = ptr[v]
+        i_end = ptr[v + 1]
+        j = ptr[w0]
+        j_end = ptr[w0 + 1]
+        while i < i_end and j < j_end:
+            ci = cell[i]
+            cj = cell[j]
+            if ci < cj:
+                i += 1
+                continue
+            if cj < ci:
+                j += 1
+                continue
+            i += 1
+            j += 1
+            c2 = ci
+            if c2 == prev or (c2 == c and not repeats):  # listed twice; itself
+                continue
+            prev = c2
+            t2 = ctype[c2]
+            n2 = nv[t2]
+            if L > 2 and not (_has(conn, c2, n2, w1) and (L == 3 or _has(conn, c2, n2, w2))):
+                continue
+            for f2 in range(nfac[t2]):
+                if (c2 == c and f2 == f) or flen[t2, f2] != L:
+                    continue
+                j0, j1, j2, j3 = _facet_key(conn, c2, fverts, t2, f2, L)
+                if j0 == k0 and j1 == k1 and j2 == k2 and j3 == k3:
+                    count += 1
+                    other = c2
+                    f_other = f2
+            if count > 1:  # two other cells on the facet: non-manifold, whatever the rest
+                break
+        if count == 0:
+            nbr[c, f] = -1
+        elif count == 1:
+            nbr[c, f] = other
+            same[c, f] = (_facet_sense(conn, c, fverts, t, f, L)
+                          == _facet_sense(conn, other, fverts, ctype[other], f_other, L))
+        else:
+            nbr[c, f] = -2
+
+
 @njit_parallel
 def _facet_neighbours(conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same):
     for c in prange(conn.shape[0]):
-        t = ctype[c]
-        for f in range(nfac[t], nbr.shape[1]):  # the columns past the type's facets
-            nbr[c, f] = -1
-        # a cell that lists a vertex twice may match a facet of its own
-        repeats = False
-        for i in range(nv[t]):
-            for j in range(i):
-                if conn[c, i] == conn[c, j]:
-                    repeats = True
-        for f in range(nfac[t]):
-            L = flen[t, f]
-            k0, k1, k2, k3 = _facet_key(conn, c, fverts, t, f, L)
-            # the cells of the facet's vertex with the fewest (and of a second vertex) are
-            # searched; they must have the others
-            a = k2 if L == 2 else (k1 if L == 3 else k0)  # the real vertices: a, b, e, k3
-            b = k3 if L == 2 else (k2 if L == 3 else k1)
-            e = k3 if L < 4 else k2
-            v, w0, w1, w2 = a, b, e, k3
-            best = ptr[a + 1] - ptr[a]
-            if ptr[b + 1] - ptr[b] < best:
-                v, w0, w1, w2 = b, a, e, k3
-                best = ptr[b + 1] - ptr[b]
-            if L > 2 and ptr[e + 1] - ptr[e] < best:
-                v, w0, w1, w2 = e, a, b, k3
-                best = ptr[e + 1] - ptr[e]
-            if L > 3 and ptr[k3 + 1] - ptr[k3] < best:
-                v, w0, w1, w2 = k3, a, b, e
-            count = 0
-            other = -1
-            f_other = -1
-            prev = -1
-            # the cells of both v and w0: the two ascending lists merged
-            i = ptr[v]
-            i_end = ptr[v + 1]
-            j = ptr[w0]
-            j_end = ptr[w0 + 1]
-            while i < i_end and j < j_end:
-                ci = cell[i]
-                cj = cell[j]
-                if ci < cj:
-                    i += 1
-                    continue
-                if cj < ci:
-                    j += 1
-                    continue
-                i += 1
-                j += 1
-                c2 = ci
-                if c2 == prev or (c2 == c and not repeats):  # listed twice; itself
-                    continue
-                prev = c2
-                t2 = ctype[c2]
-                n2 = nv[t2]
-                if L > 2 and not (_has(conn, c2, n2, w1) and (L == 3 or _has(conn, c2, n2, w2))):
-                    continue
-                for f2 in range(nfac[t2]):
-                    if (c2 == c and f2 == f) or flen[t2, f2] != L:
-                        continue
-                    j0, j1, j2, j3 = _facet_key(conn, c2, fverts, t2, f2, L)
-                    if j0 == k0 and j1 == k1 and j2 == k2 and j3 == k3:
-                        count += 1
-                        other = c2
-                        f_other = f2
-                if count > 1:  # two other cells on the facet: non-manifold, whatever the rest
-                    break
-            if count == 0:
-                nbr[c, f] = -1
-            elif count == 1:
-                nbr[c, f] = other
-                same[c, f] = (_facet_sense(conn, c, fverts, t, f, L)
-                              == _facet_sense(conn, other, fverts, ctype[other], f_other, L))
-            else:
-                nbr[c, f] = -2
+        _cell_facet_neighbours(c, conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same)
 
 
 def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):

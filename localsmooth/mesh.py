@@ -56,7 +56,8 @@ class MeshModel:
     flipped: tuple[str, ...] = ()
     warnings: tuple[str, ...] = field(default=())
     #: per cell and local facet (this model's cells and orientation): the other cell on
-    #: the facet, or NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`)
+    #: the facet, or NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`);
+    #: None for a mesh too small for the compiled form (``incidence.use_compiled``)
     facet_neighbours: np.ndarray | None = None
     #: ``sum_q sigma_q det S_q`` of every cell, for the points in their frame
     #: (:func:`frame`): each cell's signed measure, as the orientation found it
@@ -415,7 +416,7 @@ def _orient(xy, conn, ctype, dim):
     connectivity, the names of the types with reversed cells, messages for the user and
     the facet neighbours and signed measures (in the frame of ``xy``) of the cells of
     the internal connectivity."""
-    from .incidence import facet_neighbours
+    from .incidence import facet_neighbours, use_compiled
     from .metric.evaluate import evaluate
     from .orientation import apply, orient
 
@@ -423,8 +424,9 @@ def _orient(xy, conn, ctype, dim):
     shift, scale = frame(xy)
     xy = np.ascontiguousarray((xy - shift) / scale)  # signs of determinants at any scale
     vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-    nbr, same = facet_neighbours(conn, ctype)
-    o = orient(conn, ctype, vals.det_sum, neighbours=(nbr, same))
+    neighbours = facet_neighbours(conn, ctype) if use_compiled(m) else None  # small meshes: by sorting
+    o = orient(conn, ctype, vals.det_sum, neighbours=neighbours)
+    nbr = None if neighbours is None else neighbours[0]
     msgs = []
     if o.n_mixed:
         msgs.append(f"{o.n_mixed} cell(s) are written in the reverse vertex order of their neighbours; they are "
@@ -439,7 +441,8 @@ def _orient(xy, conn, ctype, dim):
     if o.flip.any():
         conn = apply(conn, ctype, o.flip)
         vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-        nbr = facet_neighbours(conn, ctype)[0]  # the reversed cells' facets are numbered anew
+        if nbr is not None:
+            nbr = facet_neighbours(conn, ctype)[0]  # the reversed cells' facets are numbered anew
     q = ct.TABLES.n_q[ctype]
     twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
     if hexes.any() and twisted.sum() > 0.5 * hexes.sum():

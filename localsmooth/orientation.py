@@ -19,7 +19,7 @@ import numpy as np
 
 from ._jit import njit
 from .cells import FACETS, FLIP
-from .incidence import facet_neighbours
+from .incidence import facet_neighbours, use_compiled
 
 
 def _oriented_facets(conn, ctype):
@@ -134,12 +134,18 @@ class Orientation:
 def orient(conn, ctype, signed, neighbours=None) -> Orientation:
     """Which cells to reverse so that neighbours agree and every component has a
     positive signed measure (``signed``: each cell's signed measure). ``neighbours``:
-    :func:`localsmooth.incidence.facet_neighbours` of the cells, if known."""
+    :func:`localsmooth.incidence.facet_neighbours` of the cells, if known; without them
+    a small mesh (:func:`localsmooth.incidence.use_compiled`) is paired by sorting."""
     n = conn.shape[0]
-    nbr, same_f = facet_neighbours(conn, ctype) if neighbours is None else neighbours
-    if not same_f.any() and np.all(signed > 0):  # the common case: nothing to do
-        return Orientation(np.zeros(n, bool), -1, 0, 0, 0)
-    a, b, same = neighbour_pairs(nbr, same_f)
+    if neighbours is None and not use_compiled(n):  # a small mesh: by sorting
+        a, b, same = facet_pairs(conn, ctype)
+        if not same.any() and np.all(signed > 0):  # the common case: nothing to do
+            return Orientation(np.zeros(n, bool), -1, 0, 0, 0)
+    else:
+        nbr, same_f = facet_neighbours(conn, ctype) if neighbours is None else neighbours
+        if not same_f.any() and np.all(signed > 0):
+            return Orientation(np.zeros(n, bool), -1, 0, 0, 0)
+        a, b, same = neighbour_pairs(nbr, same_f)
     root, rel, conflicts = _components(n, a.astype(np.int64), b.astype(np.int64), same)
     roots, comp = np.unique(root, return_inverse=True)
     # the orientation of each component that gives it a positive total measure

@@ -171,3 +171,38 @@ def test_cell_order_is_the_lexicographic_sort(seed, name, duplicates):
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
     assert np.array_equal(_cell_order(conn, rank, order.size), cell_order_by_sorting(conn, rank))
+
+
+@pytest.mark.parametrize("name", ["tri", "mixed2d", "tet", "hybrid"])
+def test_small_and_large_mesh_paths_build_the_same_smoother(name, monkeypatch):
+    """Below COMPILED_MIN_CELLS the set-up sorts; above it, it takes the compiled
+    incidences: the model, the boundary, the order, the colouring and the result agree."""
+    import warnings
+
+    import localsmooth as ls
+    from localsmooth import incidence
+
+    p, cells = MESHES[name]
+    # some cells written in reverse order: the orientation has work to do
+    cells = {t: (np.array(c, copy=True) if t in ("triangle", "quad", "tetra", "hexahedron", "wedge", "pyramid")
+                 else c) for t, c in cells.items()}
+    first = next(t for t in cells if t in ("triangle", "tetra", "hexahedron", "quad"))
+    from localsmooth.cells import MESHIO_TYPES
+    cells[first][::3] = cells[first][::3][:, FLIP[MESHIO_TYPES[first]]]
+
+    def build():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sm = ls.Smoother(p, cells)
+            return sm, sm.smooth(max_iterations=3, tol=0, levels=1)
+
+    assert not incidence.use_compiled(sum(len(c) for c in cells.values()))
+    small, r_small = build()
+    monkeypatch.setattr(incidence, "COMPILED_MIN_CELLS", 0)
+    large, r_large = build()
+    assert large.model.facet_neighbours is not None and small.model.facet_neighbours is None
+    assert small.model.flipped and small.model.flipped == large.model.flipped
+    assert np.array_equal(small.model.conn, large.model.conn)
+    for attr in ("node_order", "cell_order", "boundary", "free", "colour", "colour_ptr", "block_ptr", "colour_nodes"):
+        assert np.array_equal(getattr(small, attr), getattr(large, attr)), attr
+    assert np.array_equal(r_small.points, r_large.points)

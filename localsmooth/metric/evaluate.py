@@ -405,50 +405,30 @@ def _scan_kernel(fam: int):
             dvmin = np.inf
             ninv = 0
             esum = 0.0
-            c0 = (n * ch) // n_chunks
-            c1 = (n * (ch + 1)) // n_chunks
-            if per_cell:  # every cell's values as well (a loop of its own: the monitor's has no stores)
-                for c in range(c0, c1):
-                    th = th_all
-                    v = v_all
-                    if by_cell:  # theta and v per cell (else one of each for the mesh)
-                        th = cp.theta[c]
-                        v = cp.v[c]
-                    emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
+            for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
+                th = th_all
+                v = v_all
+                if by_cell:  # theta and v per cell (else one of each for the mesh)
+                    th = cp.theta[c]
+                    v = cp.v[c]
+                emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
+                if per_cell:
                     det_min[c] = dc
                     n_inv[c] = nc
                     det_sum[c] = dsum
                     energy[c] = ec
                     q_theta[c] = 0.0 if nc > 0 else 1.0 / emax
                     q_0[c] = 0.0 if nc > 0 else 1.0 / bmax
-                    dmin = min(dmin, dc)
-                    if rel:
-                        dvmin = min(dvmin, dc / v)
-                    ninv += nc
-                    esum += ec
-                    if nc > 0:
-                        any_inv = True
-                    else:
-                        emax_all = max(emax_all, emax)
-                        bmax_all = max(bmax_all, bmax)
-            else:
-                for c in range(c0, c1):
-                    th = th_all
-                    v = v_all
-                    if by_cell:
-                        th = cp.theta[c]
-                        v = cp.v[c]
-                    emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
-                    dmin = min(dmin, dc)
-                    if rel:
-                        dvmin = min(dvmin, dc / v)
-                    ninv += nc
-                    esum += ec
-                    if nc > 0:
-                        any_inv = True
-                    else:
-                        emax_all = max(emax_all, emax)
-                        bmax_all = max(bmax_all, bmax)
+                dmin = min(dmin, dc)
+                if rel:
+                    dvmin = min(dvmin, dc / v)
+                ninv += nc
+                esum += ec
+                if nc > 0:
+                    any_inv = True
+                else:
+                    emax_all = max(emax_all, emax)
+                    bmax_all = max(bmax_all, bmax)
             out[ch, 0] = 0.0 if any_inv else (min(1.0, 1.0 / emax_all) if emax_all > 0.0 else 1.0)
             out[ch, 1] = 0.0 if any_inv else (min(1.0, 1.0 / bmax_all) if bmax_all > 0.0 else 1.0)
             out[ch, 2] = dmin

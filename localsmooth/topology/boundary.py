@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..cells import facets
-from ..incidence import N_FACETS, NO_NEIGHBOUR, SHARED, facet_neighbours, facet_vertices, facet_width
+from ..incidence import N_FACETS, NO_NEIGHBOUR, SHARED, facet_neighbours, facet_vertices, facet_width, use_compiled
 
 
 def _facet_keys(f: np.ndarray, n_nodes: int):
@@ -28,12 +28,15 @@ def boundary_facets(conn: np.ndarray, ctype: np.ndarray, adjacency=None, neighbo
     node_cell)`` if already built (:func:`localsmooth.incidence.node_cells`);
     ``neighbours``: the cells' facet neighbours
     (:func:`localsmooth.incidence.facet_neighbours`; only which facets have no or
-    several neighbours is read), if known.
+    several neighbours is read), if known; without them a small mesh
+    (:func:`localsmooth.incidence.use_compiled`) is done by sorting.
     """
     conn = np.asarray(conn)
     width = facet_width(ctype)
     if conn.shape[0] == 0:
         return np.empty((0, width), np.int64), np.empty(0, np.int64), np.empty((0, width), np.int64)
+    if neighbours is None and not use_compiled(conn.shape[0]):  # a small mesh: by sorting
+        return boundary_facets_by_sorting(conn, ctype)
     nbr = facet_neighbours(conn, ctype, adjacency)[0] if neighbours is None else neighbours
     cells, local = np.nonzero(nbr == NO_NEIGHBOUR)
     real = local < N_FACETS[np.asarray(ctype)[cells]]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit
+from ..incidence import use_compiled
 
 
 def _spread(v: np.ndarray, dim: int) -> np.ndarray:
@@ -103,7 +104,10 @@ def locality_orders(points: np.ndarray, conn: np.ndarray):
     node_order = morton_order(points)
     rank = np.empty_like(node_order)
     rank[node_order] = np.arange(node_order.size)
-    cell_order = _cell_order(np.ascontiguousarray(conn, dtype=np.int64), rank, node_order.size)
+    if use_compiled(conn.shape[0]):
+        cell_order = _cell_order(np.ascontiguousarray(conn, dtype=np.int64), rank, node_order.size)
+    else:  # a small mesh: by sorting, without compiling the counting sort
+        cell_order = cell_order_by_sorting(conn, rank)
     return node_order, cell_order
 
 
