@@ -78,7 +78,7 @@ def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), nv, int(n_nodes))
 
 
-@njit
+@njit_leaf
 def _sort4(a, b, c, d):
     """``(a, b, c, d)`` in ascending order (a sorting network)."""
     if a > b:
@@ -94,7 +94,7 @@ def _sort4(a, b, c, d):
     return a, b, c, d
 
 
-@njit
+@njit_leaf
 def _facet_key(conn, c, fverts, t, f, L):
     """The sorted vertex list of facet ``f`` of cell ``c`` (type ``t``), ``-1`` padded in front."""
     v0 = conn[c, fverts[t, f, 0]]
@@ -104,7 +104,7 @@ def _facet_key(conn, c, fverts, t, f, L):
     return _sort4(v0, v1, v2, v3)
 
 
-@njit
+@njit_leaf
 def _facet_sense(conn, c, fverts, t, f, L):
     """The sense in which cell ``c`` traverses its facet ``f``: ``+1`` if its vertex
     cycle goes on from the smallest vertex to a smaller neighbour than it comes from
@@ -122,7 +122,7 @@ def _facet_sense(conn, c, fverts, t, f, L):
     return 1 if nxt < prv else -1
 
 
-@njit
+@njit_leaf
 def _has(conn, c, nv, v):
     """Whether cell ``c`` (``nv`` vertices) has vertex ``v``."""
     for j in range(nv):

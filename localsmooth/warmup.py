@@ -27,11 +27,13 @@ from .cells import (
     TABLES,
 )
 from .driver import Smoother
+from .incidence import facet_neighbours
 from .metric.evaluate import SCAN_KERNELS, cell_params
 from .solve.multilevel import coarse_scratch, coarse_sweep
 from .solve.newton import sweep_params
 from .solve.sweep import kernel_name, sweep_kernel
 from .solve.terms import term_buffers
+from .topology.ordering import cell_order_by_counting
 
 #: the cell names ``localsmooth compile --cells`` takes, and the family of a mesh of that type alone
 CELL_FAMILIES = {"triangle": F_TRIANGLE, "quad": F_QUAD, "tetra": F_TETRA, "hexahedron": F_HEX,
@@ -149,6 +151,20 @@ def _run_variants(fam: int, report) -> list:
     return steps
 
 
+def _run_large_setup(report) -> Step:
+    """The set-up kernels that only meshes of at least
+    :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells use (smaller ones sort)."""
+    p, tri = g.rectangle_triangles(4, 4)
+    sm = Smoother(p, {"triangle": tri})
+
+    def call():
+        tp = sm.topology
+        facet_neighbours(tp.conn, tp.ctype, (tp.node_ptr, tp.node_cell))
+        cell_order_by_counting(tp.conn, np.arange(sm.model.n_points))
+
+    return _timed("set-up of large meshes (facet neighbours, cell order)", call, report)
+
+
 def _run_multilevel(report) -> Step:
     p, tri = g.rectangle_triangles(24, 24)
     sm = Smoother(p, {"triangle": tri})
@@ -171,11 +187,12 @@ def _run_multilevel(report) -> Step:
 
 def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> list:
     """Compile (or load from the cache) every kernel that meshes of ``families``
-    (``F_*`` codes; default all) need: the set-up kernels and the quality scan of each
-    dimension, each sweep variant and, with ``multilevel``, the multilevel kernels.
+    (``F_*`` codes; default all) need: the set-up kernels of large meshes, the set-up
+    and the quality scan of each family, each sweep variant and, with ``multilevel``,
+    the multilevel kernels.
     ``report(step)`` is called after each step; returns the :class:`Step` list."""
     fams = sorted(set(range(len(FAMILY_NAMES)) if families is None else families))
-    steps = []
+    steps = [_run_large_setup(report)] if fams else []
     for fam in fams:
         steps.extend(_run_variants(fam, report))
     if multilevel and fams:

@@ -96,8 +96,8 @@ def test_families_for_cell_names():
 
 
 def test_compile_command(capsys):
-    """``localsmooth compile --cells triangle``: a line per kernel (the set-up, then the
-    two sweep variants of triangles) and the total; nothing of other families. A second
+    """``localsmooth compile --cells triangle``: a line per kernel (the set-up of large
+    meshes, the set-up, then the two sweep variants of triangles) and the total; nothing of other families. A second
     call finds everything in the cache."""
     import io
 
@@ -106,12 +106,13 @@ def test_compile_command(capsys):
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("compiling the kernels into ")
     steps = [ln.split()[0] for ln in lines[1:-1]]
-    assert steps == ["set-up", "sweep_triangle", "sweep_triangle_slide"], lines
-    assert lines[-1].startswith("done in ") and "of 3 step(s) compiled" in lines[-1]
+    assert steps == ["set-up", "set-up", "sweep_triangle", "sweep_triangle_slide"], lines
+    assert "large meshes" in lines[1]
+    assert lines[-1].startswith("done in ") and "of 4 step(s) compiled" in lines[-1]
     out = io.StringIO()
     assert main(["compile", "--cells", "triangle", "--no-multilevel", "-q"], out=out) == EXIT_OK
     lines = out.getvalue().splitlines()
-    assert len(lines) == 2 and "0 of 3 step(s) compiled" in lines[-1], lines
+    assert len(lines) == 2 and "0 of 4 step(s) compiled" in lines[-1], lines
     err = io.StringIO()
     assert main(["compile", "--cells", "hexagon"], out=io.StringIO(), err=err) == EXIT_USAGE
     assert "unknown cell type 'hexagon'" in err.getvalue()

@@ -105,10 +105,16 @@ def locality_orders(points: np.ndarray, conn: np.ndarray):
     rank = np.empty_like(node_order)
     rank[node_order] = np.arange(node_order.size)
     if use_compiled(conn.shape[0]):
-        cell_order = _cell_order(np.ascontiguousarray(conn, dtype=np.int64), rank, node_order.size)
+        cell_order = cell_order_by_counting(conn, rank)
     else:  # a small mesh: by sorting, without compiling the counting sort
         cell_order = cell_order_by_sorting(conn, rank)
     return node_order, cell_order
+
+
+def cell_order_by_counting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """The cell order of :func:`locality_orders` by the compiled counting sort (the form
+    of meshes of at least :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells)."""
+    return _cell_order(np.ascontiguousarray(conn, dtype=np.int64), np.asarray(rank, dtype=np.int64), rank.size)
 
 
 def cell_order_by_sorting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
