@@ -20,7 +20,10 @@ For each case:
   wall-clock cap: time to ``Q_min`` within 1 % of the converged ``Q_min``, time to
   ``I_h`` within 1e-6, total time, sweeps/cycles, final ``Q_min``;
 * the cost of one full cycle in fine-sweep equivalents (median full-cycle time over
-  median single-level sweep time, same run) and the hierarchy's setup time and memory.
+  median single-level sweep time, same run) and the hierarchy's setup time and memory;
+* where a full cycle's time goes (``SmoothResult.iteration_timings``): each coarse level,
+  the fine sweeps, the monitor, the extrapolation, and the first cycle's schedule with
+  the hierarchy's set-up; with ``--traces`` the same for each record of every row.
 
 Times are the driver's per-sweep records (sweep or cycle plus the monitor); the
 setup of the Smoother is excluded, the hierarchy's setup is included in ``auto`` and
@@ -119,6 +122,14 @@ def run_case(kind, nodes, case, cycles, cap, traces=False):
     out["I_ref"], out["q_ref"], out["reference_cycles"] = e_ref, q_ref, ref.sweeps
     out["cycles_to_1e-6"] = next((r.iteration for r in ref.history if r.energy <= e_ref * (1 + 1e-6)), None)
     full_cycle = float(np.median([r.seconds for r in ref.history[1:]]))
+    # where a full cycle's time goes: medians over the reference's cycles after the first
+    # (which builds the hierarchy)
+    parts = ref.iteration_timings[1:] or ref.iteration_timings
+    out["cycle_parts"] = {k: float(np.median([p_[k] for p_ in parts]))
+                          for k in ("schedule", "fine", "monitor", "extrapolation")}
+    out["cycle_parts"]["levels"] = {str(lv): float(np.median([dict(p_["levels"]).get(lv, 0.0) for p_ in parts]))
+                                    for lv in range(1, h.n_levels)}
+    out["first_cycle_schedule_s"] = round(ref.iteration_timings[0]["schedule"], 3)
     rows = {}
     for name, opts in (("single", dict(levels=1)), ("auto", dict(levels="auto")),
                        ("full", dict(levels=30, cycle="full"))):
@@ -137,6 +148,10 @@ def run_case(kind, nodes, case, cycles, cap, traces=False):
                                                         if rec.extrapolation > 0] or [0.0]))}
         if traces:
             rows[name]["record_seconds"] = [round(rec.seconds, 3) for rec in r.history[1:61]]
+            rows[name]["record_parts"] = [{"levels": [[lv, round(t_, 4)] for lv, t_ in p_["levels"]],
+                                           **{k: round(p_[k], 4) for k in ("schedule", "fine", "monitor",
+                                                                          "extrapolation")}}
+                                          for p_ in r.iteration_timings[:60]]
         if name == "single":
             out["fine_sweep_s"] = float(np.median([rec.seconds for rec in r.history[1:]]))
     out["cycle_in_fine_sweeps"] = round(full_cycle / out["fine_sweep_s"], 1)
@@ -167,6 +182,23 @@ def write_md(results, info, path):
         lines.append(f"| {r['kind']} | {r['case']} | {r['nodes']} | {r['levels']} | {r['dofs']} | {r['setup_s']} "
                      f"| {r['hierarchy_bytes_per_node']} | {r['cycle_in_fine_sweeps']} | {fmt(r['cycles_to_1e-6'])} "
                      f"| {r['q_ref']:.4f} |")
+    lines += ["", "## Where a full cycle's time goes", "",
+              "Medians over the reference run's full cycles after the first, in seconds and, in brackets, in "
+              "fine sweeps (the single-level run's median record): each coarse level (1 = the finest coarse "
+              "level), the cycle's fine sweeps, its monitor and its extrapolation. `first` is the first "
+              "cycle's schedule, which builds the hierarchy.", "",
+              "| mesh | case | nodes | first s | levels 1, 2, ... | fine sweeps | monitor | extrapolation "
+              "| whole cycle |",
+              "|---|---|---:|---:|---|---:|---:|---:|---:|"]
+    for r in results:
+        cp_, fs = r["cycle_parts"], r["fine_sweep_s"]
+
+        def both(t_):
+            return f"{t_:.3f} ({t_ / fs:.1f})"
+        lv = ", ".join(both(t_) for _, t_ in sorted(cp_["levels"].items(), key=lambda e: int(e[0])))
+        lines.append(f"| {r['kind']} | {r['case']} | {r['nodes']} | {r['first_cycle_schedule_s']} | {lv} "
+                     f"| {both(cp_['fine'])} | {both(cp_['monitor'])} | {both(cp_['extrapolation'])} "
+                     f"| {r['cycle_in_fine_sweeps']} |")
     lines += ["", "## Time to a converged mesh", "",
               "`t(Q 1%)`: seconds until Q_min is within 1 % of the converged Q_min (sweeps or cycles in "
               "brackets); `t(I 1e-6)`: until I_h is within 1e-6; `total`: the whole run with the default "

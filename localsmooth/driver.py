@@ -593,7 +593,7 @@ class Smoother:
         timings = {"setup": self.setup_seconds, "before": t_loop - t_start,
                    "iterations": t_end - t_loop - hierarchy, "hierarchy": hierarchy}
         return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings,
-                            t_end)
+                            t_end, tuple(it.timings))
 
     def _run_options(self, options, kwargs) -> Options:
         """The options of one call: ``options`` (default: the smoother's) with ``kwargs``
@@ -610,7 +610,8 @@ class Smoother:
         xs = x[self._node_rank] * self._scale + self._shift
         return self.model.full_points(xs) if points is None else restore_layout(points, xs)
 
-    def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings, t_end):
+    def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings, t_end,
+                iteration_timings=()):
         m = self.model
         after = self._report(x, th, v, th_scalar)[0]
         out_points = self._caller_points(x, points)
@@ -622,7 +623,7 @@ class Smoother:
         inverted = self.describe_inverted(after, out_points) if after.n_inverted_points else ()
         timings["after"] = time.perf_counter() - t_end
         return SmoothResult(out_points, tuple(history), converged, reason, before, after, mesh, m,
-                            start_points, n_untangle, inverted, timings)
+                            start_points, n_untangle, inverted, timings, iteration_timings)
 
     def _unconstrained(self) -> np.ndarray:
         """Mask of the moving nodes that are free (not sliding on a constraint)."""

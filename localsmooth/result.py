@@ -58,6 +58,10 @@ class SmoothResult:
     #: hierarchy, built by the first cycle that needs it), ``after`` (the report after
     #: and the result mesh)
     timings: dict = field(default_factory=dict)
+    #: where the time of each iteration went (history[1:]), one dict each:
+    #: ``schedule``, ``levels`` (``(level, seconds)`` per coarse level visited), ``fine``,
+    #: ``monitor``, ``extrapolation`` (:data:`localsmooth.solve.iteration.TIMING_KEYS`)
+    iteration_timings: tuple = ()
 
     @property
     def valid(self) -> bool:

@@ -221,3 +221,16 @@ def test_timings_of_a_run():
     assert records <= t["iterations"] + t["hierarchy"] + 1e-3
     again = sm.smooth(max_iterations=4, tol=0, levels=3, cycle="full")
     assert again.timings["hierarchy"] == 0.0  # kept by the smoother
+    # each iteration's parts: every coarse level, coarsest first, then the fine sweeps
+    for res_, built in ((res, True), (again, False)):
+        parts = res_.iteration_timings
+        assert len(parts) == res_.iterations == 4
+        for rec, part in zip(res_.history[1:], parts):
+            assert [lv for lv, _ in part["levels"]] == list(range(rec.levels - 1, 0, -1)) and rec.levels > 1
+            total = part["schedule"] + sum(s for _, s in part["levels"]) + part["fine"] + part["monitor"] \
+                + part["extrapolation"]
+            assert 0 < total <= rec.seconds and min(s for _, s in part["levels"]) > 0
+        # the first cycle's schedule built the hierarchy
+        assert (parts[0]["schedule"] >= res.timings["hierarchy"]) == built
+    single = sm.smooth(max_iterations=2, tol=0, levels=1)
+    assert [p_["levels"] for p_ in single.iteration_timings] == [(), ()]

@@ -145,29 +145,123 @@ def test_blocks_of_neighbouring_dofs(kind):
     assert n_moved > 0 and base - energy(sm, x, cp) == pytest.approx(dec, rel=1e-6)
 
 
+def _csr(a):
+    """CSR ``(ptr, col, val)`` of a dense non-negative matrix."""
+    ptr = np.concatenate([[0], np.cumsum((a > 0).sum(axis=1))]).astype(np.int64)
+    r, c = np.nonzero(a)
+    return ptr, c.astype(np.int64), a[r, c]
+
+
+def _dense(ptr, col, val, shape):
+    out = np.zeros(shape)
+    for i in range(shape[0]):
+        cols = col[ptr[i]:ptr[i + 1]]
+        assert np.unique(cols).size == cols.size  # no repeated column in a row
+        out[i, cols] = val[ptr[i]:ptr[i + 1]]
+    return out
+
+
 @pytest.mark.parametrize("drop", [0.0, 0.05])
-def test_compose_is_the_sparse_product(drop):
-    """The parallel weight product against a dense product, over several waves of
-    chunks (rows of 7 per chunk), with and without dropped entries."""
+@pytest.mark.parametrize("shape", ["sparse", "wide"])
+def test_compose_is_the_sparse_product(drop, shape):
+    """The parallel weight product against a dense product, over many chunks (rows of 7
+    per chunk), with and without dropped entries; ``wide``: rows of ``F`` with one entry
+    each and dense rows of ``P``, so the product has many more entries than ``F``."""
     rng = np.random.default_rng(5)
 
-    def csr(rows, cols, density):
-        a = rng.uniform(0, 1, (rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
-        ptr = np.concatenate([[0], np.cumsum((a > 0).sum(axis=1))]).astype(np.int64)
-        r, c = np.nonzero(a)
-        return a, (ptr, c.astype(np.int64), a[r, c])
+    def rand(rows, cols, density):
+        return rng.uniform(0, 1, (rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
 
-    fa, f = csr(300, 80, 0.05)
-    pa, p = csr(80, 40, 0.1)
-    ptr, col, val = hierarchy.compose(*f, *p, 40, drop, rows_per_chunk=7)
-    out = np.zeros((300, 40))
-    for i in range(300):
-        out[i, col[ptr[i]:ptr[i + 1]]] = val[ptr[i]:ptr[i + 1]]
-        assert np.unique(col[ptr[i]:ptr[i + 1]]).size == ptr[i + 1] - ptr[i]
+    fa, pa = (rand(300, 80, 0.05), rand(80, 40, 0.1)) if shape == "sparse" else (rand(300, 80, 0.02), rand(80, 40, 0.9))
+    if shape == "wide":
+        fa[np.arange(300), rng.integers(0, 80, 300)] = 0.5
+    ptr, col, val = hierarchy.compose(*_csr(fa), *_csr(pa), 40, drop, rows_per_chunk=7)
+    out = _dense(ptr, col, val, (300, 40))
     ref = fa @ pa
     ref[ref < drop] = 0.0
     assert np.count_nonzero(ref) == col.size
+    if shape == "wide":
+        assert col.size > 3 * np.count_nonzero(fa)
     np.testing.assert_allclose(out, ref, rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("kind", sorted(MESHES))
+def test_graphs_against_sets(kind):
+    """The edge graph of the cells and the graph of the aggregates, against sets of the
+    cell edges and of the aggregates' neighbours: rows ascending, no loops."""
+    from localsmooth.cells import EDGES
+
+    pts, cells = MESHES[kind]()
+    t = ls.Smoother(pts, cells).topology
+    n = t.node_ptr.size - 1
+    nbrs = [set() for _ in range(n)]
+    for cell, code in zip(t.conn, t.ctype):
+        for a, b in EDGES[int(code)]:
+            nbrs[cell[a]].add(int(cell[b]))
+            nbrs[cell[b]].add(int(cell[a]))
+    ptr, adj = hierarchy.node_graph(t)
+    assert [list(adj[ptr[i]:ptr[i + 1]]) for i in range(n)] == [sorted(s) for s in nbrs]
+    agg = np.random.default_rng(1).integers(0, n // 3, n)
+    agg = np.unique(agg, return_inverse=True)[1].astype(np.int64)
+    na = int(agg.max()) + 1
+    q_ptr, q_adj = hierarchy.coarse_graph(ptr, adj, agg, na)
+    ref = [set() for _ in range(na)]
+    for i in range(n):
+        ref[agg[i]].update(int(agg[j]) for j in nbrs[i] if agg[j] != agg[i])
+    assert [list(q_adj[q_ptr[a]:q_ptr[a + 1]]) for a in range(na)] == [sorted(s) for s in ref]
+
+
+def test_transpose_and_jacobi():
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0, 1, (57, 23)) * (rng.uniform(size=(57, 23)) < 0.2)
+    t_ptr, rows, vals = hierarchy.transpose(*_csr(a), 23)
+    assert rows.dtype == np.int32 and vals.dtype == np.float32
+    assert np.array_equal(_dense(t_ptr, rows, vals.astype(float), (23, 57)), a.T.astype(np.float32))
+    assert all(np.all(np.diff(rows[t_ptr[c]:t_ptr[c + 1]]) > 0) for c in range(23))
+    # I - omega D^-1 L of a path graph with a held node
+    ptr = np.array([0, 1, 3, 5, 6], np.int64)
+    adj = np.array([1, 0, 2, 1, 3, 2], np.int64)
+    held = np.array([False, False, True, False])
+    j = _dense(*hierarchy._jacobi(ptr, adj, held, 0.5), (4, 4))
+    np.testing.assert_array_equal(j, [[0.5, 0.5, 0, 0], [0.25, 0.5, 0.25, 0], [0, 0, 0, 0], [0, 0, 0.5, 0.5]])
+
+
+@pytest.mark.parametrize("kind", sorted(MESHES))
+def test_block_conflicts_against_cells(kind):
+    """The blocks' conflict matrix: blocks ``p`` and ``q`` conflict exactly when some cell
+    touches the supports of a dof of each (blocks of 3 dofs)."""
+    pts, cells = MESHES[kind]()
+    sm = ls.Smoother(pts, cells)
+    t = sm.topology
+    nv = TABLES.n_verts[t.ctype]
+    for lev in sm.hierarchy().levels:
+        n_dofs = lev.dof_ptr.size - 1
+        phi_ptr, phi_dof, _ = hierarchy.transpose(lev.dof_ptr, lev.dof_node.astype(np.int64),
+                                                   lev.dof_w.astype(float), t.node_ptr.size - 1)
+        points, conflict = hierarchy.support_and_conflicts(phi_ptr, phi_dof.astype(np.int64), n_dofs, 3, t)
+        assert np.array_equal(points, lev.dof_points)
+        ref = np.zeros_like(conflict)
+        for cell, k in zip(t.conn, nv):
+            blocks = {int(phi_dof[f]) // 3 for v in cell[:k] for f in range(phi_ptr[v], phi_ptr[v + 1])}
+            for p_ in blocks:
+                for q_ in blocks:
+                    ref[p_, q_] = 1
+        assert np.array_equal(conflict, ref)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 threads")
+def test_hierarchy_does_not_depend_on_the_thread_count():
+    pts, cells = square("tri", 40)
+    built = []
+    for k in (1, 2):
+        numba.set_num_threads(k)
+        try:
+            built.append(hierarchy.build_hierarchy(ls.Smoother(pts, cells).topology,
+                                                   ls.Smoother(pts, cells)._unconstrained()))
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    for a, b in zip(*(h.levels for h in built)):
+        assert all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
 @pytest.mark.parametrize("drop", [0.0, hierarchy.DROP])

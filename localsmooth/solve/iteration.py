@@ -32,6 +32,11 @@ CYCLE_FINE_SWEEPS = 3
 #: number of threads (the fine sweep's chunks only share out independent blocks, so
 #: they follow the thread count)
 COARSE_CHUNKS = 16
+#: the parts of an iteration's time in :attr:`Iterations.timings`, s: ``schedule`` (the
+#: level schedule's choice, and the hierarchy's set-up when the iteration builds it),
+#: ``levels`` (``(level, seconds)`` of each coarse level visited, coarsest first; the fine
+#: level is 0), ``fine`` (the fine sweeps), ``monitor``, ``extrapolation``
+TIMING_KEYS = ("schedule", "levels", "fine", "monitor", "extrapolation")
 
 
 class Iterations:
@@ -61,6 +66,8 @@ class Iterations:
         self._spare = np.empty_like(self._monitors["smooth"])
         self._coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
         self._x_start = self._trial = self._unconstrained = None  # the extrapolation's, made at its first cycle
+        #: where each iteration's time went, one dict per :meth:`step` (:data:`TIMING_KEYS`)
+        self.timings = []
 
     def step(self, k: int, eps: float, phase: str, prev: IterationRecord) -> IterationRecord:
         """Iteration ``k`` in ``phase`` with penalty ``eps`` after record ``prev``."""
@@ -70,6 +77,7 @@ class Iterations:
         prm = sweep_params(self.safety, eps)
         n_moved = 0
         visited = schedule.levels_for(k, phase) if schedule is not None else ()
+        t_sched = time.perf_counter()
         # the cycle's start must be a record of the barrier functional
         extrap = CYCLE_EXTRAPOLATION and bool(visited) and phase == prev.phase == "smooth"
         if extrap:
@@ -81,10 +89,14 @@ class Iterations:
         if visited and self._coarse is None:
             rows = max(int(lev.dof_points.max(initial=1)) for lev in schedule.hier.levels)
             self._coarse = coarse_scratch(COARSE_CHUNKS, x.shape[0], rows)
+        level_seconds = []
         for li in visited:
+            t_l = time.perf_counter()
             g, n_l = coarse_sweep(x, topo, TABLES, dim, schedule.hier.levels[li], cp, prm, *self._coarse)
+            level_seconds.append((li + 1, time.perf_counter() - t_l))
             gains.append(g)
             n_moved += n_l
+        t_fine = time.perf_counter()
         n_fine = CYCLE_FINE_SWEEPS if visited else 1
         moved = self.moved
         sweep = sweep_kernel(plan.family, plan.slide)
@@ -94,13 +106,18 @@ class Iterations:
             for fn, ids in plan.projectors:
                 moved[0] += callable_sweep(x, ids, fn, topo, TABLES, cp, prm, self.scratch[0], dim)
             n_moved += int(moved.sum())
+        t_monitor = time.perf_counter()
         monitor = self.monitor = self._monitors["untangle" if phase == "untangle" else "smooth"]
         monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, plan.family)
         e_cycle = float(monitor[:, 4].sum())
+        t_extrap = time.perf_counter()
         factor = 0.0
         if extrap and monitor[:, 3].sum() == 0:
             factor = extrapolate_cycle(x, self._x_start, self._trial, self._unconstrained, prev.energy,
                                        prev.q_min, topo, dim, cp, monitor, self._spare, plan.family)
+        t_done = time.perf_counter()
+        self.timings.append({"schedule": t_sched - t0, "levels": tuple(level_seconds), "fine": t_monitor - t_fine,
+                             "monitor": t_extrap - t_monitor, "extrapolation": t_done - t_extrap})
         rec = IterationRecord(k, float(monitor[:, 0].min()), float(monitor[:, 1].min()),
                               float(monitor[:, 2].min()), int(monitor[:, 3].sum()),
                               float(monitor[:, 4].sum()), n_moved, time.perf_counter() - t0, phase,

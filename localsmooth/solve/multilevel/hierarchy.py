@@ -38,6 +38,13 @@ The hierarchy (:func:`build_hierarchy`), built once per topology:
    after another over cells that stay in the caches (their supports overlap). No list
    of cells is stored: a dof's cells are reached from its nodes' adjacency, each cell
    from the first of its vertices in the support.
+
+Every step but the aggregation and the first prolongator (serial, and cheap) runs in
+parallel compiled code: the edge graph from the node-to-cell incidences, the graph of
+the next level from the aggregates' members, the weight products in two passes (count,
+then write in place), the transposes by pieces of rows, and one pass over the cells per
+level for the support point counts and the blocks' conflicts. Each result is defined
+without reference to the pieces, so the hierarchy does not depend on the thread count.
 """
 
 from __future__ import annotations
@@ -72,11 +79,8 @@ DROP = 1e-3
 COARSE_BLOCK_NODES = 4096
 
 
-#: rows per parallel chunk of the weight products, and chunks per wave (:func:`_compose`)
+#: rows per parallel chunk of the weight products (:func:`_compose`)
 COMPOSE_ROWS = 4096
-
-
-COMPOSE_WAVE = 16
 
 
 #: stop coarsening at a level of at most this many dofs: the levels below it cost as much
@@ -130,64 +134,151 @@ class Hierarchy(NamedTuple):
 
 # ----------------------------------------------------------------------------
 # set-up
+#
+# Every kernel below works in parallel over fixed pieces of its rows, cells or dofs and
+# gives a result that is defined without reference to the pieces (rows sorted, sets,
+# integer counts, sums in the order of a row's entries), so the hierarchy is the same
+# for every number of threads.
 
 
-def node_graph(conn: np.ndarray, ctype: np.ndarray, n: int):
-    """CSR ``(ptr, adj)`` of the graph of cell edges over ``n`` nodes (sorted, no loops)."""
-    heads, tails = [], []
-    for t in np.unique(ctype):
-        cc = conn[ctype == t]
-        for a, b in EDGES[int(t)]:
-            heads.append(cc[:, a])
-            tails.append(cc[:, b])
-    if not heads:
-        return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
-    i = np.concatenate(heads + tails).astype(np.int64)
-    j = np.concatenate(tails + heads).astype(np.int64)
-    return _csr_from_pairs(i, j, n)
+def _corner_neighbours():
+    """``(count, nbr)``: ``nbr[t, k, :count[t, k]]`` are the corners joined to corner
+    ``k`` of a cell of type ``t`` by an edge."""
+    width = max(len(TABLES.n_verts), 1)
+    nv = int(TABLES.n_verts.max())
+    count = np.zeros((width, nv), np.int64)
+    nbr = np.zeros((width, nv, nv), np.int64)
+    for t, edges in enumerate(EDGES):
+        for a, b in edges:
+            nbr[t, a, count[t, a]] = b
+            count[t, a] += 1
+            nbr[t, b, count[t, b]] = a
+            count[t, b] += 1
+    return count, nbr
 
 
-def _csr_from_pairs(i, j, n):
-    """CSR ``(ptr, adj)`` of the pairs ``(i[e], j[e])`` over ``n`` rows: each row's
-    columns sorted and unique, loops ``i == j`` dropped."""
-    i = np.ascontiguousarray(i, dtype=np.int64)
-    j = np.ascontiguousarray(j, dtype=np.int64)
-    return _pairs_to_csr(i, j, n)
+CORNER_COUNT, CORNER_NBR = _corner_neighbours()
 
 
 @njit
-def _pairs_to_csr(i, j, n):
-    # counting sort of the pairs by row, then each (short) row sorted and deduplicated
+def _sort_row(col, lo, hi):
+    """Insertion sort of ``col[lo:hi]`` (short rows)."""
+    for a in range(lo + 1, hi):
+        v = col[a]
+        b = a - 1
+        while b >= lo and col[b] > v:
+            col[b + 1] = col[b]
+            b -= 1
+        col[b + 1] = v
+
+
+@njit
+def _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, stamp, out, pos):
+    """Write the distinct edge neighbours of node ``i`` at ``out[pos:]`` (when ``out``
+    is not empty) and return their number; ``stamp`` holds node numbers."""
+    m = 0
+    for r in range(node_ptr[i], node_ptr[i + 1]):
+        c = node_cell[r]
+        t = ctype[c]
+        k = node_corner[r]
+        for s in range(c_count[t, k]):
+            j = conn[c, c_nbr[t, k, s]]
+            if j != i and stamp[j] != i:
+                stamp[j] = i
+                if out.size:
+                    out[pos + m] = j
+                m += 1
+    return m
+
+
+@njit_parallel
+def _edge_graph(conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, stamps):
+    n = node_ptr.size - 1
+    n_ch = stamps.shape[0]
     ptr = np.zeros(n + 1, np.int64)
-    for e in range(i.size):
-        if i[e] != j[e]:
-            ptr[i[e] + 1] += 1
-    for r in range(n):
-        ptr[r + 1] += ptr[r]
-    fill = ptr[:-1].copy()
-    col = np.empty(ptr[n], np.int64)
-    for e in range(i.size):
-        if i[e] != j[e]:
-            col[fill[i[e]]] = j[e]
-            fill[i[e]] += 1
-    out_ptr = np.zeros(n + 1, np.int64)
-    pos = 0
-    for r in range(n):
-        lo = ptr[r]
-        hi = ptr[r + 1]
-        for a in range(lo + 1, hi):  # insertion sort of the row
-            v = col[a]
-            b = a - 1
-            while b >= lo and col[b] > v:
-                col[b + 1] = col[b]
-                b -= 1
-            col[b + 1] = v
-        for a in range(lo, hi):
-            if a == lo or col[a] != col[a - 1]:
-                col[pos] = col[a]  # pos <= a: compaction in place
-                pos += 1
-        out_ptr[r + 1] = pos
-    return out_ptr, col[:pos].copy()
+    none = np.zeros(0, np.int64)
+    for ch in prange(n_ch):
+        st = stamps[ch]
+        for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
+            ptr[i + 1] = _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, st, none, 0)
+    for i in range(n):
+        ptr[i + 1] += ptr[i]
+    adj = np.empty(ptr[n], np.int64)
+    for ch in prange(n_ch):
+        st = stamps[ch]
+        st[:] = -1
+        for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
+            _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, st, adj, ptr[i])
+            _sort_row(adj, ptr[i], ptr[i + 1])
+    return ptr, adj
+
+
+def _pieces() -> int:
+    """Pieces of a parallel set-up loop: the thread count (results do not depend on it)."""
+    return max(1, numba.config.NUMBA_NUM_THREADS)
+
+
+def node_graph(topo):
+    """CSR ``(ptr, adj)`` of the graph of cell edges of ``topo`` (rows sorted, no loops)."""
+    n = topo.node_ptr.size - 1
+    stamps = np.full((_pieces(), n), -1, np.int64)
+    return _edge_graph(topo.conn, topo.ctype, topo.node_ptr, topo.node_cell, topo.node_corner,
+                       CORNER_COUNT, CORNER_NBR, stamps)
+
+
+@njit
+def _quotient_row(a, ptr, adj, agg, m_ptr, m_node, stamp, out, pos):
+    """Distinct aggregates other than ``a`` next to a member of aggregate ``a``."""
+    m = 0
+    for s in range(m_ptr[a], m_ptr[a + 1]):
+        i = m_node[s]
+        for e in range(ptr[i], ptr[i + 1]):
+            b = agg[adj[e]]
+            if b != a and stamp[b] != a:
+                stamp[b] = a
+                if out.size:
+                    out[pos + m] = b
+                m += 1
+    return m
+
+
+@njit_parallel
+def _quotient_graph(ptr, adj, agg, na, stamps):
+    """CSR graph of the aggregates: two are joined when an edge joins their members
+    (rows sorted, no loops)."""
+    n = ptr.size - 1
+    m_ptr = np.zeros(na + 1, np.int64)
+    for i in range(n):
+        m_ptr[agg[i] + 1] += 1
+    for a in range(na):
+        m_ptr[a + 1] += m_ptr[a]
+    fill = m_ptr[:-1].copy()
+    m_node = np.empty(n, np.int64)
+    for i in range(n):
+        m_node[fill[agg[i]]] = i
+        fill[agg[i]] += 1
+    n_ch = stamps.shape[0]
+    q_ptr = np.zeros(na + 1, np.int64)
+    none = np.zeros(0, np.int64)
+    for ch in prange(n_ch):
+        st = stamps[ch]
+        for a in range((na * ch) // n_ch, (na * (ch + 1)) // n_ch):
+            q_ptr[a + 1] = _quotient_row(a, ptr, adj, agg, m_ptr, m_node, st, none, 0)
+    for a in range(na):
+        q_ptr[a + 1] += q_ptr[a]
+    q_adj = np.empty(q_ptr[na], np.int64)
+    for ch in prange(n_ch):
+        st = stamps[ch]
+        st[:] = -1
+        for a in range((na * ch) // n_ch, (na * (ch + 1)) // n_ch):
+            _quotient_row(a, ptr, adj, agg, m_ptr, m_node, st, q_adj, q_ptr[a])
+            _sort_row(q_adj, q_ptr[a], q_ptr[a + 1])
+    return q_ptr, q_adj
+
+
+def coarse_graph(ptr, adj, agg, na):
+    """The graph of the next level: aggregates joined when an edge joins their members."""
+    return _quotient_graph(ptr, adj, agg, na, np.full((_pieces(), na), -1, np.int64))
 
 
 @njit
@@ -253,7 +344,8 @@ def _aggregate(ptr, adj, held, radius):
 @njit
 def _prolongator(ptr, adj, agg, held_agg, omega):
     """Rows of ``P = (I - omega D^-1 L) P_tent`` over the nodes of one level, columns of
-    held aggregates dropped. Returns CSR ``(p_ptr, p_col, p_val)``."""
+    held aggregates dropped. Returns CSR
+    ``(p_ptr, p_col, p_val)``."""
     n = ptr.size - 1
     cap = n + adj.size
     p_ptr = np.zeros(n + 1, np.int64)
@@ -287,45 +379,37 @@ def _prolongator(ptr, adj, agg, held_agg, omega):
     return p_ptr, p_col[:pos].copy(), p_val[:pos].copy()
 
 
-@njit
+@njit_parallel
 def _jacobi(ptr, adj, held, omega):
-    """CSR of ``I - omega D^-1 L`` over the nodes of one level, held rows zero."""
+    """CSR of ``I - omega D^-1 L`` over the nodes of one level, held rows zero; a row
+    holds its diagonal first, then its neighbours in order."""
     n = ptr.size - 1
     j_ptr = np.zeros(n + 1, np.int64)
-    j_col = np.empty(n + adj.size, np.int64)
-    j_val = np.empty(n + adj.size)
-    pos = 0
     for i in range(n):
+        j_ptr[i + 1] = j_ptr[i] + (0 if held[i] else 1 + ptr[i + 1] - ptr[i])
+    j_col = np.empty(j_ptr[n], np.int64)
+    j_val = np.empty(j_ptr[n])
+    for i in prange(n):
+        if held[i]:
+            continue
         deg = ptr[i + 1] - ptr[i]
-        if not held[i]:
-            j_col[pos] = i
-            j_val[pos] = 1.0 - omega if deg > 0 else 1.0
+        pos = j_ptr[i]
+        j_col[pos] = i
+        j_val[pos] = 1.0 - omega if deg > 0 else 1.0
+        for e in range(ptr[i], ptr[i + 1]):
             pos += 1
-            for e in range(ptr[i], ptr[i + 1]):
-                j_col[pos] = adj[e]
-                j_val[pos] = omega / deg
-                pos += 1
-        j_ptr[i + 1] = pos
-    return j_ptr, j_col[:pos].copy(), j_val[:pos].copy()
+            j_col[pos] = adj[e]
+            j_val[pos] = omega / deg
+    return j_ptr, j_col, j_val
 
 
 @njit
-def _chunk_bound(f_ptr, f_col, p_ptr, lo, hi):
-    """Products of rows ``lo:hi`` of ``F P``: a bound on their entries."""
-    tot = 0
-    for i in range(lo, hi):
-        for e in range(f_ptr[i], f_ptr[i + 1]):
-            a = f_col[e]
-            tot += p_ptr[a + 1] - p_ptr[a]
-    return tot
-
-
-@njit
-def _chunk_product(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, hi, acc, mark, cols, t_col, t_val, row_len):
-    """Rows ``lo:hi`` of ``F P`` into ``t_col``/``t_val`` (their entries one after
-    another) and each row's length into ``row_len[i + 1]``; returns the entries
-    written. ``mark`` holds row numbers, so it needs no reset between rows."""
-    q = 0
+def _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, hi, acc, mark, cols, out_ptr, out_col, out_val):
+    """Rows ``lo:hi`` of ``F P``, each row's columns in the order they are first reached
+    and each sum in the order of the row's entries in ``F``. With ``out_col`` empty,
+    counts each row's kept entries into ``out_ptr[i + 1]``; else writes the row at
+    ``out_ptr[i]``. ``mark`` holds row numbers, so it needs no reset between rows."""
+    write = out_col.size > 0
     for i in range(lo, hi):
         m = 0
         for e in range(f_ptr[i], f_ptr[i + 1]):
@@ -339,66 +423,46 @@ def _chunk_product(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, hi, acc, 
                     cols[m] = b
                     m += 1
                 acc[b] += w * p_val[r]
-        kept = 0
+        q = out_ptr[i] if write else 0
         for s in range(m):
             b = cols[s]
             if acc[b] >= drop:
-                t_col[q] = b
-                t_val[q] = acc[b]
+                if write:
+                    out_col[q] = b
+                    out_val[q] = acc[b]
                 q += 1
-                kept += 1
-        row_len[i + 1] = kept
-    return q
+        if not write:
+            out_ptr[i + 1] = q
 
 
 @njit_parallel
 def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols):
     """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed.
 
-    The rows are cut into chunks of ``rows_per_chunk``; waves of :data:`COMPOSE_WAVE`
-    chunks are computed in parallel into scratch bounded by each chunk's count of
-    products, then appended in chunk order, so the result (each row's columns in the
-    order they are first reached) does not depend on the number of threads. ``acc``,
-    ``mark`` (-1) and ``cols`` are ``(threads, columns of P)`` scratch."""
+    Two passes over chunks of ``rows_per_chunk`` rows in parallel: the first counts
+    each row's kept entries, the second writes them in place. A row's entries (in the
+    order they are first reached) and sums depend on the row alone, so the result
+    does not depend on the number of threads. ``acc``, ``mark`` (-1) and ``cols`` are
+    ``(threads, columns of P)`` scratch."""
     n = f_ptr.size - 1
     n_chunks = -(-n // rows_per_chunk)
-    bound = np.zeros(n_chunks, np.int64)
-    for ch in prange(n_chunks):
-        bound[ch] = _chunk_bound(f_ptr, f_col, p_ptr, ch * rows_per_chunk, min(n, (ch + 1) * rows_per_chunk))
     out_ptr = np.zeros(n + 1, np.int64)
-    cap = max(16, 2 * f_col.size)
-    out_col = np.empty(cap, np.int64)
-    out_val = np.empty(cap)
-    pos = 0
-    for w0 in range(0, n_chunks, COMPOSE_WAVE):
-        nw = min(n_chunks, w0 + COMPOSE_WAVE) - w0
-        width = max(1, bound[w0:w0 + nw].max())
-        t_col = np.empty((nw, width), np.int64)
-        t_val = np.empty((nw, width))
-        t_len = np.zeros(nw, np.int64)
-        for k in prange(nw):
-            tid = numba.get_thread_id()
-            lo = (w0 + k) * rows_per_chunk
-            t_len[k] = _chunk_product(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, min(n, lo + rows_per_chunk),
-                                      acc[tid], mark[tid], cols[tid], t_col[k], t_val[k], out_ptr)
-        need = pos + t_len.sum()
-        if need > cap:
-            cap = 2 * need
-            grown_col = np.empty(cap, np.int64)
-            grown_val = np.empty(cap)
-            for qq in range(pos):
-                grown_col[qq] = out_col[qq]
-                grown_val[qq] = out_val[qq]
-            out_col = grown_col
-            out_val = grown_val
-        for kk in range(nw):
-            for qq in range(t_len[kk]):
-                out_col[pos] = t_col[kk, qq]
-                out_val[pos] = t_val[kk, qq]
-                pos += 1
+    none_col = np.zeros(0, np.int64)
+    none_val = np.zeros(0)
+    for ch in prange(n_chunks):
+        tid = numba.get_thread_id()
+        _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, ch * rows_per_chunk,
+                      min(n, (ch + 1) * rows_per_chunk), acc[tid], mark[tid], cols[tid], out_ptr, none_col, none_val)
     for i in range(n):
         out_ptr[i + 1] += out_ptr[i]
-    return out_ptr, out_col[:pos].copy(), out_val[:pos].copy()
+    out_col = np.empty(out_ptr[n], np.int64)
+    out_val = np.empty(out_ptr[n])
+    mark[:] = -1
+    for ch in prange(n_chunks):
+        tid = numba.get_thread_id()
+        _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, ch * rows_per_chunk,
+                      min(n, (ch + 1) * rows_per_chunk), acc[tid], mark[tid], cols[tid], out_ptr, out_col, out_val)
+    return out_ptr, out_col, out_val
 
 
 def compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop, rows_per_chunk=COMPOSE_ROWS):
@@ -408,101 +472,99 @@ def compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop, rows_per_chu
                     np.zeros((k, n_cols)), np.full((k, n_cols), -1, np.int64), np.empty((k, n_cols), np.int64))
 
 
-@njit
-def _transpose(ptr, col, val, n_cols):
-    """CSR of the transpose (a counting sort by column; rows stay ascending)."""
+@njit_parallel
+def _transpose(ptr, col, val, renum, counts):
+    """CSR of the transpose, ``(t_ptr, rows int32, values float32)``, of the matrix whose
+    entry ``e`` is in column ``renum[col[e]]``: each column's rows ascending. The rows
+    are cut into ``counts.shape[0]`` pieces; ``counts`` (zeros, pieces x columns) takes
+    each piece's entries per column, and so its place in every column."""
+    n_cols = counts.shape[1]
     n = ptr.size - 1
+    n_ch = counts.shape[0]
+    for ch in prange(n_ch):
+        for e in range(ptr[(n * ch) // n_ch], ptr[(n * (ch + 1)) // n_ch]):
+            counts[ch, renum[col[e]]] += 1
     t_ptr = np.zeros(n_cols + 1, np.int64)
-    for e in range(col.size):
-        t_ptr[col[e] + 1] += 1
     for a in range(n_cols):
-        t_ptr[a + 1] += t_ptr[a]
-    fill = t_ptr[:-1].copy()
-    rows = np.empty(col.size, np.int64)
-    vals = np.empty(col.size, val.dtype)
-    for i in range(n):
-        for e in range(ptr[i], ptr[i + 1]):
-            a = col[e]
-            rows[fill[a]] = i
-            vals[fill[a]] = val[e]
-            fill[a] += 1
+        s = t_ptr[a]
+        for ch in range(n_ch):
+            c = counts[ch, a]
+            counts[ch, a] = s
+            s += c
+        t_ptr[a + 1] = s
+    rows = np.empty(col.size, np.int32)
+    vals = np.empty(col.size, np.float32)
+    for ch in prange(n_ch):
+        fill = counts[ch]
+        for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
+            for e in range(ptr[i], ptr[i + 1]):
+                a = renum[col[e]]
+                rows[fill[a]] = i
+                vals[fill[a]] = val[e]
+                fill[a] += 1
     return t_ptr, rows, vals
 
 
+def transpose(ptr, col, val, n_cols, renum=None):
+    """:func:`_transpose` with its scratch; ``renum`` (default: none) numbers the columns."""
+    if renum is None:
+        renum = np.arange(n_cols, dtype=np.int64)
+    return _transpose(ptr, col, val, renum, np.zeros((_pieces(), n_cols), np.int64))
+
+
 @njit_parallel
-def _support_points(dof_ptr, dof_node, ctype, n_q, node_ptr, node_cell, stamps):
-    """Quadrature points of the cells each dof's support touches (parallel over fixed
-    chunks of dofs; each thread stamps the cells it has counted with the dof's number
-    in its row of ``stamps``, ``(threads, cells)`` of -1)."""
-    n_dofs = dof_ptr.size - 1
-    points = np.zeros(n_dofs, np.int64)
-    n_ch = 64
+def _cell_pass(phi_ptr, phi_dof, renum, size, conn, ctype, n_verts, n_q, dstamp, bstamp, blist, points, conflict):
+    """One pass over the cells of a level: each cell adds its quadrature points to every
+    dof whose support it touches (a dof's support touches the cells of which a vertex
+    has a weight of it), into its piece's row of ``points``, and marks every pair of
+    blocks (``size`` consecutive dofs) whose supports it touches in ``conflict``; the
+    dof of entry ``f`` is ``renum[phi_dof[f]]``.
+    Per piece scratch: ``dstamp`` over dofs, ``bstamp`` and ``blist`` over blocks (-1);
+    every write to ``conflict`` is a 1, so its pieces may meet."""
+    n_cells = conn.shape[0]
+    n_ch = dstamp.shape[0]
     for ch in prange(n_ch):
-        st = stamps[numba.get_thread_id()]
-        for a in range((n_dofs * ch) // n_ch, (n_dofs * (ch + 1)) // n_ch):
-            p = 0
-            for e in range(dof_ptr[a], dof_ptr[a + 1]):
-                j = dof_node[e]
-                for r in range(node_ptr[j], node_ptr[j + 1]):
-                    c = node_cell[r]
-                    if st[c] != a:
-                        st[c] = a
-                        p += n_q[ctype[c]]
-            points[a] = p
-    return points
-
-
-@njit
-def _block_conflicts(bk, size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell, stamp,
-                     vstamp, row):
-    """Set ``row[o]`` for every block ``o`` whose dofs' supports share a cell with those of
-    block ``bk`` (blocks of ``size`` consecutive dofs: block ``a // size`` holds dof
-    ``a``). A dof ``b`` shares cell ``c`` with a support exactly when a vertex of ``c``
-    has a weight of ``b`` (the rows ``phi_ptr``/``phi_dof`` give each node's dofs). The
-    block's cells and their vertices are visited once each (``stamp``, ``vstamp``
-    hold block numbers), however much its dofs' supports overlap."""
-    n_dofs = dof_ptr.size - 1
-    for a in range(bk * size, min(n_dofs, (bk + 1) * size)):
-        for e in range(dof_ptr[a], dof_ptr[a + 1]):
-            j = dof_node[e]
-            for r in range(node_ptr[j], node_ptr[j + 1]):
-                c = node_cell[r]
-                if stamp[c] == bk:
-                    continue
-                stamp[c] = bk
-                for k in range(n_verts[ctype[c]]):
-                    v = conn[c, k]
-                    if vstamp[v] == bk:
+        ds = dstamp[ch]
+        bs = bstamp[ch]
+        bl = blist[ch]
+        pts = points[ch]
+        for c in range((n_cells * ch) // n_ch, (n_cells * (ch + 1)) // n_ch):
+            t = ctype[c]
+            nq = n_q[t]
+            nb = 0
+            for k in range(n_verts[t]):
+                v = conn[c, k]
+                for f in range(phi_ptr[v], phi_ptr[v + 1]):
+                    a = renum[phi_dof[f]]
+                    if ds[a] == c:
                         continue
-                    vstamp[v] = bk
-                    for f in range(phi_ptr[v], phi_ptr[v + 1]):
-                        row[phi_dof[f] // size] = 1
+                    ds[a] = c
+                    pts[a] += nq
+                    b = a // size
+                    if bs[b] != c:
+                        bs[b] = c
+                        bl[nb] = b
+                        nb += 1
+            for p in range(nb):
+                for q in range(nb):
+                    conflict[bl[p], bl[q]] = 1
 
 
-@njit_parallel
-def _block_conflict_matrix(size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell,
-                           stamp, vstamp, conflict):
-    """:func:`_block_conflicts` of every block into the rows of ``conflict`` (zeros,
-    blocks x blocks), in parallel; ``stamp`` and ``vstamp`` are ``(threads, cells)`` and
-    ``(threads, nodes)`` of -1."""
-    for bk in prange(conflict.shape[0]):
-        tid = numba.get_thread_id()
-        _block_conflicts(bk, size, dof_ptr, dof_node, phi_ptr, phi_dof, conn, ctype, n_verts, node_ptr, node_cell,
-                         stamp[tid], vstamp[tid], conflict[bk])
-
-
-def block_colours(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo) -> np.ndarray:
-    """Colour of each block of ``size`` consecutive dofs, such that no cell touches the
-    supports of two blocks of one colour. The conflicts are found in parallel, the
-    colours greedily in block order (the same for any number of threads). The blocks
-    are few (:func:`block_size`), so their conflicts are kept as a dense matrix."""
-    n_blocks = -(-(dof_ptr.size - 1) // size)
-    k = numba.config.NUMBA_NUM_THREADS
+def support_and_conflicts(phi_ptr, phi_dof, n_dofs, size, topo, renum=None):
+    """``(points, conflict)``: the quadrature points of the cells each dof's support
+    touches, and the dense conflict matrix of the blocks of ``size`` consecutive dofs
+    (two conflict when a cell touches the supports of a dof of each); ``renum`` (default:
+    none) numbers the dofs of ``phi_dof``."""
+    if renum is None:
+        renum = np.arange(n_dofs, dtype=np.int64)
+    k = _pieces()
+    n_blocks = -(-n_dofs // size)
+    points = np.zeros((k, n_dofs), np.int64)
     conflict = np.zeros((n_blocks, n_blocks), np.uint8)
-    _block_conflict_matrix(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo.conn, topo.ctype, TABLES.n_verts,
-                           topo.node_ptr, topo.node_cell, np.full((k, topo.conn.shape[0]), -1, np.int64),
-                           np.full((k, phi_ptr.size - 1), -1, np.int64), conflict)
-    return greedy_colours_dense(conflict)
+    _cell_pass(phi_ptr, phi_dof, renum, size, topo.conn, topo.ctype, TABLES.n_verts, TABLES.n_q,
+               np.full((k, n_dofs), -1, np.int64), np.full((k, n_blocks), -1, np.int64),
+               np.empty((k, n_blocks), np.int64), points, conflict)
+    return points.sum(axis=0), conflict
 
 
 def block_size(n_dofs: int, n_free: int) -> int:
@@ -512,13 +574,11 @@ def block_size(n_dofs: int, n_free: int) -> int:
     return max(1, min(COARSE_BLOCK_NODES * n_dofs // max(1, n_free), n_dofs // 64))
 
 
-def _level(phi_ptr, phi_dof, phi_val, n_dofs, n_free, topo) -> Level:
-    dof_ptr, dof_node, dof_w = _transpose(phi_ptr, phi_dof, phi_val, n_dofs)
-    n_cells = topo.conn.shape[0]
-    stamps = np.full((numba.config.NUMBA_NUM_THREADS, n_cells), -1, np.int64)
-    points = _support_points(dof_ptr, dof_node, topo.ctype, TABLES.n_q, topo.node_ptr, topo.node_cell, stamps)
+def _level(phi_ptr, phi_dof, phi_val, renum, n_dofs, n_free, topo) -> Level:
+    dof_ptr, dof_node, dof_w = transpose(phi_ptr, phi_dof, phi_val, n_dofs, renum)
     size = block_size(n_dofs, n_free)
-    colour = block_colours(size, dof_ptr, dof_node, phi_ptr, phi_dof, topo)
+    points, conflict = support_and_conflicts(phi_ptr, phi_dof, n_dofs, size, topo, renum)
+    colour = greedy_colours_dense(conflict)
     n_col = int(colour.max()) + 1 if n_dofs else 0
     colour_ptr = np.zeros(n_col + 1, np.int64)
     np.cumsum(np.bincount(colour, minlength=n_col), out=colour_ptr[1:])
@@ -528,8 +588,7 @@ def _level(phi_ptr, phi_dof, phi_val, n_dofs, n_free, topo) -> Level:
     np.cumsum(sizes, out=block_ptr[1:])
     dofs = (order[:, None] * size + np.arange(size)[None, :])
     dofs = dofs[dofs < n_dofs].astype(np.int64) if order.size else np.zeros(0, np.int64)
-    return Level(dof_ptr, dof_node.astype(np.int32), dof_w.astype(np.float32), colour_ptr, block_ptr,
-                 np.ascontiguousarray(dofs), points)
+    return Level(dof_ptr, dof_node, dof_w, colour_ptr, block_ptr, np.ascontiguousarray(dofs), points)
 
 
 def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: int = COARSEST_DOFS) -> Hierarchy:
@@ -542,7 +601,7 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
     """
     t0 = time.perf_counter()
     n = topo.node_ptr.size - 1
-    ptr, adj = node_graph(topo.conn, topo.ctype, n)
+    ptr, adj = node_graph(topo)
     held = ~np.asarray(movable, dtype=bool)
     # Phi_0: identity on the movable nodes
     phi_ptr = np.zeros(n + 1, np.int64)
@@ -567,11 +626,9 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
         phi_ptr, phi_col, phi_val = compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
         # dofs numbered among the movable aggregates only
         renum = np.cumsum(~held_agg) - 1
-        lev_col = np.ascontiguousarray(renum[phi_col])
-        levels.append(_level(phi_ptr, lev_col, phi_val, na_free, n_fine, topo))
+        levels.append(_level(phi_ptr, phi_col, phi_val, renum, na_free, n_fine, topo))
         # graph of the next level
-        i = np.repeat(np.arange(n, dtype=np.int64), np.diff(ptr))
-        ptr, adj = _csr_from_pairs(agg[i], agg[adj], na)
+        ptr, adj = coarse_graph(ptr, adj, agg, na)
         held = held_agg
         n, n_free = na, na_free
     return Hierarchy(tuple(levels), time.perf_counter() - t0)
