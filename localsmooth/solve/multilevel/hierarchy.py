@@ -191,44 +191,10 @@ def _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, 
     return m
 
 
-@njit_parallel
-def _edge_graph(conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, stamps):
-    n = node_ptr.size - 1
-    n_ch = stamps.shape[0]
-    ptr = np.zeros(n + 1, np.int64)
-    none = np.zeros(0, np.int64)
-    for ch in prange(n_ch):
-        st = stamps[ch]
-        for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
-            ptr[i + 1] = _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, st, none, 0)
-    for i in range(n):
-        ptr[i + 1] += ptr[i]
-    adj = np.empty(ptr[n], np.int64)
-    for ch in prange(n_ch):
-        st = stamps[ch]
-        st[:] = -1
-        for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
-            _node_row(i, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, st, adj, ptr[i])
-            _sort_row(adj, ptr[i], ptr[i + 1])
-    return ptr, adj
-
-
-def _pieces() -> int:
-    """Pieces of a parallel set-up loop: the thread count (results do not depend on it)."""
-    return max(1, numba.config.NUMBA_NUM_THREADS)
-
-
-def node_graph(topo):
-    """CSR ``(ptr, adj)`` of the graph of cell edges of ``topo`` (rows sorted, no loops)."""
-    n = topo.node_ptr.size - 1
-    stamps = np.full((_pieces(), n), -1, np.int64)
-    return _edge_graph(topo.conn, topo.ctype, topo.node_ptr, topo.node_cell, topo.node_corner,
-                       CORNER_COUNT, CORNER_NBR, stamps)
-
-
 @njit
-def _quotient_row(a, ptr, adj, agg, m_ptr, m_node, stamp, out, pos):
-    """Distinct aggregates other than ``a`` next to a member of aggregate ``a``."""
+def _group_row(a, ptr, adj, agg, m_ptr, m_node, stamp, out, pos):
+    """Write the distinct aggregates other than ``a`` next to a member of aggregate
+    ``a`` at ``out[pos:]`` (when ``out`` is not empty) and return their number."""
     m = 0
     for s in range(m_ptr[a], m_ptr[a + 1]):
         i = m_node[s]
@@ -243,42 +209,66 @@ def _quotient_row(a, ptr, adj, agg, m_ptr, m_node, stamp, out, pos):
 
 
 @njit_parallel
-def _quotient_graph(ptr, adj, agg, na, stamps):
-    """CSR graph of the aggregates: two are joined when an edge joins their members
-    (rows sorted, no loops)."""
-    n = ptr.size - 1
-    m_ptr = np.zeros(na + 1, np.int64)
-    for i in range(n):
-        m_ptr[agg[i] + 1] += 1
-    for a in range(na):
-        m_ptr[a + 1] += m_ptr[a]
-    fill = m_ptr[:-1].copy()
-    m_node = np.empty(n, np.int64)
-    for i in range(n):
-        m_node[fill[agg[i]]] = i
-        fill[agg[i]] += 1
+def _graph_pass(quotient, g_ptr, g_adj, stamps, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, ptr,
+                adj, agg, m_ptr, m_node):
+    """One pass over the rows of a graph, in pieces (one per row of ``stamps``, -1): the
+    edge graph of the cells (rows: nodes) or, with ``quotient``, the graph of the
+    aggregates ``agg`` of the graph ``ptr``/``adj`` (rows: aggregates, members
+    ``m_node[m_ptr[a]:m_ptr[a + 1]]``). With ``g_adj`` empty, counts each row into
+    ``g_ptr[r + 1]``; else writes the rows at ``g_ptr[r]``, ascending."""
+    n = g_ptr.size - 1
     n_ch = stamps.shape[0]
-    q_ptr = np.zeros(na + 1, np.int64)
-    none = np.zeros(0, np.int64)
     for ch in prange(n_ch):
         st = stamps[ch]
-        for a in range((na * ch) // n_ch, (na * (ch + 1)) // n_ch):
-            q_ptr[a + 1] = _quotient_row(a, ptr, adj, agg, m_ptr, m_node, st, none, 0)
-    for a in range(na):
-        q_ptr[a + 1] += q_ptr[a]
-    q_adj = np.empty(q_ptr[na], np.int64)
-    for ch in prange(n_ch):
-        st = stamps[ch]
-        st[:] = -1
-        for a in range((na * ch) // n_ch, (na * (ch + 1)) // n_ch):
-            _quotient_row(a, ptr, adj, agg, m_ptr, m_node, st, q_adj, q_ptr[a])
-            _sort_row(q_adj, q_ptr[a], q_ptr[a + 1])
-    return q_ptr, q_adj
+        for r in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
+            pos = g_ptr[r] if g_adj.size else 0
+            if quotient:
+                m = _group_row(r, ptr, adj, agg, m_ptr, m_node, st, g_adj, pos)
+            else:
+                m = _node_row(r, conn, ctype, node_ptr, node_cell, node_corner, c_count, c_nbr, st, g_adj, pos)
+            if g_adj.size:
+                _sort_row(g_adj, pos, pos + m)
+            else:
+                g_ptr[r + 1] = m
+
+
+def _pieces() -> int:
+    """Pieces of a parallel set-up loop: the thread count (results do not depend on it)."""
+    return max(1, numba.config.NUMBA_NUM_THREADS)
+
+
+def _two_passes(n_rows, n_stamp, quotient, *args):
+    """:func:`_graph_pass` twice: counts, then the rows in place."""
+    stamps = np.full((_pieces(), n_stamp), -1, np.int64)
+    g_ptr = np.zeros(n_rows + 1, np.int64)
+    _graph_pass(quotient, g_ptr, np.zeros(0, np.int64), stamps, *args)
+    np.cumsum(g_ptr, out=g_ptr)
+    g_adj = np.empty(g_ptr[-1], np.int64)
+    stamps[:] = -1
+    _graph_pass(quotient, g_ptr, g_adj, stamps, *args)
+    return g_ptr, g_adj
+
+
+_NONE = np.zeros(0, np.int64)
+_NONE2 = np.zeros((0, 0), np.int64)
+_NONE3 = np.zeros((0, 0, 0), np.int64)
+
+
+def node_graph(topo):
+    """CSR ``(ptr, adj)`` of the graph of cell edges of ``topo`` (rows sorted, no loops)."""
+    n = topo.node_ptr.size - 1
+    return _two_passes(n, n, False, topo.conn, topo.ctype, topo.node_ptr, topo.node_cell, topo.node_corner,
+                       CORNER_COUNT, CORNER_NBR, _NONE, _NONE, _NONE, _NONE, _NONE)
 
 
 def coarse_graph(ptr, adj, agg, na):
-    """The graph of the next level: aggregates joined when an edge joins their members."""
-    return _quotient_graph(ptr, adj, agg, na, np.full((_pieces(), na), -1, np.int64))
+    """The graph of the next level: aggregates joined when an edge joins their members
+    (rows sorted, no loops)."""
+    order = np.argsort(agg, kind="stable")  # members of each aggregate, ascending
+    m_ptr = np.zeros(na + 1, np.int64)
+    np.cumsum(np.bincount(agg, minlength=na), out=m_ptr[1:])
+    return _two_passes(na, na, True, _NONE2, _NONE, _NONE, _NONE, _NONE, _NONE2, _NONE3, ptr, adj, agg, m_ptr,
+                       order.astype(np.int64))
 
 
 @njit
@@ -379,7 +369,7 @@ def _prolongator(ptr, adj, agg, held_agg, omega):
     return p_ptr, p_col[:pos].copy(), p_val[:pos].copy()
 
 
-@njit_parallel
+@njit
 def _jacobi(ptr, adj, held, omega):
     """CSR of ``I - omega D^-1 L`` over the nodes of one level, held rows zero; a row
     holds its diagonal first, then its neighbours in order."""
@@ -389,7 +379,7 @@ def _jacobi(ptr, adj, held, omega):
         j_ptr[i + 1] = j_ptr[i] + (0 if held[i] else 1 + ptr[i + 1] - ptr[i])
     j_col = np.empty(j_ptr[n], np.int64)
     j_val = np.empty(j_ptr[n])
-    for i in prange(n):
+    for i in range(n):
         if held[i]:
             continue
         deg = ptr[i + 1] - ptr[i]
@@ -436,80 +426,73 @@ def _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, lo, hi, acc, m
 
 
 @njit_parallel
-def _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols):
-    """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed.
-
-    Two passes over chunks of ``rows_per_chunk`` rows in parallel: the first counts
-    each row's kept entries, the second writes them in place. A row's entries (in the
-    order they are first reached) and sums depend on the row alone, so the result
-    does not depend on the number of threads. ``acc``, ``mark`` (-1) and ``cols`` are
-    ``(threads, columns of P)`` scratch."""
+def _product_pass(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols, out_ptr, out_col,
+                  out_val):
+    """:func:`_product_rows` over chunks of ``rows_per_chunk`` rows in parallel; ``acc``,
+    ``mark`` (-1) and ``cols`` are ``(threads, columns of P)`` scratch."""
     n = f_ptr.size - 1
-    n_chunks = -(-n // rows_per_chunk)
-    out_ptr = np.zeros(n + 1, np.int64)
-    none_col = np.zeros(0, np.int64)
-    none_val = np.zeros(0)
-    for ch in prange(n_chunks):
-        tid = numba.get_thread_id()
-        _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, ch * rows_per_chunk,
-                      min(n, (ch + 1) * rows_per_chunk), acc[tid], mark[tid], cols[tid], out_ptr, none_col, none_val)
-    for i in range(n):
-        out_ptr[i + 1] += out_ptr[i]
-    out_col = np.empty(out_ptr[n], np.int64)
-    out_val = np.empty(out_ptr[n])
-    mark[:] = -1
-    for ch in prange(n_chunks):
+    for ch in prange(-(-n // rows_per_chunk)):
         tid = numba.get_thread_id()
         _product_rows(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, ch * rows_per_chunk,
                       min(n, (ch + 1) * rows_per_chunk), acc[tid], mark[tid], cols[tid], out_ptr, out_col, out_val)
-    return out_ptr, out_col, out_val
 
 
 def compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop, rows_per_chunk=COMPOSE_ROWS):
-    """:func:`_compose` with its scratch."""
+    """Row-wise product ``F P`` of two CSR matrices; entries below ``drop`` removed.
+
+    Two passes of :func:`_product_pass`: the first counts each row's kept entries, the
+    second writes them in place. A row's entries (in the order they are first reached)
+    and sums depend on the row alone, so the result does not depend on the number of
+    threads."""
     k = numba.config.NUMBA_NUM_THREADS
-    return _compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk,
-                    np.zeros((k, n_cols)), np.full((k, n_cols), -1, np.int64), np.empty((k, n_cols), np.int64))
+    n = f_ptr.size - 1
+    acc, mark, cols = np.zeros((k, n_cols)), np.full((k, n_cols), -1, np.int64), np.empty((k, n_cols), np.int64)
+    out_ptr = np.zeros(n + 1, np.int64)
+    _product_pass(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols, out_ptr,
+                  np.zeros(0, np.int64), np.zeros(0))
+    np.cumsum(out_ptr, out=out_ptr)
+    out_col, out_val = np.empty(out_ptr[-1], np.int64), np.empty(out_ptr[-1])
+    mark[:] = -1
+    _product_pass(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols, out_ptr, out_col,
+                  out_val)
+    return out_ptr, out_col, out_val
 
 
 @njit_parallel
-def _transpose(ptr, col, val, renum, counts):
-    """CSR of the transpose, ``(t_ptr, rows int32, values float32)``, of the matrix whose
-    entry ``e`` is in column ``renum[col[e]]``: each column's rows ascending. The rows
-    are cut into ``counts.shape[0]`` pieces; ``counts`` (zeros, pieces x columns) takes
-    each piece's entries per column, and so its place in every column."""
-    n_cols = counts.shape[1]
+def _transpose_pass(ptr, col, val, renum, fill, rows, vals):
+    """One pass of :func:`transpose` over ``fill.shape[0]`` pieces of rows: with ``rows``
+    empty, counts each piece's entries per column into its row of ``fill`` (zeros);
+    else writes them from the places in ``fill`` on."""
     n = ptr.size - 1
-    n_ch = counts.shape[0]
+    n_ch = fill.shape[0]
     for ch in prange(n_ch):
-        for e in range(ptr[(n * ch) // n_ch], ptr[(n * (ch + 1)) // n_ch]):
-            counts[ch, renum[col[e]]] += 1
-    t_ptr = np.zeros(n_cols + 1, np.int64)
-    for a in range(n_cols):
-        s = t_ptr[a]
-        for ch in range(n_ch):
-            c = counts[ch, a]
-            counts[ch, a] = s
-            s += c
-        t_ptr[a + 1] = s
-    rows = np.empty(col.size, np.int32)
-    vals = np.empty(col.size, np.float32)
-    for ch in prange(n_ch):
-        fill = counts[ch]
+        f = fill[ch]
         for i in range((n * ch) // n_ch, (n * (ch + 1)) // n_ch):
             for e in range(ptr[i], ptr[i + 1]):
                 a = renum[col[e]]
-                rows[fill[a]] = i
-                vals[fill[a]] = val[e]
-                fill[a] += 1
-    return t_ptr, rows, vals
+                if rows.size:
+                    rows[f[a]] = i
+                    vals[f[a]] = val[e]
+                f[a] += 1
 
 
 def transpose(ptr, col, val, n_cols, renum=None):
-    """:func:`_transpose` with its scratch; ``renum`` (default: none) numbers the columns."""
+    """CSR of the transpose, ``(t_ptr, rows int32, values float32)``, of the matrix whose
+    entry ``e`` is in column ``renum[col[e]]`` (default: ``col[e]``): each column's rows
+    ascending. Two passes over pieces of the rows: counts per piece and column, then
+    each piece writes its entries from its place in every column."""
     if renum is None:
         renum = np.arange(n_cols, dtype=np.int64)
-    return _transpose(ptr, col, val, renum, np.zeros((_pieces(), n_cols), np.int64))
+    fill = np.zeros((_pieces(), n_cols), np.int64)
+    _transpose_pass(ptr, col, val, renum, fill, np.zeros(0, np.int32), np.zeros(0, np.float32))
+    per_col = fill.T.ravel()  # column by column, the pieces in order
+    start = np.cumsum(per_col) - per_col
+    t_ptr = np.zeros(n_cols + 1, np.int64)
+    np.cumsum(fill.sum(axis=0), out=t_ptr[1:])
+    fill = np.ascontiguousarray(start.reshape(n_cols, -1).T)
+    rows, vals = np.empty(col.size, np.int32), np.empty(col.size, np.float32)
+    _transpose_pass(ptr, col, val, renum, fill, rows, vals)
+    return t_ptr, rows, vals
 
 
 @njit_parallel
