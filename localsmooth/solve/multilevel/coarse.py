@@ -29,7 +29,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from ..._jit import njit, njit_inline, njit_parallel
+from ..._jit import njit, njit_inline, njit_leaf, njit_parallel
 from ...cells import MAX_Q, QUAD, TRIANGLE
 from ...metric.evaluate import coef, jacobian_2d, jacobian_3d, quad_corner, quad_edges
 from ...metric.local import (
@@ -68,7 +68,7 @@ CF_NAMES = ("triangle", "quad", "2d", "3d")
 # weights of the dof being moved at its nodes and zero elsewhere.
 
 
-@njit_inline
+@njit_leaf
 def _first_in_support(dense, conn, c, kj):
     """True if vertex ``kj`` of cell ``c`` is its first vertex with a weight."""
     for k in range(kj):
@@ -77,7 +77,7 @@ def _first_in_support(dense, conn, c, kj):
     return True
 
 
-@njit_inline
+@njit_leaf
 def _cell_weights(dense, conn, c, nv, wk):
     """Weights at the vertices of cell ``c`` into ``wk``; False if all equal (the cell
     then translates rigidly and its energy does not change)."""
@@ -92,7 +92,7 @@ def _cell_weights(dense, conn, c, nv, wk):
     return not same
 
 
-@njit_inline
+@njit_leaf
 def _point_h(htab, t, q, nv, wk):
     h0 = 0.0
     h1 = 0.0
@@ -106,7 +106,7 @@ def _point_h(htab, t, q, nv, wk):
     return h0, h1, h2
 
 
-@njit_inline
+@njit_leaf
 def _point_terms(x, conn, c, t, q, qe, cols, wd, r, dim, h0, h1, h2):
     """``(a, b, gamma, d, c)`` of point ``q`` (row ``r = t * MAX_Q + q``) of cell ``c`` of
     type ``t`` for the direction ``h`` (module docstring); ``cols`` and ``wd`` are
@@ -160,7 +160,7 @@ def _point_terms(x, conn, c, t, q, qe, cols, wd, r, dim, h0, h1, h2):
     return a, b0, b1, b2, h0 * h0 + h1 * h1 + h2 * h2, d, c0, c1, c2
 
 
-@njit_inline
+@njit_leaf
 def _trial_point(acc, lo, s_min, t_lo, pen, safety, dim, ca, ck, cl, ep, a, d, bp, hp, cq):
     """One point's energy change at the :data:`TRIAL_BATCH` (= 4) trial steps
     ``t = t_lo 2^-s`` (``tr(S^T S) = a + 2 t bp + t^2 hp``, ``det S = d + t cq``) added to
@@ -192,7 +192,7 @@ def _add_trials(de, acc):
     de[3] += acc[3]
 
 
-@njit_inline
+@njit_leaf
 def _step_energy(pen, dim, tt, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim):
     """Energy change of a point at the step ``tt`` (:func:`_trial_point`), and whether
     the step is infeasible (barrier form)."""
@@ -203,7 +203,7 @@ def _step_energy(pen, dim, tt, a, d, bp, hp, cq, ca, ck, cl, ep, base, lim):
     return weighted_energy(tr, dt, dim, ca, ck, cl) - base, dt < lim
 
 
-@njit_inline
+@njit_leaf
 def _triangle_point(dense, x, conn, c, k, wd):
     """The one point of triangle ``c``, reached from its vertex ``k``: ``(counted, a, b0,
     b1, gamma, d, c0, c1)``. Not counted (False) if a vertex before ``k`` has a weight
@@ -327,7 +327,7 @@ def _triangle_trials(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_
     return s_min
 
 
-@njit_inline
+@njit_leaf
 def _quad_weights(dense, conn, c, k):
     """Weight differences along the four edges of quadrilateral ``c`` (``w1 - w0, w2 - w1,
     w2 - w3, w3 - w0``, the order of :func:`metric.evaluate.quad_edges`), reached from its vertex
@@ -348,7 +348,7 @@ def _quad_weights(dense, conn, c, k):
     return True, w1 - w0, w2 - w1, w2 - w3, w3 - w0
 
 
-@njit_inline
+@njit_leaf
 def _quad_point(qe, dw, first, second):
     """``(a, b0, b1, gamma, d, c0, c1)`` of a quadrilateral corner (``first``, ``second`` as
     in :func:`metric.evaluate.quad_corner`; the reference square has ``W = I``, so ``S = J`` and
@@ -419,7 +419,7 @@ def _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_h
     return _quad_trials(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi, False)
 
 
-@njit_inline
+@njit_leaf
 def _quad_trial_point(acc, s_min, lo, t_lo, pen, safety, ca, ck, cl, ep, qe, dw, first, second, d0, d1, pp):
     pa, b0, b1, gam, d, c0, c1 = _quad_point(qe, dw, first, second)
     if gam == 0.0:
@@ -689,7 +689,16 @@ def _direction(dim, g0, g1, g2, h00, h01, h02, h11, h12, h22):
     return newton_direction_3d(g0, g1, g2, h00, h01, h02, h11, h12, h22)
 
 
-@njit_inline
+# a coarse move's line search and its update run once per dof, not per point: called, not
+# inlined (they compile once, not once per call site and family)
+@njit
+def _line_search(buf, m, dim, e0, gp, d0, d1, d2, prm, eps):
+    """:func:`localsmooth.solve.newton.backtrack` over the buffered terms of a support."""
+    return backtrack(buf, m, dim, e0, gp, d0, d1, d2, prm, eps)
+
+
+
+@njit
 def _apply(a_dof, x, lev, dim, t, d0, d1, d2):
     dof_node = lev.dof_node
     dof_w = lev.dof_w
@@ -743,7 +752,7 @@ def _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, 
     if not gp < 0.0:
         return 0.0
     if store:
-        ok, t, et = backtrack(buf, m, dim, e0, gp, d0, d1, d2, prm, prm.eps)
+        ok, t, et = _line_search(buf, m, dim, e0, gp, d0, d1, d2, prm, prm.eps)
         if not ok:
             return 0.0
         _apply(a_dof, x, lev, dim, t, d0, d1, d2)
@@ -878,25 +887,22 @@ def _colour_update_kernel(cf: int):
         cap = scratch.shape[2]
         block_ptr = lev.block_ptr
         dofs = lev.dofs
-        if count < n_chunks:
-            for ch in prange(count):
-                tid = numba.get_thread_id()
-                row = dense[tid]
-                for jj in range(block_ptr[start + ch], block_ptr[start + ch + 1]):
-                    a = dofs[jj]
-                    if lev.dof_points[a] <= cap:
-                        g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
-                        if g > 0.0:
-                            gain[ch, 0] += g
-                            gain[ch, 1] += 1.0
-            return
+        few = count < n_chunks  # one block per chunk, the wide dofs already moved
         for ch in prange(n_chunks):
-            lo = start + (count * ch) // n_chunks
-            hi = start + (count * (ch + 1)) // n_chunks
+            if few:
+                k = np.int64(ch)
+                lo = start + min(k, count)
+                hi = start + min(k + 1, count)
+            else:
+                lo = start + (count * ch) // n_chunks
+                hi = start + (count * (ch + 1)) // n_chunks
             tid = numba.get_thread_id()
             row = dense[tid]
             for jj in range(block_ptr[lo], block_ptr[hi]):
-                g = _coarse_update_cf(cf, dofs[jj], x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
+                a = dofs[jj]
+                if few and lev.dof_points[a] > cap:
+                    continue
+                g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
                 if g > 0.0:
                     gain[ch, 0] += g
                     gain[ch, 1] += 1.0
