@@ -887,15 +887,12 @@ def _colour_update_kernel(cf: int):
         cap = scratch.shape[2]
         block_ptr = lev.block_ptr
         dofs = lev.dofs
-        few = count < n_chunks  # one block per chunk, the wide dofs already moved
+        # with fewer blocks than chunks, a chunk holds one block or none, spread evenly over
+        # the chunks (and so over the threads), and the wide dofs have moved already
+        few = count < n_chunks
         for ch in prange(n_chunks):
-            if few:
-                k = np.int64(ch)
-                lo = start + min(k, count)
-                hi = start + min(k + 1, count)
-            else:
-                lo = start + (count * ch) // n_chunks
-                hi = start + (count * (ch + 1)) // n_chunks
+            lo = start + (count * ch) // n_chunks
+            hi = start + (count * (ch + 1)) // n_chunks
             tid = numba.get_thread_id()
             row = dense[tid]
             for jj in range(block_ptr[lo], block_ptr[hi]):
@@ -915,8 +912,9 @@ def _colour_update_kernel(cf: int):
 COLOUR_UPDATE_DOC = """Moves of the dofs of the blocks ``start:start + count`` (one colour): the blocks in
     parallel over ``wk.shape[0]`` fixed chunks, the dofs of a block one after another,
     adding each chunk's energy decrease and number of moved dofs to ``gain[chunk]``;
-    with ``count`` below the number of chunks, one block per chunk, skipping dofs whose
-    support does not fit the buffer (see :func:`coarse_sweep`). ``dense`` has one zero
+    with ``count`` below the number of chunks, at most one block per chunk, spread
+    evenly over the chunks, skipping dofs whose support does not fit the buffer (see
+    :func:`coarse_sweep`). ``dense`` has one zero
     row per thread, ``scratch`` one buffer per thread."""
 
 # the parallel kernels of each coarse family (called from Python by coarse_sweep)
