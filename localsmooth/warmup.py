@@ -29,6 +29,7 @@ from .cells import (
 from .driver import Smoother
 from .incidence import facet_neighbours
 from .metric.evaluate import SCAN_KERNELS, cell_params
+from .metric.quality import SELECT_BINS, order_statistics
 from .solve.multilevel import coarse_scratch, coarse_sweep
 from .solve.newton import sweep_params
 from .solve.sweep import kernel_name, sweep_kernel
@@ -153,7 +154,9 @@ def _run_variants(fam: int, report) -> list:
 
 def _run_large_setup(report) -> Step:
     """The set-up kernels that only meshes of at least
-    :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells use (smaller ones sort)."""
+    :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells use (smaller ones sort), and
+    the reports' percentile selection of as many cells
+    (:data:`localsmooth.metric.quality.SELECT_MIN_VALUES`)."""
     p, tri = g.rectangle_triangles(4, 4)
     sm = Smoother(p, {"triangle": tri})
 
@@ -161,8 +164,9 @@ def _run_large_setup(report) -> Step:
         tp = sm.topology
         facet_neighbours(tp.conn, tp.ctype, (tp.node_ptr, tp.node_cell))
         cell_order_by_counting(tp.conn, np.arange(sm.model.n_points))
+        order_statistics(np.linspace(0.0, 1.0, 16), np.array([0, 5], np.int64), SELECT_BINS)
 
-    return _timed("set-up of large meshes (facet neighbours, cell order)", call, report)
+    return _timed("set-up of large meshes (facet neighbours, cell order, percentiles)", call, report)
 
 
 def _run_multilevel(report) -> Step:

@@ -1259,3 +1259,41 @@ if __name__ == "__main__":
     for theta, ratio, xi, X in search_corner_counterexamples(n_trials=300):
         print(theta, ratio, xi)
         print(np.array2string(X, precision=3, separator=", "))
+
+
+# ----------------------------------------------------------------------------
+# the reports' percentiles
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-10, 10, allow_nan=False), min_size=1, max_size=400),
+       st.integers(0, 3), st.sampled_from([2, 7, 4096]))
+def test_percentiles_are_numpys_to_the_bit(values, repeat, bins):
+    """The compiled order statistics (the threshold lowered so that every array takes
+    them; few bins so that bins hold many values) against ``np.percentile``: ties,
+    constant arrays, and any percentile between 0 and 100."""
+    from localsmooth.metric import quality
+
+    a = np.array(values * (1 + repeat))
+    ps = (0, 1, 5, 25, 50, 77.7, 100)
+    ref = {p: float(v) for p, v in zip(ps, np.percentile(a, list(ps)))}
+    old = quality.SELECT_MIN_VALUES, quality.SELECT_BINS
+    quality.SELECT_MIN_VALUES, quality.SELECT_BINS = 1, bins
+    try:
+        assert quality.percentiles(a, ps) == ref
+    finally:
+        quality.SELECT_MIN_VALUES, quality.SELECT_BINS = old
+
+
+def test_percentiles_of_large_arrays_and_the_fallbacks():
+    from localsmooth.metric import quality
+
+    rng = np.random.default_rng(4)
+    n = quality.SELECT_MIN_VALUES
+    for a in (rng.uniform(0.2, 1.0, n + 3), np.r_[np.ones(n), rng.uniform(size=n // 2)], np.full(n, 0.5),
+              np.r_[rng.uniform(size=n), np.nan], np.r_[rng.uniform(size=n), -np.inf]):
+        ref = dict(zip(quality.PERCENTILES, np.percentile(a, list(quality.PERCENTILES))))
+        got = quality.percentiles(a)
+        assert all(got[p] == ref[p] or (np.isnan(got[p]) and np.isnan(ref[p])) for p in ref)
+    stats, ok = quality.order_statistics(np.full(10, 2.0), np.array([0, 9]), 16)
+    assert not ok  # no width: the caller sorts

@@ -10,10 +10,94 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._jit import njit
 from ..cells import TABLES
 from .evaluate import CellValues
 
 PERCENTILES = (1, 5, 25, 50)
+
+#: arrays of at least this many values take their percentiles from :func:`order_statistics`
+#: (``np.percentile``'s partition below: compiling the selection is not worth it there)
+SELECT_MIN_VALUES = 100_000
+
+#: bins of the histogram of :func:`order_statistics`
+SELECT_BINS = 4096
+
+
+@njit
+def order_statistics(a, ranks, bins):
+    """``sort(a)[ranks]`` (``ranks`` ascending) of an array without NaN, exactly: a
+    histogram of ``a`` over ``bins`` equal bins between its extremes (the bin of a value
+    is monotone in the value), then a sort of the values of the bins that hold the
+    ranks only. Returns ``None`` if the extremes are equal or their distance is not
+    finite (the caller falls back to a sort)."""
+    n = a.size
+    lo = a[0]
+    hi = a[0]
+    for i in range(n):
+        v = a[i]
+        lo = min(lo, v)
+        hi = max(hi, v)
+    width = hi - lo
+    out = np.empty(ranks.size)
+    if not (width > 0.0 and width < np.inf):
+        return out, False
+    scale = bins / width
+    count = np.zeros(bins + 1, np.int64)
+    for i in range(n):
+        count[min(bins - 1, int((a[i] - lo) * scale)) + 1] += 1
+    for b in range(bins):
+        count[b + 1] += count[b]  # count[b]: values in the bins before b
+    # the bins that hold the ranks, and where their values go
+    need = np.full(bins, -1, np.int64)
+    start = np.zeros(ranks.size + 1, np.int64)
+    k = 0
+    for r in range(ranks.size):
+        b = np.searchsorted(count, ranks[r], side="right") - 1
+        if need[b] < 0:
+            need[b] = start[k]
+            start[k + 1] = start[k] + count[b + 1] - count[b]
+            k += 1
+    vals = np.empty(start[k])
+    fill = need.copy()
+    for i in range(n):
+        b = min(bins - 1, int((a[i] - lo) * scale))
+        if fill[b] >= 0:
+            vals[fill[b]] = a[i]
+            fill[b] += 1
+    for b in range(bins):
+        if need[b] >= 0:
+            vals[need[b]:need[b] + count[b + 1] - count[b]].sort()
+    for r in range(ranks.size):
+        b = np.searchsorted(count, ranks[r], side="right") - 1
+        out[r] = vals[need[b] + ranks[r] - count[b]]
+    return out, True
+
+
+def percentiles(a, ps=PERCENTILES) -> dict:
+    """``{p: np.percentile(a, p)}`` for the percentiles ``ps`` (method 'linear'), to the
+    bit: arrays of at least :data:`SELECT_MIN_VALUES` values without NaN take the two
+    order statistics of each from :func:`order_statistics` and interpolate them as
+    NumPy does; others call ``np.percentile``."""
+    a = np.ascontiguousarray(a, dtype=float)
+    n = a.size
+    if n >= SELECT_MIN_VALUES and not np.isnan(a).any():
+        q = np.true_divide(np.asarray(ps), 100)
+        virtual = (n - 1) * q
+        prev = np.floor(virtual)
+        nxt = prev + 1
+        prev_i = np.clip(prev, 0, n - 1).astype(np.int64)
+        next_i = np.clip(nxt, 0, n - 1).astype(np.int64)
+        ranks = np.unique(np.concatenate([prev_i, next_i]))
+        stats, ok = order_statistics(a, ranks, SELECT_BINS)
+        if ok:
+            lo_v = stats[np.searchsorted(ranks, prev_i)]
+            hi_v = stats[np.searchsorted(ranks, next_i)]
+            t = virtual - prev
+            diff = hi_v - lo_v
+            res = np.where(t >= 0.5, hi_v - diff * (1 - t), lo_v + diff * t)
+            return {p: float(v) for p, v in zip(ps, res)}
+    return {p: float(v) for p, v in zip(ps, np.percentile(a, list(ps)))}
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,9 +131,7 @@ class QualityReport:
     @classmethod
     def from_values(cls, vals: CellValues, ctype, theta, node_classes=None) -> "QualityReport":
         qt, q0 = vals.q_theta, vals.q_0
-        def pct(a):  # one partition of the array for all percentiles
-            return {p: float(v) for p, v in zip(PERCENTILES, np.percentile(a, list(PERCENTILES)))}
-
+        pct = percentiles
         return cls(
             theta=theta,
             n_cells=int(qt.size),
