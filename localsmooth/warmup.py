@@ -169,24 +169,33 @@ def _run_large_setup(report) -> Step:
     return _timed("set-up of large meshes (facet neighbours, cell order, percentiles)", call, report)
 
 
-def _run_multilevel(report) -> Step:
-    p, tri = g.rectangle_triangles(24, 24)
-    sm = Smoother(p, {"triangle": tri})
+#: the coarse family (``solve.multilevel.coarse.CF_NAMES``) of each cell family
+COARSE_FAMILY = {F_TRIANGLE: "triangle", F_QUAD: "quad", F_MIXED_2D: "2d", F_TETRA: "3d", F_HEX: "3d",
+                 F_MIXED_3D: "3d"}
+
+
+def _run_multilevel(fam: int, report) -> Step:
+    """The hierarchy's kernels and the coarse moves of the coarse family of ``fam``:
+    both functional forms, through the buffered supports and, with a buffer of a few
+    points (the supports of large meshes do not fit theirs), the wide updates."""
+    p, cells = sample_mesh(fam, 10 if fam < F_TETRA else 6)
+    sm = Smoother(p, cells)
 
     def call():
         hier = sm.hierarchy()
+        if not hier.levels:
+            return
         x = _internal_points(sm)
         tp = sm.topology
         n = tp.ctype.size
         cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
-        if not hier.levels:
-            return
         rows = max(int(lev.dof_points.max(initial=1)) for lev in hier.levels)
-        scratch = coarse_scratch(16, x.shape[0], rows)
-        for eps in (0.0, 1e-3):
-            coarse_sweep(x, tp, TABLES, 2, hier.levels[0], cp, sweep_params(0.9, eps), *scratch)
+        for buffer in (rows, 4):
+            scratch = coarse_scratch(16, x.shape[0], rows, buffer)
+            for eps in (0.0, 1e-3):
+                coarse_sweep(x, tp, TABLES, sm.model.dim, hier.levels[-1], cp, sweep_params(0.9, eps), *scratch)
 
-    return _timed("multilevel (hierarchy and coarse levels)", call, report)
+    return _timed(f"multilevel, {COARSE_FAMILY[fam]} coarse moves (hierarchy and coarse levels)", call, report)
 
 
 def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> list:
@@ -199,8 +208,12 @@ def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> l
     steps = [_run_large_setup(report)] if fams else []
     for fam in fams:
         steps.extend(_run_variants(fam, report))
-    if multilevel and fams:
-        steps.append(_run_multilevel(report))
+    if multilevel:
+        done = set()
+        for fam in fams:
+            if COARSE_FAMILY[fam] not in done:
+                done.add(COARSE_FAMILY[fam])
+                steps.append(_run_multilevel(fam, report))
     return steps
 
 

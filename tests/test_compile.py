@@ -117,3 +117,39 @@ def test_compile_command(capsys):
     assert main(["compile", "--cells", "hexagon"], out=io.StringIO(), err=err) == EXIT_USAGE
     assert "unknown cell type 'hexagon'" in err.getvalue()
     assert main(["compile", "--all", "--cells", "quad"], out=io.StringIO(), err=err) == EXIT_USAGE
+
+
+def test_compile_warms_each_coarse_family_once(monkeypatch):
+    """``compile_kernels`` runs the multilevel step once per coarse family of the
+    families asked for (triangles, quadrilaterals, other 2D meshes, 3D meshes)."""
+    asked = []
+    monkeypatch.setattr(warmup, "_run_large_setup", lambda report: None)
+    monkeypatch.setattr(warmup, "_run_variants", lambda fam, report: [])
+    monkeypatch.setattr(warmup, "_run_multilevel", lambda fam, report: asked.append(warmup.COARSE_FAMILY[fam]))
+    warmup.compile_kernels([F_TRIANGLE, F_QUAD, F_MIXED_2D])
+    assert asked == ["triangle", "quad", "2d"]
+    asked.clear()
+    warmup.compile_kernels([F_TETRA, F_HEX, F_MIXED_3D])
+    assert asked == ["3d"]
+    asked.clear()
+    warmup.compile_kernels([F_TETRA], multilevel=False)
+    assert asked == []
+
+
+def test_multilevel_step_takes_the_wide_updates(monkeypatch):
+    """The multilevel step moves dofs through the buffered supports and through the wide
+    updates (large meshes' coarsest supports do not fit the buffer), in both forms."""
+    from localsmooth.solve.multilevel import coarse
+
+    calls = []
+
+    def counting(kernel):
+        def run(*args):
+            calls.append(args[6].eps)  # the sweep parameters
+            return kernel(*args)
+        return run
+
+    monkeypatch.setattr(coarse, "WIDE_UPDATE", tuple(counting(k) for k in coarse.WIDE_UPDATE))
+    step = warmup._run_multilevel(F_TRIANGLE, None)
+    assert "triangle coarse moves" in step.name
+    assert 0.0 in calls and any(e > 0 for e in calls)
