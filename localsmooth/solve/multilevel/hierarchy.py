@@ -39,12 +39,13 @@ The hierarchy (:func:`build_hierarchy`), built once per topology:
    of cells is stored: a dof's cells are reached from its nodes' adjacency, each cell
    from the first of its vertices in the support.
 
-Every step but the aggregation and the first prolongator (serial, and cheap) runs in
-parallel compiled code: the edge graph from the node-to-cell incidences, the graph of
-the next level from the aggregates' members, the weight products in two passes (count,
-then write in place), the transposes by pieces of rows, and one pass over the cells per
-level for the support point counts and the blocks' conflicts. Each result is defined
-without reference to the pieces, so the hierarchy does not depend on the thread count.
+Every step but the aggregation, the first prolongator and the Jacobi matrix (serial,
+and cheap) runs in parallel compiled code: the edge graph from the node-to-cell
+incidences, the graph of the next level from the aggregates' members, the weight
+products in two passes (count, then write in place), the transposes by pieces of rows,
+and one pass over the cells per level for the support point counts and the blocks'
+conflicts. Each result is defined without reference to the pieces, so the hierarchy
+does not depend on the thread count.
 """
 
 from __future__ import annotations
