@@ -37,11 +37,11 @@ from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
 from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
 from .metric.evaluate import (
-    MONITOR_CHUNKS,
     cell_params,
     cell_weights,
     evaluate,
     monitor_cells,
+    monitor_chunks,
     target_sizes,
     theta_per_cell,
 )
@@ -97,8 +97,23 @@ class SweepPlan(NamedTuple):
     slide: bool  # whether a swept node slides (the sweep variant with sliding nodes)
 
 
+class _Start(NamedTuple):
+    """A run's state before its first iteration (:meth:`Smoother._start`)."""
+
+    x: np.ndarray
+    theta: np.ndarray
+    theta_scalar: float | None
+    v: np.ndarray
+    before: QualityReport
+    phase: str
+    v_mean: float
+    cp: object
+    eps: float
+    history: list
+
+
 @contextmanager
-def _threads(n):
+def thread_limit(n):
     if n is None:
         yield
         return
@@ -182,6 +197,14 @@ class Smoother:
         the nodes of a block one after another; default :func:`default_block_size`.
         Results do not depend on the number of threads for any block size.
 
+    comm
+        An ``mpi4py`` communicator for a distributed run (``localsmooth[mpi]``;
+        :mod:`localsmooth.distributed`): every process of ``comm`` builds the smoother
+        and calls :meth:`smooth` together; the mesh and the points are read on process 0
+        only (the others may give ``None``), which sets up, hands every process its piece
+        and gets the result. Records and points have the same bits on any number of
+        processes, as in a run without ``comm``.
+
     Attributes ``boundary``, ``fixed``, ``free`` and ``colour`` (the colour of the
     node's block) are per node in the caller's numbering; ``topology``,
     ``colour_ptr``, ``block_ptr`` and ``colour_nodes`` are the kernels' arrays in the
@@ -190,7 +213,17 @@ class Smoother:
     """
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, regions=None, geometry=(), entities=None,
-                 name: str | None = None, options: Options | None = None, **kwargs):
+                 name: str | None = None, options: Options | None = None, comm=None, **kwargs):
+        self.comm = comm
+        if comm is not None:
+            from .distributed import set_up_distributed
+
+            set_up_distributed(self, comm, lambda: self._set_up(mesh_or_points, cells, fixed, regions, geometry,
+                                                                entities, name, options, kwargs))
+            return
+        self._set_up(mesh_or_points, cells, fixed, regions, geometry, entities, name, options, kwargs)
+
+    def _set_up(self, mesh_or_points, cells, fixed, regions, geometry, entities, name, options, kwargs):
         t_start = time.perf_counter()
         self.options = opts = Options.from_kwargs(options, **kwargs)
         hex_rule, boundary, feature_angle = opts.hex_rule, opts.boundary, opts.feature_angle
@@ -232,7 +265,7 @@ class Smoother:
         bf, _, bad = boundary_facets(conn, ctype, (ptr, ncell), known)
         if bad.size and entities is None and opts.detect_boundary:
             warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
-                          LocalsmoothWarning, stacklevel=2)
+                          LocalsmoothWarning, stacklevel=3)
         on_boundary = facet_nodes(n, bf, bad)  # internal numbering
         shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:
@@ -335,7 +368,7 @@ class Smoother:
                         f"projector {getattr(shape, '__qualname__', repr(shape))}"
                     warnings.warn((f"{self.name}: " if self.name else "") + f"geometry {what}: no boundary node "
                                   f"lies on it (within {1e-9 * scale:.3g}), so it is ignored",
-                                  LocalsmoothWarning, stacklevel=3)
+                                  LocalsmoothWarning, stacklevel=4)
             elif callable(nodes):
                 mask = np.asarray(nodes(m.points), dtype=bool)
             else:
@@ -484,11 +517,52 @@ class Smoother:
         receives the coordinates (caller's numbering and layout) after every iteration,
         for time series of the convergence.
         """
+        if self.comm is not None:
+            from .distributed import smooth_distributed
+
+            return smooth_distributed(self, points, callback, snapshot, options, kwargs)
         t_start = time.perf_counter()
         opts = self._run_options(options, kwargs)
+        st = self._start(points, opts)
+        x, th, th_scalar, v, before, cp, history = st.x, st.theta, st.theta_scalar, st.v, st.before, st.cp, st.history
+        phase, eps, v_mean, unit = st.phase, st.eps, st.v_mean, self._unit
+        n_levels = self._levels(opts.levels)
+        max_iterations, max_untangle = opts.max_iterations, opts.max_untangle_iterations
+        reason, converged = "max_iterations", False
+        if self.colour_nodes.size == 0:
+            reason, converged, max_iterations, max_untangle = "no_free_nodes", before.n_inverted_points == 0, 0, 0
+        t_loop = time.perf_counter()
+        hierarchy_before = self._hierarchy_seconds
+        with thread_limit(opts.threads):
+            # the stopping rule's energy test, which the probe's horizon is measured against
+            e_tol = float(opts.energy_tol) if opts.criterion != "qmin" and opts.tol != 0 else 0.0
+            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, opts.cycle,
+                                     before.n_inverted_points, e_tol) if n_levels > 1 else None
+            # each run starts from the nodes' initial places on the geometry
+            con = self.constraints._replace(loc=self._initial_loc.copy())
+            # the fine sweep's chunks share out blocks that are independent: any count gives
+            # the same result, so it follows the thread count
+            sweep_chunks = max(8, 4 * numba.get_num_threads())
+            it = Iterations(self.plan, x, cp, con, schedule, sweep_chunks, opts.safety)
+
+            stop_asked = None if callback is None else (lambda rec: callback(rec) is False)
+            snap = None if snapshot is None else (lambda k: snapshot(k, self._caller_points(x, points)))
+            reason, converged, n_untangle = run_phases(
+                it, x, history, opts, phase, eps, v_mean, before.n_inverted_points, before.det_min, unit,
+                max_iterations, max_untangle, reason, converged, schedule, stop_asked, snap)
+        t_end = time.perf_counter()
+        hierarchy = self._hierarchy_seconds - hierarchy_before
+        timings = {"setup": self.setup_seconds, "before": t_loop - t_start,
+                   "iterations": t_end - t_loop - hierarchy, "hierarchy": hierarchy}
+        return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings,
+                            t_end, tuple(it.timings))
+
+    def _start(self, points, opts) -> "_Start":
+        """What a run needs before its first iteration: the internal coordinates, theta
+        and the target sizes per cell, the report before, the phase it starts in, its
+        penalty, the cell parameters and the input record."""
         m = self.model
         x = self._points(points)
-        n_levels = self._levels(opts.levels)
         th, th_scalar = self._theta(opts.theta)
         v = self._target(x, opts.target, own_points=points is None)
         before, vals = self._report(x, th, v, th_scalar)  # vals: per cell, the caller's order
@@ -503,97 +577,12 @@ class Smoother:
         if phase == "untangle":
             eps = penalty(float(np.min(vals.det_min / es[self._cell_rank], initial=np.inf)), v_mean)
             if eps:
-                mon0 = np.empty((MONITOR_CHUNKS, 5))
+                mon0 = np.empty((monitor_chunks(self.topology.conn.shape[0]), 5))
                 monitor_cells(x, self.topology.conn, self.topology.ctype, TABLES, m.dim, cp, eps, mon0, self.family)
                 e0 = float(mon0[:, 4].sum())
-        unit = self._unit
         history = [IterationRecord(0, before.q_theta_min, before.q0_min, before.det_min,
-                                   before.n_inverted_points, e0, 0, 0.0, phase, eps * unit)]
-        max_iterations, max_untangle = opts.max_iterations, opts.max_untangle_iterations
-        reason, converged = "max_iterations", False
-        if self.colour_nodes.size == 0:
-            reason, converged, max_iterations, max_untangle = "no_free_nodes", before.n_inverted_points == 0, 0, 0
-        n_untangle = 0
-        t_loop = time.perf_counter()
-        hierarchy_before = self._hierarchy_seconds
-        with _threads(opts.threads):
-            # the stopping rule's energy test, which the probe's horizon is measured against
-            e_tol = float(opts.energy_tol) if opts.criterion != "qmin" and opts.tol != 0 else 0.0
-            schedule = LevelSchedule(self.hierarchy, n_levels, self._fine_cost, opts.cycle,
-                                     before.n_inverted_points, e_tol) if n_levels > 1 else None
-            # each run starts from the nodes' initial places on the geometry
-            con = self.constraints._replace(loc=self._initial_loc.copy())
-            # the fine sweep's chunks share out blocks that are independent: any count gives
-            # the same result, so it follows the thread count
-            sweep_chunks = max(8, 4 * numba.get_num_threads())
-            it = Iterations(self.plan, x, cp, con, schedule, sweep_chunks, opts.safety)
-
-            # the state of the last record: an interrupt can come in the midst of an iteration
-            x_rec = x.copy()
-
-            def record(k, eps, phase):
-                rec = it.step(k, eps, phase, history[-1])
-                if unit != 1.0:  # determinants and the penalty in the caller's units
-                    rec = replace(rec, det_min=rec.det_min * unit, eps=rec.eps * unit)
-                history.append(rec)
-                x_rec[:] = x
-                if snapshot is not None:
-                    snapshot(k, self._caller_points(x, points))
-                return rec
-
-            best = BestIterate(x, before.n_inverted_points, before.det_min) if phase == "untangle" else None
-            in_untangle = False
-            try:
-                k = 0
-                if phase == "untangle" and max_untangle > 0:
-                    in_untangle = True
-                    met = False
-                    for k in range(1, max_untangle + 1):
-                        rec = record(k, eps, "untangle")
-                        n_untangle = k
-                        best.update(x, rec.n_inverted, rec.det_min)
-                        if callback is not None and callback(rec) is False:
-                            reason = "callback"
-                            break
-                        dv_min = it.min_relative_det  # min over cells of det S / v
-                        if rec.n_inverted == 0 and dv_min > opts.untangle_margin:
-                            met = True
-                            break
-                        if best.stalled:
-                            break
-                        eps = penalty(dv_min * v_mean, v_mean)  # min det S / es, es = v / v_mean
-                    if not met:
-                        x[:] = best.x
-                        x_rec[:] = x
-                    in_untangle = False
-                if phase == "untangle" and best.n_inverted > 0 and reason == "max_iterations":
-                    reason = "tangled"
-                if reason == "max_iterations":
-                    # barrier form from here on: no iteration can fold the mesh again
-                    for k in range(k + 1, k + max_iterations + 1):
-                        rec = record(k, 0.0, "smooth")
-                        if callback is not None and callback(rec) is False:
-                            reason = "callback"
-                            break
-                        stop = converged_rule(rec, history[-2], opts.criterion, opts.tol, opts.energy_tol)
-                        if stop and schedule is not None and not schedule.confirmed(rec.levels):
-                            continue  # the next cycle visits every level; it must converge too
-                        if stop:
-                            reason, converged = stop, True
-                            break
-            except (KeyboardInterrupt, SystemError) as exc:
-                # Ctrl-C inside a compiled function can reach here as the dispatcher's
-                # SystemError, caused by the KeyboardInterrupt
-                if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__cause__, KeyboardInterrupt):
-                    raise
-                reason = "interrupted"
-                x[:] = best.x if in_untangle else x_rec
-        t_end = time.perf_counter()
-        hierarchy = self._hierarchy_seconds - hierarchy_before
-        timings = {"setup": self.setup_seconds, "before": t_loop - t_start,
-                   "iterations": t_end - t_loop - hierarchy, "hierarchy": hierarchy}
-        return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings,
-                            t_end, tuple(it.timings))
+                                   before.n_inverted_points, e0, 0, 0.0, phase, eps * self._unit)]
+        return _Start(x, th, th_scalar, v, before, phase, v_mean, cp, eps, history)
 
     def _run_options(self, options, kwargs) -> Options:
         """The options of one call: ``options`` (default: the smoother's) with ``kwargs``
@@ -657,6 +646,79 @@ class Smoother:
         if isinstance(levels, str):  # 'auto' (Options checks the value)
             return MAX_LEVELS if self.colour_nodes.size >= AUTO_LEVELS_MIN_NODES else 1
         return int(levels)
+
+
+def run_phases(it, x, history, opts, phase, eps, v_mean, n_inverted, det_min, unit, max_iterations, max_untangle,
+               reason, converged, schedule, stop_asked=None, snapshot=None):
+    """The iterations of a run after its input record ``history[0]``: the untangle phase
+    (if ``phase`` is 'untangle'), then the smooth phase until a stopping rule holds.
+    ``it`` makes the records (:class:`~localsmooth.solve.iteration.Iterations`, or a
+    distributed run's :class:`~localsmooth.solve.distributed.DistributedIterations`,
+    whose records every process makes alike); ``x`` its coordinates, updated in place.
+    ``stop_asked(record)`` true stops the run (the callback), ``snapshot(k)`` is called
+    after each record. Returns ``(reason, converged, untangle iterations)``."""
+    n_untangle = 0
+    # the state of the last record: an interrupt can come in the midst of an iteration
+    x_rec = x.copy()
+
+    def record(k, eps, phase):
+        rec = it.step(k, eps, phase, history[-1])
+        if unit != 1.0:  # determinants and the penalty in the caller's units
+            rec = replace(rec, det_min=rec.det_min * unit, eps=rec.eps * unit)
+        history.append(rec)
+        x_rec[:] = x
+        if snapshot is not None:
+            snapshot(k)
+        return rec
+
+    best = BestIterate(x, n_inverted, det_min) if phase == "untangle" else None
+    in_untangle = False
+    try:
+        k = 0
+        if phase == "untangle" and max_untangle > 0:
+            in_untangle = True
+            met = False
+            for k in range(1, max_untangle + 1):
+                rec = record(k, eps, "untangle")
+                n_untangle = k
+                best.update(x, rec.n_inverted, rec.det_min)
+                if stop_asked is not None and stop_asked(rec):
+                    reason = "callback"
+                    break
+                dv_min = it.min_relative_det  # min over cells of det S / v
+                if rec.n_inverted == 0 and dv_min > opts.untangle_margin:
+                    met = True
+                    break
+                if best.stalled:
+                    break
+                eps = penalty(dv_min * v_mean, v_mean)  # min det S / es, es = v / v_mean
+            if not met:
+                x[:] = best.x
+                x_rec[:] = x
+            in_untangle = False
+        if phase == "untangle" and best.n_inverted > 0 and reason == "max_iterations":
+            reason = "tangled"
+        if reason == "max_iterations":
+            # barrier form from here on: no iteration can fold the mesh again
+            for k in range(k + 1, k + max_iterations + 1):
+                rec = record(k, 0.0, "smooth")
+                if stop_asked is not None and stop_asked(rec):
+                    reason = "callback"
+                    break
+                stop = converged_rule(rec, history[-2], opts.criterion, opts.tol, opts.energy_tol)
+                if stop and schedule is not None and not schedule.confirmed(rec.levels):
+                    continue  # the next cycle visits every level; it must converge too
+                if stop:
+                    reason, converged = stop, True
+                    break
+    except (KeyboardInterrupt, SystemError) as exc:
+        # Ctrl-C inside a compiled function can reach here as the dispatcher's
+        # SystemError, caused by the KeyboardInterrupt
+        if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__cause__, KeyboardInterrupt):
+            raise
+        reason = "interrupted"
+        x[:] = best.x if in_untangle else x_rec
+    return reason, converged, n_untangle
 
 
 def smooth(mesh_or_points, cells=None, **options) -> SmoothResult:

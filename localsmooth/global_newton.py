@@ -78,7 +78,7 @@ from .cells import DIM, N_VERTS, TABLES
 from .driver import Smoother
 from .errors import InvalidMeshError
 from .metric import evaluate as evaluate_mod
-from .metric.evaluate import MONITOR_CHUNKS
+from .metric.evaluate import monitor_chunks
 from .metric.quality import QualityReport
 from .options import CRITERIA, DEFAULTS
 from .solve.newton import MAX_BACKTRACKS
@@ -774,7 +774,7 @@ def newton(
         raise smoother.inverted_error(before)
     cp = evaluate_mod.cell_params(th, v, TABLES.sigma[topo.ctype], ctype=topo.ctype)
     system = _System(smoother)
-    monitor = np.empty((MONITOR_CHUNKS, 5))
+    monitor = np.empty((monitor_chunks(topo.conn.shape[0]), 5))
 
     def observe(xx):
         evaluate_mod.monitor_cells(xx, topo.conn, topo.ctype, TABLES, dim, cp, 0.0, monitor)

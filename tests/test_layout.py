@@ -18,7 +18,7 @@ LAYERS = [
     {"mesh", "metric", "result", "orientation", "incidence"},
     {"topology"},
     {"solve"},
-    {"driver"},
+    {"driver", "distributed"},
     {"global_newton", "io", "plot", "cli", "gmsh_model", "generate", "warmup", "__init__", "__main__"},
 ]
 

@@ -26,8 +26,25 @@ from ..cells import family as cell_family
 from ..errors import InvalidMeshError
 from .local import energy_from_distortion, penalised_energy, point_distortion
 
-#: cell chunks of the monitor: fixed, so that its sums do not depend on the thread count
+#: cell chunks (superblocks) of the monitor on meshes of up to ``MONITOR_CHUNKS *
+#: SUPERBLOCK_CELLS`` cells; larger meshes have one per ``SUPERBLOCK_CELLS`` cells
+#: (:func:`monitor_chunks`). The chunks depend on the number of cells only, never on the
+#: number of threads or of processes: the monitor's sums add the chunks' partial sums in
+#: order, so they have the same bits however the chunks are shared out
 MONITOR_CHUNKS = 64
+SUPERBLOCK_CELLS = 16384
+
+
+def monitor_chunks(n_cells: int) -> int:
+    """The number of monitor chunks of a mesh of ``n_cells`` cells."""
+    return max(MONITOR_CHUNKS, -(-int(n_cells) // SUPERBLOCK_CELLS))
+
+
+def chunk_bounds(n_cells: int, n_chunks: int) -> np.ndarray:
+    """``(n_chunks, 2)`` first and end cell of each monitor chunk: chunk ``k`` holds cells
+    ``n_cells * k // n_chunks`` to ``n_cells * (k + 1) // n_chunks``."""
+    edges = (np.int64(n_cells) * np.arange(n_chunks + 1, dtype=np.int64)) // max(int(n_chunks), 1)
+    return np.ascontiguousarray(np.stack([edges[:-1], edges[1:]], axis=1))
 
 class CellParams(NamedTuple):
     """Per-cell metric parameters: ``theta``, ``v`` and the coefficients of the
@@ -387,7 +404,7 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v):
 def _scan_kernel(fam: int):
     dim = 2 if fam < F_TETRA else 3
 
-    def scan_cells(x, conn, ctype, tab, cp, eps, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
+    def scan_cells(x, conn, ctype, tab, cp, eps, bounds, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
         n_chunks = out.shape[0]
         n = conn.shape[0]
         rel = out.shape[1] > 5
@@ -405,7 +422,7 @@ def _scan_kernel(fam: int):
             dvmin = np.inf
             ninv = 0
             esum = 0.0
-            for c in range((n * ch) // n_chunks, (n * (ch + 1)) // n_chunks):
+            for c in range(bounds[ch, 0], bounds[ch, 1]):
                 th = th_all
                 v = v_all
                 if by_cell:  # theta and v per cell (else one of each for the mesh)
@@ -438,8 +455,9 @@ def _scan_kernel(fam: int):
                 out[ch, 5] = dvmin
 
     scan_cells.__name__ = scan_cells.__qualname__ = "scan_cells_" + FAMILY_NAMES[fam]
-    scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``) and, where the per-cell
-    arrays are not empty, every cell's values (:func:`evaluate_cells`)."""
+    scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``; chunk ``k`` holds cells
+    ``bounds[k, 0]`` to ``bounds[k, 1]``) and, where the per-cell arrays are not empty,
+    every cell's values (:func:`evaluate_cells`)."""
     return njit_parallel(scan_cells)
 
 
@@ -465,19 +483,23 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_i
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
-    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0,
-                                 det_min, n_inv, energy, det_sum)
+    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, chunk_bounds(conn.shape[0], MONITOR_CHUNKS),
+                                 np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0, det_min, n_inv, energy, det_sum)
 
 
-def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None):
+def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None, bounds=None):
     """The global monitor without per-cell arrays: for each of ``out.shape[0]`` fixed
     chunks of cells, ``out[chunk] = (min Q_theta, min Q_0, min det S, inverted points,
     sum sigma E)`` (as in :func:`evaluate_cells`) and, if ``out`` has a sixth column,
     the minimum over cells of ``min det S / v`` (the untangling phase's measure of
     progress relative to each cell's target size). Chunk boundaries depend only on the
-    mesh, so combining the chunks in order is deterministic. ``fam``: the mesh's cell
-    family (:func:`scan_kernel`; a caller that monitors many times gives it)."""
-    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, out, *_NO_CELLS)
+    mesh (``bounds``, default :func:`chunk_bounds` of ``out.shape[0]`` chunks; a
+    process of a distributed run gives those of its own chunks), so combining the chunks
+    in order is deterministic. ``fam``: the mesh's cell family (:func:`scan_kernel`; a
+    caller that monitors many times gives it)."""
+    if bounds is None:
+        bounds = chunk_bounds(conn.shape[0], out.shape[0])
+    scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, bounds, out, *_NO_CELLS)
 
 
 class CellValues(NamedTuple):
@@ -515,9 +537,9 @@ def cell_weights(ctype) -> np.ndarray:
 
 def monitor(x, topo, dim, cp, eps: float = 0.0, out=None) -> np.ndarray:
     """The monitor's chunk values (:func:`monitor_cells`) of coordinates ``x``:
-    ``(MONITOR_CHUNKS, 6)``, or into ``out``."""
+    ``(monitor_chunks(n_cells), 6)``, or into ``out``."""
     if out is None:
-        out = np.empty((MONITOR_CHUNKS, 6))
+        out = np.empty((monitor_chunks(topo.conn.shape[0]), 6))
     monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), out)
     return out
 

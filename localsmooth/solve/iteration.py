@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from ..cells import TABLES
-from ..metric.evaluate import MONITOR_CHUNKS, monitor_cells
+from ..metric.evaluate import chunk_bounds, monitor_cells, monitor_chunks
 from ..result import IterationRecord
 from .extrapolation import CYCLE_EXTRAPOLATION, extrapolate_cycle
 from .multilevel import coarse_scratch, coarse_sweep
@@ -61,7 +61,10 @@ class Iterations:
         self.moved = np.zeros(n_chunks, np.int64)
         # the monitor of the untangle phase has a sixth column, min det S / v, which the smooth
         # phase does not need (and saves a division per cell without)
-        self._monitors = {"untangle": np.empty((MONITOR_CHUNKS, 6)), "smooth": np.empty((MONITOR_CHUNKS, 5))}
+        n_cells = plan.topology.conn.shape[0]
+        rows = monitor_chunks(n_cells)
+        self._bounds = chunk_bounds(n_cells, rows)
+        self._monitors = {"untangle": np.empty((rows, 6)), "smooth": np.empty((rows, 5))}
         self.monitor = self._monitors["untangle"]
         self._spare = np.empty_like(self._monitors["smooth"])
         self._coarse = None  # the coarse sweeps' scratch, made when a cycle first visits a coarse level
@@ -108,7 +111,7 @@ class Iterations:
             n_moved += int(moved.sum())
         t_monitor = time.perf_counter()
         monitor = self.monitor = self._monitors["untangle" if phase == "untangle" else "smooth"]
-        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, plan.family)
+        monitor_cells(x, topo.conn, topo.ctype, TABLES, dim, cp, float(eps), monitor, plan.family, self._bounds)
         e_cycle = float(monitor[:, 4].sum())
         t_extrap = time.perf_counter()
         factor = 0.0

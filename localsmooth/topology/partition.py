@@ -1,0 +1,191 @@
+"""Pieces of a mesh for a distributed run whose updates are exactly the single process's.
+
+The nodes are cut, in the internal (space-filling) order, into ``n_parts`` ranges at
+block boundaries of the sweep's block colouring: part ``p`` owns the internal nodes
+``node_start[p]:node_start[p + 1]`` and with them whole blocks of the single-process
+sweep. A part holds
+
+* the cells of its owned moving nodes' patches, so that it updates its nodes from the
+  same cells, in the same order, as the single process does;
+* the cells of its monitor chunks: chunk ``k`` (cells ``bounds[k, 0]:bounds[k, 1]`` of
+  :func:`localsmooth.metric.evaluate.chunk_bounds`) belongs to the owner of its first
+  cell (a cell's owner is the owner of its smallest internal node), so each chunk is
+  evaluated whole, by one part, and the chunks' partial sums are those of one process;
+* the nodes of those cells (the others' are its ghost nodes) and, where nodes slide,
+  every node of the boundary geometry (only its original coordinates are read).
+
+Local numbers keep the internal order (nodes and cells ascending), so each node's cell
+incidences come in the single process's order. The blocks of every colour are the
+single process's blocks the part owns; after a colour, the nodes of that colour that
+other parts hold as ghosts are sent to them (``send``, ``recv``: per colour, ``(peer,
+local ids)`` pairs in ascending internal order on both sides).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .adjacency import node_adjacency
+
+
+class Piece(NamedTuple):
+    """One part's share of the mesh (local numbering unless named global)."""
+
+    part: int
+    nodes: np.ndarray  # (n_local,) internal (global) id of each local node, ascending
+    cells: np.ndarray  # (n_local_cells,) internal id of each local cell, ascending
+    conn: np.ndarray  # local connectivity (-1 padded)
+    ctype: np.ndarray
+    node_ptr: np.ndarray  # CSR local node -> local cells (node_adjacency)
+    node_cell: np.ndarray
+    node_corner: np.ndarray
+    owned: np.ndarray  # local ids of the moving nodes this part owns (it sends them back), ascending
+    colour_ptr: np.ndarray  # the sweep's colours (all of them, empty ones too) over this part's blocks
+    block_ptr: np.ndarray
+    colour_nodes: np.ndarray  # local ids
+    chunks: np.ndarray  # global ids of the monitor chunks this part evaluates, ascending
+    bounds: np.ndarray  # (len(chunks), 2) their first and end local cell
+    send: tuple  # per colour: ((peer, local ids), ...)
+    recv: tuple  # per colour: ((peer, local ids), ...)
+
+
+def _gather_ranges(ptr, values, ids):
+    """``values[ptr[i]:ptr[i + 1]]`` for each ``i`` of ``ids``, concatenated."""
+    lo, hi = ptr[ids], ptr[ids + 1]
+    n = hi - lo
+    if n.sum() == 0:
+        return values[:0]
+    start = np.repeat(lo - np.concatenate(([0], np.cumsum(n)[:-1])), n)
+    return values[start + np.arange(int(n.sum()))]
+
+
+def node_cuts(n_nodes: int, colour_nodes, block_ptr, n_parts: int) -> np.ndarray:
+    """``(n_parts + 1,)`` first internal node of each part: the blocks, in the order of
+    their nodes, are shared out in ``n_parts`` runs of (nearly) equal counts."""
+    first = np.sort(colour_nodes[block_ptr[:-1]]) if block_ptr.size > 1 else np.zeros(0, np.int64)
+    n_blocks = first.size
+    cuts = np.empty(n_parts + 1, np.int64)
+    cuts[0], cuts[-1] = 0, n_nodes
+    for p in range(1, n_parts):
+        b = (n_blocks * p) // n_parts
+        cuts[p] = first[b] if b < n_blocks else n_nodes
+    return cuts
+
+
+def owners(cuts, ids) -> np.ndarray:
+    """The part that owns each internal node of ``ids``."""
+    return np.searchsorted(cuts, ids, side="right") - 1
+
+
+def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: int, chunk_bounds,
+              geometry_nodes=None):
+    """``(cuts, pieces)``: the node cuts (:func:`node_cuts`) and one :class:`Piece` per
+    part. ``topo`` is the smoother's :class:`~localsmooth.topology.adjacency.Topology`,
+    ``colour_ptr``, ``block_ptr``, ``colour_nodes`` its block colouring, ``chunk_bounds``
+    the monitor chunks (``(n_chunks, 2)``) and ``geometry_nodes`` the nodes every part
+    must hold besides its cells' (the boundary geometry of sliding nodes)."""
+    conn, ctype = topo.conn, topo.ctype
+    n_cells = conn.shape[0]
+    n_colours = colour_ptr.size - 1
+    cuts = node_cuts(n_nodes, colour_nodes, block_ptr, n_parts)
+    big = np.iinfo(np.int64).max
+    cell_min = np.where(conn >= 0, conn, big).min(axis=1) if n_cells else np.zeros(0, np.int64)
+    cell_owner = owners(cuts, cell_min)
+    n_chunks = chunk_bounds.shape[0]
+    first_cell = np.minimum(chunk_bounds[:, 0], max(n_cells - 1, 0))
+    chunk_owner = cell_owner[first_cell] if n_cells else np.zeros(n_chunks, np.int64)
+    # the block of each colour-ordered block slot, its colour and owner
+    n_blocks = block_ptr.size - 1
+    block_colour = np.repeat(np.arange(n_colours), np.diff(colour_ptr))
+    block_owner = owners(cuts, colour_nodes[block_ptr[:-1]]) if n_blocks else np.zeros(0, np.int64)
+    node_colour = np.full(n_nodes, -1, np.int64)
+    node_colour[colour_nodes] = np.repeat(block_colour, np.diff(block_ptr))
+    moving_owner = owners(cuts, colour_nodes)
+    geometry_nodes = np.zeros(0, np.int64) if geometry_nodes is None else np.asarray(geometry_nodes, np.int64)
+    pieces = []
+    ghosts = []  # per part: (global ids of its moving ghost nodes, their owner, their colour)
+    for p in range(n_parts):
+        own_moving = np.sort(colour_nodes[moving_owner == p])
+        patch = _gather_ranges(topo.node_ptr, topo.node_cell, own_moving)
+        own_chunks = np.flatnonzero(chunk_owner == p)
+        b = chunk_bounds[own_chunks]
+        span = b[:, 1] - b[:, 0]
+        chunk_cells = (np.repeat(b[:, 0], span) + np.arange(int(span.sum()))
+                       - np.repeat(np.concatenate(([0], np.cumsum(span)[:-1])), span)) if span.size else b[:0, 0]
+        cells = np.unique(np.concatenate([patch, chunk_cells]))
+        sub = conn[cells]
+        used = np.unique(sub[sub >= 0])
+        nodes = np.union1d(used, geometry_nodes)
+        lconn = np.where(sub >= 0, np.searchsorted(nodes, np.maximum(sub, 0)), -1).astype(np.int64)
+        lctype = np.ascontiguousarray(ctype[cells])
+        ptr, ncell, ncorner = node_adjacency(lconn, lctype, nodes.size)
+        # this part's blocks, colour by colour, in the single process's order
+        mine = np.flatnonzero(block_owner == p)
+        lcolour_ptr = np.zeros(n_colours + 1, np.int64)
+        np.cumsum(np.bincount(block_colour[mine], minlength=n_colours), out=lcolour_ptr[1:])
+        sizes = np.diff(block_ptr)[mine]
+        lblock_ptr = np.zeros(mine.size + 1, np.int64)
+        np.cumsum(sizes, out=lblock_ptr[1:])
+        gnodes = _gather_ranges(block_ptr, colour_nodes, mine)
+        lnodes = np.searchsorted(nodes, gnodes).astype(np.int64)
+        lbounds = np.empty((own_chunks.size, 2), np.int64)
+        lbounds[:, 0] = np.searchsorted(cells, b[:, 0])
+        lbounds[:, 1] = lbounds[:, 0] + span
+        ghost = used[(node_colour[used] >= 0) & (owners(cuts, used) != p)]
+        ghosts.append((ghost, owners(cuts, ghost), node_colour[ghost]))
+        pieces.append(dict(part=p, nodes=nodes, cells=cells, conn=lconn, ctype=lctype, node_ptr=ptr, node_cell=ncell,
+                           node_corner=ncorner, owned=np.searchsorted(nodes, own_moving).astype(np.int64),
+                           colour_ptr=lcolour_ptr, block_ptr=lblock_ptr, colour_nodes=lnodes, chunks=own_chunks,
+                           bounds=lbounds))
+    send = [[[] for _ in range(n_colours)] for _ in range(n_parts)]
+    recv = [[[] for _ in range(n_colours)] for _ in range(n_parts)]
+    for p, (ghost, owner, colour) in enumerate(ghosts):
+        for q in np.unique(owner):
+            for c in np.unique(colour[owner == q]):
+                g = ghost[(owner == q) & (colour == c)]  # ascending
+                recv[p][c].append((int(q), np.searchsorted(pieces[p]["nodes"], g).astype(np.int64)))
+                send[q][c].append((p, np.searchsorted(pieces[q]["nodes"], g).astype(np.int64)))
+    out = []
+    for p in range(n_parts):
+        d = pieces[p]
+        out.append(Piece(send=tuple(tuple(sorted(s, key=lambda e: e[0])) for s in send[p]),
+                         recv=tuple(tuple(sorted(r, key=lambda e: e[0])) for r in recv[p]), **d))
+    return cuts, out
+
+
+def local_constraints(con, nodes):
+    """The constraint arrays (:class:`~localsmooth.topology.constraints.Constraints`) of
+    the local ``nodes`` (internal ids, ascending): per node arrays taken at them, the
+    polyline segments and boundary triangles kept whole (their ids, which ``loc`` holds,
+    unchanged) with their nodes in local numbers (-1 where a part does not hold the node:
+    then no node of the part slides on it), and each node's segments and triangles in the
+    single process's order."""
+    n_local = nodes.size
+
+    def local(a):
+        if a.size == 0:
+            return a.copy()
+        pos = np.searchsorted(nodes, a)
+        pos = np.minimum(pos, max(n_local - 1, 0))
+        held = (n_local > 0) & (nodes[pos] == a) if n_local else np.zeros(a.shape, bool)
+        return np.where(held, pos, -1).astype(np.int64)
+
+    def csr(ptr, values):
+        counts = ptr[nodes + 1] - ptr[nodes]
+        lptr = np.zeros(n_local + 1, np.int64)
+        np.cumsum(counts, out=lptr[1:])
+        return lptr, np.ascontiguousarray(_gather_ranges(ptr, values, nodes), dtype=np.int64)
+
+    seg_ptr, seg = csr(con.node_seg_ptr, con.node_seg)
+    tri_ptr, tri = csr(con.node_tri_ptr, con.node_tri)
+    return con._replace(kind=np.ascontiguousarray(con.kind[nodes]), loc=np.ascontiguousarray(con.loc[nodes]),
+                        gx=np.ascontiguousarray(con.gx[nodes]), seg=local(con.seg), node_seg_ptr=seg_ptr,
+                        node_seg=seg, corner=np.ascontiguousarray(con.corner[nodes]), tri=local(con.tri),
+                        node_tri_ptr=tri_ptr, node_tri=tri)
+
+
+def geometry_nodes(con) -> np.ndarray:
+    """The nodes of the boundary geometry sliding nodes follow (segments, triangles)."""
+    return np.unique(np.concatenate([con.seg.ravel(), con.tri.ravel(), np.zeros(0, np.int64)]).astype(np.int64))
