@@ -515,12 +515,16 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
     from .plot import before_after
 
     opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
-    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts)
+    world = _WORLD.comm
+    if world is not None:
+        _WORLD.start()
+    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, comm=world)
     if stop.count:
         return _stopped_in_setup(err)
+    procs = f", {world.Get_size()} processes" if world is not None else ""
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
-          f"{sm.n_colours} colours; theta={opts.theta} target={opts.target} "
+          f"{sm.n_colours} colours{procs}; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
     snapshot = _steps_writer(mesh, args.steps, args.allow_lossy, args.compression) if getattr(args, "steps", None) else None
@@ -648,8 +652,73 @@ def _compile(args, out, err, stop=None) -> int:
     return EXIT_OK
 
 
+#: the environment variables by which MPI launchers (MPICH's and Intel's Hydra, Open MPI,
+#: MVAPICH) tell a process how many processes run
+MPI_SIZE_VARIABLES = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MV2_COMM_WORLD_SIZE")
+
+
+class _World:
+    """The processes of a command launched by ``mpiexec -n N`` (N > 1): ``smooth`` and
+    ``demo`` run distributed (process 0 reads, reports and writes; the others smooth
+    their pieces), every other command runs on process 0 alone. Process 0 tells the
+    others whether the run starts (``start``) or the command ended before it
+    (``finish``), so that no process waits for a run that never comes."""
+
+    def __init__(self):
+        self.comm = None
+        self.started = False
+
+    def join(self) -> None:
+        self.comm, self.started = None, False
+        size = next((os.environ[v] for v in MPI_SIZE_VARIABLES if v in os.environ), "1")
+        if not size.isdigit() or int(size) <= 1:
+            return
+        try:
+            from mpi4py import MPI
+        except ImportError:
+            raise ValueError(f"launched as one of {size} MPI processes, but mpi4py is not installed: "
+                             "pip install 'localsmooth[mpi]'") from None
+        self.comm = MPI.COMM_WORLD
+
+    def start(self) -> None:
+        self.started = True
+        self.comm.bcast(("go", None), root=0)
+
+    def finish(self, code: int) -> None:
+        if self.comm is not None and self.comm.Get_rank() == 0 and not self.started:
+            self.comm.bcast(("stop", code), root=0)
+
+    def work(self, args) -> int:
+        """A process other than 0: its share of the run process 0 starts, if it does."""
+        from .distributed import DistributedSetupError
+        from .driver import Smoother
+
+        if args.command not in ("smooth", "demo"):
+            return EXIT_OK
+        status, code = self.comm.bcast(None, root=0)
+        if status != "go":
+            return code
+        try:
+            Smoother(None, comm=self.comm).smooth()
+        except DistributedSetupError:
+            return EXIT_INTERNAL  # process 0 says why
+        return EXIT_OK
+
+
+_WORLD = _World()
+
+
 def main(argv=None, *, out=None, err=None) -> int:
     """Run the CLI; returns the exit code (tests call this in-process)."""
+    code = EXIT_INTERNAL
+    try:
+        code = _main(argv, out=out, err=err)
+    finally:
+        _WORLD.finish(code)
+    return code
+
+
+def _main(argv=None, *, out=None, err=None) -> int:
     from .errors import InvalidMeshError, MeshReadError, MeshWriteError
 
     out = out or sys.stdout
@@ -669,6 +738,9 @@ def main(argv=None, *, out=None, err=None) -> int:
     stop = _Interrupts(err)
     try:
         with stop:
+            _WORLD.join()
+            if _WORLD.comm is not None and _WORLD.comm.Get_rank() != 0:
+                return _WORLD.work(args)
             return handlers[args.command](args, out, err, stop)
     except (MeshReadError, MeshWriteError, ValueError) as exc:
         print(f"localsmooth: error: {exc}", file=err)

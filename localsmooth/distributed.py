@@ -134,8 +134,8 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
 
     def on_root():
         opts = sm._run_options(options, kwargs)
-        if not isinstance(opts.levels, str) and int(opts.levels) > 1:
-            warnings.warn(f"levels={opts.levels}: coarse levels are not distributed yet, so a distributed run "
+        if sm._levels(opts.levels) > 1:
+            warnings.warn(f"levels={opts.levels!r}: coarse levels are not distributed yet, so a distributed run "
                           "sweeps the fine level only (levels=1)", LocalsmoothWarning, stacklevel=4)
         st = sm._start(points, opts)
         cps = [_local_params(st.cp, cells) for cells in sm._piece_cells]

@@ -1,0 +1,232 @@
+"""Distributed runs: the pieces of a partition cover the mesh and sweep like one process
+(emulated here, in one process, without MPI), and ``mpiexec -n 1, 2, 3, 4`` gives the
+single process's points and records to the bit (tests/mpi_cases.py; skipped where
+mpi4py or mpiexec is missing)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import localsmooth as ls
+from localsmooth import generate as g
+from localsmooth.cells import TABLES
+from localsmooth.metric.evaluate import cell_params, chunk_bounds, monitor_cells, monitor_chunks
+from localsmooth.solve.newton import sweep_params
+from localsmooth.solve.sweep import sweep_kernel
+from localsmooth.solve.terms import term_buffers
+from localsmooth.topology.adjacency import Topology
+from localsmooth.topology.partition import geometry_nodes, local_constraints, owners, partition
+
+from meshes import perturbed
+
+HERE = Path(__file__).resolve().parent
+
+
+def _smoother(kind, **kw):
+    if kind in ("tri", "mixed"):
+        p, c, _ = perturbed(kind, n=16, amplitude=0.2)
+    else:
+        p, c = g.box_mesh(4, kind)
+        p = g.perturb_valid(p, c, 0.25, seed=1)
+    return ls.Smoother(p, c, block_size=4, **kw)
+
+
+def _pieces(sm, n_parts, chunks=None):
+    t = sm.topology
+    rows = chunks or monitor_chunks(t.conn.shape[0])
+    bounds = chunk_bounds(t.conn.shape[0], rows)
+    geo = geometry_nodes(sm.constraints) if sm.plan.slide else None
+    cuts, pieces = partition(t, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points, n_parts, bounds, geo)
+    return cuts, pieces, bounds
+
+
+@pytest.mark.parametrize("kind", ["tri", "hybrid"])
+@pytest.mark.parametrize("n_parts", [1, 2, 3, 5, 40])
+def test_pieces_cover_the_mesh(kind, n_parts):
+    """Every moving node and every monitor chunk has exactly one owner; a piece holds
+    every cell of its nodes' patches, in the single process's order; its blocks are the
+    single process's; what one piece sends is what its peer receives."""
+    sm = _smoother(kind)
+    t = sm.topology
+    cuts, pieces, bounds = _pieces(sm, n_parts)
+    assert np.all(np.diff(cuts) >= 0) and cuts[0] == 0 and cuts[-1] == sm.model.n_points
+    owned = np.concatenate([p.nodes[p.owned] for p in pieces])
+    assert np.array_equal(np.sort(owned), np.sort(sm.colour_nodes))
+    assert np.array_equal(np.sort(np.concatenate([p.chunks for p in pieces])), np.arange(bounds.shape[0]))
+    for p in pieces:
+        assert np.all(owners(cuts, p.nodes[p.owned]) == p.part)
+        for i in p.owned:  # the patch of an owned node: the same cells, corners and order
+            g_i = p.nodes[i]
+            lo, hi = p.node_ptr[i], p.node_ptr[i + 1]
+            glo, ghi = t.node_ptr[g_i], t.node_ptr[g_i + 1]
+            assert np.array_equal(p.cells[p.node_cell[lo:hi]], t.node_cell[glo:ghi])
+            assert np.array_equal(p.node_corner[lo:hi], t.node_corner[glo:ghi])
+        local = np.where(p.conn >= 0, p.nodes[np.maximum(p.conn, 0)], -1)
+        assert np.array_equal(local, t.conn[p.cells])
+        for k, c in enumerate(p.chunks):
+            lo, hi = p.bounds[k]
+            assert np.array_equal(p.cells[lo:hi], np.arange(bounds[c, 0], bounds[c, 1]))
+    for c in range(sm.n_colours):
+        mine = [p.nodes[p.colour_nodes[p.block_ptr[p.colour_ptr[c]]:p.block_ptr[p.colour_ptr[c + 1]]]]
+                for p in pieces]
+        whole = sm.colour_nodes[sm.block_ptr[sm.colour_ptr[c]]:sm.block_ptr[sm.colour_ptr[c + 1]]]
+        assert np.array_equal(np.sort(np.concatenate(mine)), np.sort(whole))
+        for p in pieces:
+            for q, ids in p.recv[c]:
+                sent = dict(pieces[q].send[c])[p.part]
+                assert np.array_equal(p.nodes[ids], pieces[q].nodes[sent])
+                assert np.all(owners(cuts, p.nodes[ids]) == q)
+
+
+def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None):
+    """Sweeps of the pieces, colour by colour, ghosts copied between them as the
+    distributed run sends them; returns the owned nodes' coordinates put together and
+    the pieces' monitor rows of the last state."""
+    cuts, pieces, bounds = _pieces(sm, n_parts, chunks)
+    t = sm.topology
+    x0 = sm._points(None)
+    th = np.full(t.conn.shape[0], 0.3)
+    v = np.full(t.conn.shape[0], 1.0 / t.conn.shape[0])
+    cp = cell_params(th, v, TABLES.sigma[t.ctype], ctype=t.ctype)
+    prm = sweep_params(0.9)
+    kern = sweep_kernel(sm.family, sm.plan.slide)
+    scratch, moved = term_buffers(sm._max_pts, 4), np.zeros(4, np.int64)
+    # the single process
+    x = x0.copy()
+    con = sm.constraints._replace(loc=sm._initial_loc.copy())
+    for _ in range(n_sweeps):
+        kern(x, t, TABLES, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp, prm, con, scratch, moved)
+    rows = bounds.shape[0]
+    whole = np.empty((rows, 5))
+    monitor_cells(x, t.conn, t.ctype, TABLES, sm.model.dim, cp, 0.0, whole, sm.family, bounds)
+    # the pieces
+    xs = [np.ascontiguousarray(x0[p.nodes]) for p in pieces]
+    cons = [local_constraints(con._replace(loc=sm._initial_loc.copy()), p.nodes) for p in pieces]
+    topos = [Topology(p.conn, p.ctype, p.node_ptr, p.node_cell, p.node_corner) for p in pieces]
+    cps = [cp._replace(theta=cp.theta[p.cells], v=cp.v[p.cells], es=cp.es[p.cells]) for p in pieces]
+    for _ in range(n_sweeps):
+        for c in range(sm.n_colours):
+            for p, xl, tl, cl, cpl in zip(pieces, xs, topos, cons, cps):
+                kern(xl, tl, TABLES, np.ascontiguousarray(p.colour_ptr[c:c + 2]), p.block_ptr, p.colour_nodes, cpl,
+                     prm, cl, scratch, moved)
+            if exchange:
+                for p, xl in zip(pieces, xs):
+                    for q, ids in p.recv[c]:
+                        xl[ids] = xs[q][dict(pieces[q].send[c])[p.part]]
+    out = x0.copy()
+    parts = np.empty((rows, 5))
+    for p, xl, tl, cpl in zip(pieces, xs, topos, cps):
+        out[p.nodes[p.owned]] = xl[p.owned]
+        mine = np.empty((p.chunks.size, 5))
+        monitor_cells(xl, tl.conn, tl.ctype, TABLES, sm.model.dim, cpl, 0.0, mine, sm.family, p.bounds)
+        parts[p.chunks] = mine
+    return x, out, whole, parts
+
+
+@pytest.mark.parametrize("kind,kw", [("tri", {}), ("mixed", {"boundary": "slide"}), ("hex", {}),
+                                     ("hybrid", {"boundary": "slide"})])
+@pytest.mark.parametrize("n_parts", [2, 3, 7])
+def test_pieces_sweep_like_one_process(kind, kw, n_parts):
+    """Three sweeps of the pieces with their ghost exchanges give the single process's
+    coordinates, and the pieces' monitor chunks its monitor rows, to the bit."""
+    sm = _smoother(kind, **kw)
+    x, out, whole, parts = _emulated_sweeps(sm, n_parts, 3)
+    assert not np.array_equal(x, sm._points(None))  # the sweeps moved nodes
+    assert np.array_equal(out, x)
+    assert np.array_equal(parts, whole)
+
+
+def test_without_the_exchanges_the_pieces_sweep_otherwise():
+    """The ghost exchanges matter: without them the pieces' sweeps differ."""
+    sm = _smoother("tri")
+    x, out, _, _ = _emulated_sweeps(sm, 3, 2, exchange=False)
+    assert not np.array_equal(out, x)
+
+
+def test_monitor_chunks_many_pieces():
+    """More chunks than the default (as on meshes beyond 64 * 16384 cells) share out the
+    same way: the pieces' rows are the single process's."""
+    sm = _smoother("tri")
+    x, out, whole, parts = _emulated_sweeps(sm, 4, 1, chunks=200)
+    assert np.array_equal(out, x) and np.array_equal(parts, whole)
+
+
+def test_chunk_bounds():
+    b = chunk_bounds(10, 4)
+    assert b.tolist() == [[0, 2], [2, 5], [5, 7], [7, 10]]
+    assert monitor_chunks(10) == 64 and monitor_chunks(64 * 16384) == 64 and monitor_chunks(64 * 16384 + 1) == 65
+
+
+def test_single_process_runs_do_not_import_mpi():
+    code = ("import sys, localsmooth as ls\n"
+            "from localsmooth import generate as g\n"
+            "p, t = g.rectangle_triangles(6, 6)\n"
+            "ls.smooth(p, t, max_iterations=2)\n"
+            "print('mpi4py' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def _mpi_missing():
+    try:
+        import mpi4py  # noqa: F401
+    except ImportError:
+        return "mpi4py is not installed (pip install localsmooth[mpi])"
+    if shutil.which("mpiexec") is None:
+        return "no mpiexec on PATH (pip install mpich)"
+    return None
+
+
+@pytest.mark.skipif(_mpi_missing() is not None, reason=str(_mpi_missing()))
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_mpiexec_matches_one_process(n, tmp_path):
+    """Under ``mpiexec -n`` 1 to 4, triangle, quad, mixed, tetrahedral, hexahedral and
+    hybrid meshes, sliding boundaries (the polyline, an analytic circle, a surface),
+    untangling and per-cell targets give the single process's points and records."""
+    out = tmp_path / "report.json"
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    proc = subprocess.run(["mpiexec", "-n", str(n), sys.executable, str(HERE / "mpi_cases.py"), str(out)],
+                          capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(out.read_text())
+    assert len(report) == 11
+    for name, r in report.items():
+        assert r["same_points"] and r["same_history"], (name, r)
+        assert r["reason"] == r["dist_reason"] and r["q_gain"] > 0
+    assert report["tangled"]["untangle"] > 0
+
+
+@pytest.mark.skipif(_mpi_missing() is not None, reason=str(_mpi_missing()))
+def test_mpiexec_command_line(tmp_path):
+    """``mpiexec -n 3 localsmooth smooth IN OUT`` writes the single process's points (with
+    the input's point data), says that it ran on 3 processes, and an unreadable input
+    ends every process with the read error instead of leaving them waiting."""
+    import meshio
+
+    from localsmooth.cli import EXIT_READ, main
+
+    p, c, _ = perturbed("quad", n=12, amplitude=0.2)
+    src = tmp_path / "in.vtu"
+    meshio.Mesh(p, c, point_data={"id": np.arange(len(p), dtype=float)}).write(src)
+    assert main(["smooth", str(src), str(tmp_path / "one.vtu"), "--levels", "1", "-q"]) == 0
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth", str(src),
+                           str(tmp_path / "three.vtu"), "--levels", "1", "-q"], capture_output=True, text=True, env=env,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "3 processes" in proc.stdout
+    one, three = meshio.read(tmp_path / "one.vtu"), meshio.read(tmp_path / "three.vtu")
+    assert np.array_equal(one.points, three.points) and not np.array_equal(one.points, p)
+    assert np.array_equal(three.point_data["id"], np.arange(len(p)))
+    (tmp_path / "bad.vtu").write_text("not a mesh")
+    proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth",
+                           str(tmp_path / "bad.vtu"), str(tmp_path / "x.vtu")], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == EXIT_READ, (proc.returncode, proc.stderr[-2000:])
+    assert "bad.vtu" in proc.stderr and not (tmp_path / "x.vtu").exists()
