@@ -520,6 +520,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
         _WORLD.start()
     sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, comm=world)
     if stop.count:
+        _WORLD.cancel("interrupted")
         return _stopped_in_setup(err)
     procs = f", {world.Get_size()} processes" if world is not None else ""
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
@@ -536,6 +537,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
         return not stop.count  # False: a Ctrl-C came, stop after this iteration
 
     res = sm.smooth(callback=callback, snapshot=snapshot)
+    _WORLD.done = True
     if stop.count > 1:  # the second Ctrl-C came in the run: stop at once
         raise KeyboardInterrupt
     if stop.count and res.reason == "callback":
@@ -666,10 +668,10 @@ class _World:
 
     def __init__(self):
         self.comm = None
-        self.started = False
+        self.started = self.done = False
 
     def join(self) -> None:
-        self.comm, self.started = None, False
+        self.comm, self.started, self.done = None, False, False
         size = next((os.environ[v] for v in MPI_SIZE_VARIABLES if v in os.environ), "1")
         if not size.isdigit() or int(size) <= 1:
             return
@@ -684,9 +686,21 @@ class _World:
         self.started = True
         self.comm.bcast(("go", None), root=0)
 
+    def cancel(self, why: str) -> None:
+        """Process 0 stops between the set-up and the run."""
+        if self.comm is not None:
+            from .distributed import cancel_run
+
+            cancel_run(self.comm, why)
+            self.done = True
+
     def finish(self, code: int) -> None:
-        if self.comm is not None and self.comm.Get_rank() == 0 and not self.started:
+        if self.comm is None or self.comm.Get_rank() != 0:
+            return
+        if not self.started:
             self.comm.bcast(("stop", code), root=0)
+        elif not self.done:  # process 0 stopped in the midst of the run: the others wait in it
+            self.comm.Abort(code or EXIT_INTERNAL)
 
     def work(self, args) -> int:
         """A process other than 0: its share of the run process 0 starts, if it does."""
@@ -701,7 +715,7 @@ class _World:
         try:
             Smoother(None, comm=self.comm).smooth()
         except DistributedSetupError:
-            return EXIT_INTERNAL  # process 0 says why
+            return EXIT_OK  # process 0 says why, and its exit code is the command's
         return EXIT_OK
 
 

@@ -68,6 +68,13 @@ def _check(comm, action):
     return None
 
 
+def cancel_run(comm, why: str) -> None:
+    """On process 0, in place of :meth:`Smoother.smooth`: tell the other processes, which
+    wait in theirs, that the run does not start (they raise
+    :class:`DistributedSetupError`)."""
+    comm.bcast((_FAILED, why), root=0)
+
+
 def set_up_distributed(sm, comm, set_up) -> None:
     """Build smoother ``sm`` over ``comm``: ``set_up()`` (the single process's set-up) on
     process 0, then every process's piece."""
@@ -109,19 +116,36 @@ def set_up_distributed(sm, comm, set_up) -> None:
     sm._local_plan = SweepPlan(topo, common["dim"], piece.colour_ptr, piece.block_ptr, piece.colour_nodes,
                                 (), common["max_points"], None, common["family"], common["slide"])
     sm._halo = Halo(comm, piece, common["dim"])
+    # the processes on this machine share its cores: each takes its part of numba's threads
+    # unless a run asks for a number (results do not depend on it)
+    local = comm.Split_type(sm._halo.MPI.COMM_TYPE_SHARED)
+    sm._default_threads = max(1, numba.config.NUMBA_NUM_THREADS // local.Get_size())
+    local.Free()
     weakref.finalize(sm, sm._halo.free)  # before MPI is finalized at exit
     if rank == 0:
         sm.setup_seconds = time.perf_counter() - t0
 
 
-def _local_params(cp, cells) -> CellParams:
-    """The cell parameters of the local ``cells`` (internal ids)."""
-    per_type = not cp.by_cell
-    return cp._replace(theta=np.ascontiguousarray(cp.theta[cells]), v=np.ascontiguousarray(cp.v[cells]),
-                       es=np.ascontiguousarray(cp.es[cells]),
-                       ca=cp.ca if per_type else np.ascontiguousarray(cp.ca[cells]),
-                       ck=cp.ck if per_type else np.ascontiguousarray(cp.ck[cells]),
-                       cl=cp.cl if per_type else np.ascontiguousarray(cp.cl[cells]))
+def _local_params(cp, cells) -> dict:
+    """The cell parameters of the local ``cells`` (internal ids), as plain arrays to send."""
+    rows = slice(None) if not cp.by_cell else cells
+    coef = np.stack([cp.ca, cp.ck, cp.cl], axis=1)[rows]
+    if not cp.by_cell:
+        coef = coef[: len(cp.ca)]
+    return dict(theta=cp.theta[cells], v=cp.v[cells], es=cp.es[cells], coef=coef, by_cell=cp.by_cell,
+                one_type=cp.one_type)
+
+
+def _params(d) -> CellParams:
+    """The :class:`CellParams` of :func:`_local_params`'s arrays, laid out as
+    :func:`~localsmooth.metric.evaluate.cell_params` lays them out (the coefficients
+    interleaved, at least two rows): the kernels then take the types they were compiled
+    for."""
+    n = d["coef"].shape[0]
+    k = np.zeros((max(2, n), 3))
+    k[:n] = d["coef"]
+    return CellParams(np.ascontiguousarray(d["theta"]), np.ascontiguousarray(d["v"]), k[:, 0], k[:, 1], k[:, 2],
+                      np.array(d["es"], dtype=np.float64), bool(d["by_cell"]), int(d["one_type"]))
 
 
 def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> SmoothResult:
@@ -148,6 +172,7 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
     started = _check(comm, on_root)
     st, shares = started if rank == 0 else (None, None)
     run, x, cp = comm.scatter(shares, root=0)
+    cp = _params(cp)
     opts = run["opts"]
     history = [run["record"]]
     max_iterations, max_untangle = opts.max_iterations, opts.max_untangle_iterations
@@ -178,11 +203,11 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
                 snapshot(k, sm._caller_points(xg, points))
 
     t_loop = time.perf_counter()
-    with thread_limit(opts.threads):
+    with thread_limit(sm._default_threads if opts.threads is None else opts.threads):
         con = sm._local_con._replace(loc=sm._local_con.loc.copy())
         sweep_chunks = max(8, 4 * numba.get_num_threads())
         it = DistributedIterations(sm._local_plan, x, cp, con, comm, sm._halo, piece.chunks, piece.bounds,
-                                   sm._common["rows"], sweep_chunks, opts.safety)
+                                   sm._common["rows"], sweep_chunks, opts.safety, piece.interface_end)
         reason, converged, n_untangle = run_phases(
             it, x, history, opts, run["phase"], run["eps"], run["v_mean"], run["n_inverted"], run["det_min"],
             sm._unit, max_iterations, max_untangle, reason, converged, None, stop_asked, snap)

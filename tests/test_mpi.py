@@ -72,6 +72,16 @@ def test_pieces_cover_the_mesh(kind, n_parts):
         for k, c in enumerate(p.chunks):
             lo, hi = p.bounds[k]
             assert np.array_equal(p.cells[lo:hi], np.arange(bounds[c, 0], bounds[c, 1]))
+    for p in pieces:  # per colour, the blocks with nodes other pieces hold as ghosts first
+        sent = np.zeros(p.nodes.size, bool)
+        for per_colour in p.send:
+            for _, ids in per_colour:
+                sent[ids] = True
+        for c in range(sm.n_colours):
+            flags = [sent[p.colour_nodes[p.block_ptr[b]:p.block_ptr[b + 1]]].any()
+                     for b in range(p.colour_ptr[c], p.colour_ptr[c + 1])]
+            k = p.interface_end[c] - p.colour_ptr[c]
+            assert all(flags[:k]) and not any(flags[k:])
     for c in range(sm.n_colours):
         mine = [p.nodes[p.colour_nodes[p.block_ptr[p.colour_ptr[c]]:p.block_ptr[p.colour_ptr[c + 1]]]]
                 for p in pieces]
@@ -129,7 +139,7 @@ def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None):
     return x, out, whole, parts
 
 
-@pytest.mark.parametrize("kind,kw", [("tri", {}), ("mixed", {"boundary": "slide"}), ("hex", {}),
+@pytest.mark.parametrize("kind,kw", [("tri", {}), ("mixed", {}), ("hex", {"boundary": "slide"}),
                                      ("hybrid", {"boundary": "slide"})])
 @pytest.mark.parametrize("n_parts", [2, 3, 7])
 def test_pieces_sweep_like_one_process(kind, kw, n_parts):

@@ -1,9 +1,10 @@
 """One process's share of a distributed run: its sweeps, its exchanges, the monitor.
 
 Every process holds a :class:`~localsmooth.topology.partition.Piece` of the mesh and
-sweeps its own blocks colour by colour with the single process's kernels; after each
-colour it sends the nodes of that colour that other processes hold as ghosts and
-receives its own ghosts of that colour (persistent point-to-point requests, made once).
+sweeps its own blocks colour by colour with the single process's kernels: in each colour
+first the blocks with nodes that other processes hold as ghosts, then it starts sending
+those nodes and receiving its own ghosts of that colour (persistent point-to-point
+requests, made once), sweeps its other blocks of the colour meanwhile, and waits.
 A node is therefore updated from the same values, in the same order, as in the single
 process, and the sweep's result has the same bits on any number of processes.
 
@@ -60,18 +61,26 @@ class Halo:
                 self.messages += 1
             self._colours.append((reqs, packs, unpacks))
 
+    def start(self, x, colour: int) -> None:
+        """Start sending this process's nodes of ``colour`` that are ghosts elsewhere and
+        receiving its ghosts of ``colour``."""
+        reqs, packs, _ = self._colours[colour]
+        if reqs:
+            for ids, buf in packs:
+                np.take(x, ids, axis=0, out=buf)
+            self.MPI.Prequest.Startall(reqs)
+
+    def finish(self, x, colour: int) -> None:
+        """Wait for the exchange of ``colour`` and put the ghosts received into ``x``."""
+        reqs, _, unpacks = self._colours[colour]
+        if reqs:
+            self.MPI.Prequest.Waitall(reqs)
+            for ids, buf in unpacks:
+                x[ids] = buf
+
     def exchange(self, x, colour: int) -> None:
-        """Send this process's nodes of ``colour`` that are ghosts elsewhere, receive its
-        ghosts of ``colour``."""
-        reqs, packs, unpacks = self._colours[colour]
-        if not reqs:
-            return
-        for ids, buf in packs:
-            np.take(x, ids, axis=0, out=buf)
-        self.MPI.Prequest.Startall(reqs)
-        self.MPI.Prequest.Waitall(reqs)
-        for ids, buf in unpacks:
-            x[ids] = buf
+        self.start(x, colour)
+        self.finish(x, colour)
 
     def free(self) -> None:
         for reqs, _, _ in self._colours:
@@ -85,7 +94,7 @@ class DistributedIterations:
     of :class:`~localsmooth.solve.iteration.Iterations` that the driver's run loop uses."""
 
     def __init__(self, plan, x, cp, con, comm, halo, chunks, bounds, n_chunks: int, sweep_chunks: int,
-                 safety: float):
+                 safety: float, interface_end):
         self.plan = plan
         self.x = x
         self.cp = cp
@@ -103,7 +112,10 @@ class DistributedIterations:
         self._order = np.concatenate(comm.allgather(np.asarray(chunks, np.int64)))
         self._energies = np.empty(int(sizes.sum()))
         self._chunk_energy = np.empty(n_chunks)
-        self._colour_ptrs = [np.ascontiguousarray(plan.colour_ptr[c:c + 2]) for c in range(plan.colour_ptr.size - 1)]
+        cptr = plan.colour_ptr
+        # per colour: its interface blocks (nodes that are ghosts elsewhere), then the others
+        self._colour_ptrs = [(np.array([cptr[c], interface_end[c]]), np.array([interface_end[c], cptr[c + 1]]))
+                             for c in range(cptr.size - 1)]
         self._rel = np.inf
         self.timings = []
 
@@ -117,10 +129,13 @@ class DistributedIterations:
         moved = self.moved
         n_moved = 0
         t_fine = time.perf_counter()
-        for c, cptr in enumerate(self._colour_ptrs):
-            sweep(x, topo, TABLES, cptr, plan.block_ptr, plan.colour_nodes, cp, prm, con, self.scratch, moved)
+        for c, (edge, inner) in enumerate(self._colour_ptrs):
+            sweep(x, topo, TABLES, edge, plan.block_ptr, plan.colour_nodes, cp, prm, con, self.scratch, moved)
             n_moved += int(moved.sum())
-            self.halo.exchange(x, c)
+            self.halo.start(x, c)  # the exchange runs while the inner blocks are swept
+            sweep(x, topo, TABLES, inner, plan.block_ptr, plan.colour_nodes, cp, prm, con, self.scratch, moved)
+            n_moved += int(moved.sum())
+            self.halo.finish(x, c)
         t_monitor = time.perf_counter()
         local = self._local["untangle" if phase == "untangle" else "smooth"]
         if local.shape[0]:

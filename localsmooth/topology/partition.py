@@ -16,8 +16,9 @@ sweep. A part holds
 
 Local numbers keep the internal order (nodes and cells ascending), so each node's cell
 incidences come in the single process's order. The blocks of every colour are the
-single process's blocks the part owns; after a colour, the nodes of that colour that
-other parts hold as ghosts are sent to them (``send``, ``recv``: per colour, ``(peer,
+single process's blocks the part owns, those with nodes that other parts hold as
+ghosts first; after those, the nodes of that colour that other parts hold as ghosts are
+sent to them while the others are swept (``send``, ``recv``: per colour, ``(peer,
 local ids)`` pairs in ascending internal order on both sides).
 """
 
@@ -45,6 +46,7 @@ class Piece(NamedTuple):
     colour_ptr: np.ndarray  # the sweep's colours (all of them, empty ones too) over this part's blocks
     block_ptr: np.ndarray
     colour_nodes: np.ndarray  # local ids
+    interface_end: np.ndarray  # per colour: its blocks with nodes that are ghosts elsewhere come first, up to here
     chunks: np.ndarray  # global ids of the monitor chunks this part evaluates, ascending
     bounds: np.ndarray  # (len(chunks), 2) their first and end local cell
     send: tuple  # per colour: ((peer, local ids), ...)
@@ -150,9 +152,39 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
     out = []
     for p in range(n_parts):
         d = pieces[p]
+        sent = np.zeros(d["nodes"].size, bool)
+        for per_colour in send[p]:
+            for _, ids in per_colour:
+                sent[ids] = True
+        d["block_ptr"], d["colour_nodes"], d["interface_end"] = _interface_first(d["colour_ptr"], d["block_ptr"],
+                                                                                 d["colour_nodes"], sent)
         out.append(Piece(send=tuple(tuple(sorted(s, key=lambda e: e[0])) for s in send[p]),
                          recv=tuple(tuple(sorted(r, key=lambda e: e[0])) for r in recv[p]), **d))
     return cuts, out
+
+
+def _interface_first(colour_ptr, block_ptr, nodes, sent):
+    """The blocks of every colour reordered so that those with a node other parts hold as
+    a ghost come first (the exchange can start while the others are swept; blocks of one
+    colour are independent, so their order changes nothing). Returns the new
+    ``block_ptr`` and ``nodes`` and, per colour, the end of its interface blocks."""
+    n_blocks = block_ptr.size - 1
+    has = np.zeros(n_blocks, bool)
+    if nodes.size:
+        block_of = np.repeat(np.arange(n_blocks), np.diff(block_ptr))
+        has[np.unique(block_of[sent[nodes]])] = True
+    order = np.empty(n_blocks, np.int64)
+    end = np.empty(colour_ptr.size - 1, np.int64)
+    for c in range(colour_ptr.size - 1):
+        blocks = np.arange(colour_ptr[c], colour_ptr[c + 1])
+        first = blocks[has[blocks]]
+        order[colour_ptr[c]:colour_ptr[c + 1]] = np.concatenate([first, blocks[~has[blocks]]])
+        end[c] = colour_ptr[c] + first.size
+    sizes = np.diff(block_ptr)[order]
+    new_ptr = np.zeros(n_blocks + 1, np.int64)
+    np.cumsum(sizes, out=new_ptr[1:])
+    new_nodes = _gather_ranges(block_ptr, nodes, order).astype(np.int64)
+    return new_ptr, np.ascontiguousarray(new_nodes), end
 
 
 def local_constraints(con, nodes):
