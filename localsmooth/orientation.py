@@ -86,22 +86,33 @@ def facet_pairs(conn, ctype):
 
 @njit
 def _find(parent, parity, i):
-    """Root of ``i`` and the parity of ``i`` relative to it (path halving)."""
+    """Root of ``i`` and the parity of ``i`` relative to it. The path is compressed: every
+    node on it is hung from the root directly, with its parity relative to the root."""
+    r = i
     p = 0
-    while parent[i] != i:
-        p ^= parity[i]
-        i = parent[i]
-    return i, p
+    while parent[r] != r:
+        p ^= parity[r]
+        r = parent[r]
+    j, pj = i, p
+    while parent[j] != j:
+        up, q = parent[j], parity[j]
+        parent[j] = r
+        parity[j] = pj
+        pj ^= q
+        j = up
+    return r, p
 
 
 @njit
 def _components(n, a, b, differ):
-    """Union-find with parity over the cells: each pair ``(a, b)`` joins one component,
-    with ``differ`` saying whether their orientations must differ. Returns each cell's
+    """Union-find with parity over the cells (union by size, path compression: nearly
+    linear time): each pair ``(a, b)`` joins one component, with ``differ`` saying
+    whether their orientations must differ. Returns each cell's
     root and its parity relative to the root, and the number of pairs that contradict
     the others (a non-orientable component)."""
     parent = np.arange(n)
     parity = np.zeros(n, np.int64)
+    size = np.ones(n, np.int64)
     conflicts = 0
     for e in range(a.size):
         ra, pa = _find(parent, parity, a[e])
@@ -111,8 +122,11 @@ def _components(n, a, b, differ):
             if (pa ^ pb) != want:
                 conflicts += 1
             continue
+        if size[ra] < size[rb]:  # the smaller tree under the larger: paths stay short
+            ra, rb = rb, ra
         parent[rb] = ra
         parity[rb] = pa ^ pb ^ want
+        size[ra] += size[rb]
     root = np.empty(n, np.int64)
     rel = np.empty(n, np.int64)
     for i in range(n):

@@ -116,3 +116,20 @@ def test_twisted_hexahedra_are_named():
     h = cells["hexahedron"][:, [0, 1, 3, 2, 4, 5, 7, 6]]  # not VTK's order: every cell twisted
     _, msgs = _model(p, {"hexahedron": h})
     assert any("VTK's order" in s for s in msgs), msgs
+
+
+def test_components_of_a_long_chain():
+    """Union-find with parity on a chain of 200 000 cells, each pair told to differ:
+    one component whose parities alternate, and a contradicting pair counted (the path
+    compression and union by size keep this linear)."""
+    from localsmooth.orientation import _components
+
+    n = 200_000
+    a = np.arange(n - 1, dtype=np.int64)[::-1].copy()  # joined from the far end: the deepest trees
+    b = a + 1
+    differ = np.ones(n - 1, bool)
+    root, rel, conflicts = _components(n, a, b, differ)
+    assert np.unique(root).size == 1 and conflicts == 0
+    assert np.all(rel ^ rel[0] == np.arange(n) % 2)
+    root, rel, conflicts = _components(n, np.append(a, 0), np.append(b, 2), np.append(differ, True))
+    assert conflicts == 1  # 0 and 2 have the same parity along the chain
