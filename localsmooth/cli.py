@@ -182,7 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"relative I_h decrease below which the energy rule holds (default {D.energy_tol:g})")
     p.add_argument("--criterion", choices=CRITERIA, default=D.criterion,
                    help=f"stopping rule: Q_min change (paper), relative I_h change, or both (default {D.criterion})")
-    p.add_argument("--threads", type=_positive_int, default=D.threads, help="number of threads (default: all cores)")
+    p.add_argument("--threads", type=_positive_int, default=D.threads,
+                   help="number of threads (default: all cores; under mpiexec, each process its share)")
+    p.add_argument("--partition", choices=("blocks", "metis"), default="blocks",
+                   help="under mpiexec: share the sweep's blocks out as runs of the space-filling order (blocks, "
+                        "default) or by METIS (needs pymetis); the result is the same")
     p.add_argument("--history", metavar="FILE.csv", help="write the monitor's history as CSV, one row per iteration")
     p.add_argument("--plot", metavar="FILE.png", help="write a before/after figure")
     p.add_argument("--steps", metavar="PATTERN",
@@ -518,7 +522,8 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
     world = _WORLD.comm
     if world is not None:
         _WORLD.start()
-    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, comm=world)
+    dist = {} if world is None else {"comm": world, "partition": getattr(args, "partition", "blocks")}
+    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, **dist)
     if stop.count:
         _WORLD.cancel("interrupted")
         return _stopped_in_setup(err)

@@ -40,7 +40,7 @@ from .metric.evaluate import CellParams, chunk_bounds, monitor_chunks
 from .result import SmoothResult
 from .solve.distributed import DistributedIterations, Halo
 from .topology.adjacency import Topology
-from .topology.partition import geometry_nodes, local_constraints, partition
+from .topology.partition import PARTITION_METHODS, geometry_nodes, local_constraints, partition
 
 #: what a process other than 0 holds of a run that failed on process 0
 _FAILED = "failed"
@@ -75,13 +75,16 @@ def cancel_run(comm, why: str) -> None:
     comm.bcast((_FAILED, why), root=0)
 
 
-def set_up_distributed(sm, comm, set_up) -> None:
+def set_up_distributed(sm, comm, set_up, method: str = "blocks") -> None:
     """Build smoother ``sm`` over ``comm``: ``set_up()`` (the single process's set-up) on
-    process 0, then every process's piece."""
+    process 0, then every process's piece (``method``: how the blocks are shared out,
+    :data:`~localsmooth.topology.partition.PARTITION_METHODS`)."""
     t0 = time.perf_counter()
     rank, size = comm.Get_rank(), comm.Get_size()
 
     def on_root():
+        if method not in PARTITION_METHODS:
+            raise ValueError(f"partition must be one of {', '.join(PARTITION_METHODS)}, got {method!r}")
         set_up()
         if sm._projectors:
             raise ValueError("nodes on Python projectors cannot slide in a distributed run; give the geometry "
@@ -90,12 +93,11 @@ def set_up_distributed(sm, comm, set_up) -> None:
         n_cells = t.conn.shape[0]
         rows = monitor_chunks(n_cells)
         geo = geometry_nodes(sm.constraints) if sm.plan.slide else None
-        cuts, pieces = partition(t, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points, size,
-                                 chunk_bounds(n_cells, rows), geo)
+        owner, pieces = partition(t, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points, size,
+                                  chunk_bounds(n_cells, rows), geo, method)
         common = dict(dim=sm.model.dim, family=sm.family, slide=sm.plan.slide, max_points=sm._max_pts, rows=rows,
                       unit=sm._unit, options=sm.options, n_points=sm.model.n_points,
                       n_moving=int(sm.colour_nodes.size))
-        sm._cuts = cuts
         sm._owned_global = [p.nodes[p.owned] for p in pieces]
         sm._piece_cells = [p.cells for p in pieces]
         sm._piece_nodes = [p.nodes for p in pieces]

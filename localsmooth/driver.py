@@ -204,6 +204,10 @@ class Smoother:
         only (the others may give ``None``), which sets up, hands every process its piece
         and gets the result. Records and points have the same bits on any number of
         processes, as in a run without ``comm``.
+    partition
+        How a distributed run shares the sweep's blocks out: ``'blocks'`` (runs of the
+        space-filling order, the default) or ``'metis'`` (METIS on the blocks' conflict
+        graph; needs pymetis). It changes which process sweeps what, never the result.
 
     Attributes ``boundary``, ``fixed``, ``free`` and ``colour`` (the colour of the
     node's block) are per node in the caller's numbering; ``topology``,
@@ -213,13 +217,14 @@ class Smoother:
     """
 
     def __init__(self, mesh_or_points, cells=None, *, fixed=None, regions=None, geometry=(), entities=None,
-                 name: str | None = None, options: Options | None = None, comm=None, **kwargs):
+                 name: str | None = None, options: Options | None = None, comm=None, partition: str = "blocks",
+                 **kwargs):
         self.comm = comm
         if comm is not None:
             from .distributed import set_up_distributed
 
             set_up_distributed(self, comm, lambda: self._set_up(mesh_or_points, cells, fixed, regions, geometry,
-                                                                entities, name, options, kwargs))
+                                                                entities, name, options, kwargs), partition)
             return
         self._set_up(mesh_or_points, cells, fixed, regions, geometry, entities, name, options, kwargs)
 

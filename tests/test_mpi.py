@@ -21,7 +21,7 @@ from localsmooth.solve.newton import sweep_params
 from localsmooth.solve.sweep import sweep_kernel
 from localsmooth.solve.terms import term_buffers
 from localsmooth.topology.adjacency import Topology
-from localsmooth.topology.partition import geometry_nodes, local_constraints, owners, partition
+from localsmooth.topology.partition import block_graph, geometry_nodes, local_constraints, partition
 
 from meshes import perturbed
 
@@ -37,30 +37,47 @@ def _smoother(kind, **kw):
     return ls.Smoother(p, c, block_size=4, **kw)
 
 
-def _pieces(sm, n_parts, chunks=None):
+def _pieces(sm, n_parts, chunks=None, method="blocks"):
     t = sm.topology
     rows = chunks or monitor_chunks(t.conn.shape[0])
     bounds = chunk_bounds(t.conn.shape[0], rows)
     geo = geometry_nodes(sm.constraints) if sm.plan.slide else None
-    cuts, pieces = partition(t, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points, n_parts, bounds, geo)
-    return cuts, pieces, bounds
+    owner, pieces = partition(t, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points, n_parts, bounds, geo,
+                              method)
+    return owner, pieces, bounds
 
 
+def _has_pymetis():
+    try:
+        import pymetis  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+NEEDS_METIS = pytest.mark.skipif(not _has_pymetis(), reason="pymetis is not installed (pip install pymetis)")
+METHODS = ["blocks", pytest.param("metis", marks=NEEDS_METIS)]
+
+
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", ["tri", "hybrid"])
 @pytest.mark.parametrize("n_parts", [1, 2, 3, 5, 40])
-def test_pieces_cover_the_mesh(kind, n_parts):
+def test_pieces_cover_the_mesh(kind, n_parts, method):
     """Every moving node and every monitor chunk has exactly one owner; a piece holds
     every cell of its nodes' patches, in the single process's order; its blocks are the
-    single process's; what one piece sends is what its peer receives."""
+    single process's; what one piece sends is what its peer receives. The default
+    partition gives each part one range of the internal order."""
     sm = _smoother(kind)
     t = sm.topology
-    cuts, pieces, bounds = _pieces(sm, n_parts)
-    assert np.all(np.diff(cuts) >= 0) and cuts[0] == 0 and cuts[-1] == sm.model.n_points
+    owner, pieces, bounds = _pieces(sm, n_parts, method=method)
+    assert owner.shape == (sm.model.n_points,) and owner.min() >= 0 and owner.max() < n_parts
+    if method == "blocks":
+        assert np.all(np.diff(owner) >= 0)
     owned = np.concatenate([p.nodes[p.owned] for p in pieces])
     assert np.array_equal(np.sort(owned), np.sort(sm.colour_nodes))
     assert np.array_equal(np.sort(np.concatenate([p.chunks for p in pieces])), np.arange(bounds.shape[0]))
     for p in pieces:
-        assert np.all(owners(cuts, p.nodes[p.owned]) == p.part)
+        assert np.all(owner[p.nodes[p.owned]] == p.part)
         for i in p.owned:  # the patch of an owned node: the same cells, corners and order
             g_i = p.nodes[i]
             lo, hi = p.node_ptr[i], p.node_ptr[i + 1]
@@ -91,14 +108,14 @@ def test_pieces_cover_the_mesh(kind, n_parts):
             for q, ids in p.recv[c]:
                 sent = dict(pieces[q].send[c])[p.part]
                 assert np.array_equal(p.nodes[ids], pieces[q].nodes[sent])
-                assert np.all(owners(cuts, p.nodes[ids]) == q)
+                assert np.all(owner[p.nodes[ids]] == q)
 
 
-def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None):
+def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None, method="blocks"):
     """Sweeps of the pieces, colour by colour, ghosts copied between them as the
     distributed run sends them; returns the owned nodes' coordinates put together and
     the pieces' monitor rows of the last state."""
-    cuts, pieces, bounds = _pieces(sm, n_parts, chunks)
+    _, pieces, bounds = _pieces(sm, n_parts, chunks, method)
     t = sm.topology
     x0 = sm._points(None)
     th = np.full(t.conn.shape[0], 0.3)
@@ -141,12 +158,14 @@ def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None):
 
 @pytest.mark.parametrize("kind,kw", [("tri", {}), ("mixed", {}), ("hex", {"boundary": "slide"}),
                                      ("hybrid", {"boundary": "slide"})])
-@pytest.mark.parametrize("n_parts", [2, 3, 7])
-def test_pieces_sweep_like_one_process(kind, kw, n_parts):
+@pytest.mark.parametrize("n_parts,method", [(2, "blocks"), (3, "blocks"), (7, "blocks"),
+                                             pytest.param(3, "metis", marks=NEEDS_METIS)])
+def test_pieces_sweep_like_one_process(kind, kw, n_parts, method):
     """Three sweeps of the pieces with their ghost exchanges give the single process's
-    coordinates, and the pieces' monitor chunks its monitor rows, to the bit."""
+    coordinates, and the pieces' monitor chunks its monitor rows, to the bit, however
+    the blocks are shared out."""
     sm = _smoother(kind, **kw)
-    x, out, whole, parts = _emulated_sweeps(sm, n_parts, 3)
+    x, out, whole, parts = _emulated_sweeps(sm, n_parts, 3, method=method)
     assert not np.array_equal(x, sm._points(None))  # the sweeps moved nodes
     assert np.array_equal(out, x)
     assert np.array_equal(parts, whole)
@@ -165,6 +184,23 @@ def test_monitor_chunks_many_pieces():
     sm = _smoother("tri")
     x, out, whole, parts = _emulated_sweeps(sm, 4, 1, chunks=200)
     assert np.array_equal(out, x) and np.array_equal(parts, whole)
+
+
+def test_block_graph():
+    """The blocks' conflict graph: two blocks are neighbours when a cell has nodes of both,
+    each pair listed both ways."""
+    sm = _smoother("tri")
+    t = sm.topology
+    xadj, adjncy = block_graph(t.conn, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, sm.model.n_points)
+    n_blocks = sm.block_ptr.size - 1
+    block = np.full(sm.model.n_points, -1)
+    block[sm.colour_nodes] = np.repeat(np.arange(n_blocks), np.diff(sm.block_ptr))
+    want = set()
+    for cell in t.conn:
+        bs = {int(block[v]) for v in cell if v >= 0 and block[v] >= 0}
+        want |= {(a, b) for a in bs for b in bs if a != b}
+    got = {(a, int(b)) for a in range(n_blocks) for b in adjncy[xadj[a]:xadj[a + 1]]}
+    assert got == want and len(want) > 0
 
 
 def test_chunk_bounds():
@@ -227,8 +263,9 @@ def test_mpiexec_command_line(tmp_path):
     assert main(["smooth", str(src), str(tmp_path / "one.vtu"), "--levels", "1", "-q"]) == 0
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth", str(src),
-                           str(tmp_path / "three.vtu"), "--levels", "1", "-q"], capture_output=True, text=True, env=env,
-                          timeout=600)
+                           str(tmp_path / "three.vtu"), "--levels", "1", "-q"]
+                          + (["--partition", "metis"] if _has_pymetis() else []), capture_output=True, text=True,
+                          env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "3 processes" in proc.stdout
     one, three = meshio.read(tmp_path / "one.vtu"), meshio.read(tmp_path / "three.vtu")

@@ -2,8 +2,8 @@
 
 The nodes are cut, in the internal (space-filling) order, into ``n_parts`` ranges at
 block boundaries of the sweep's block colouring: part ``p`` owns the internal nodes
-``node_start[p]:node_start[p + 1]`` and with them whole blocks of the single-process
-sweep. A part holds
+``cuts[p]:cuts[p + 1]`` and with them whole blocks of the single-process sweep (or, with
+``method='metis'``, the blocks METIS gives it on the blocks' conflict graph). A part holds
 
 * the cells of its owned moving nodes' patches, so that it updates its nodes from the
   same cells, in the same order, as the single process does;
@@ -81,30 +81,86 @@ def owners(cuts, ids) -> np.ndarray:
     return np.searchsorted(cuts, ids, side="right") - 1
 
 
+#: how the blocks are shared out among the parts: runs of the space-filling order, or METIS
+PARTITION_METHODS = ("blocks", "metis")
+
+
+def block_graph(conn, colour_ptr, block_ptr, colour_nodes, n_nodes: int):
+    """CSR ``(xadj, adjncy)`` of the blocks' conflict graph: two blocks are neighbours when
+    a cell has nodes of both (blocks numbered as in ``block_ptr``)."""
+    n_blocks = block_ptr.size - 1
+    block_of = np.full(n_nodes, -1, np.int64)
+    block_of[colour_nodes] = np.repeat(np.arange(n_blocks), np.diff(block_ptr))
+    bc = np.where(conn >= 0, block_of[np.maximum(conn, 0)], -1)
+    keys = [np.zeros(0, np.int64)]
+    for i in range(bc.shape[1]):
+        for j in range(i + 1, bc.shape[1]):
+            u, v = bc[:, i], bc[:, j]
+            k = (u >= 0) & (v >= 0) & (u != v)
+            keys.append(np.unique(np.minimum(u[k], v[k]) * n_blocks + np.maximum(u[k], v[k])))
+    e = np.unique(np.concatenate(keys))
+    src = np.concatenate([e // max(n_blocks, 1), e % max(n_blocks, 1)])
+    dst = np.concatenate([e % max(n_blocks, 1), e // max(n_blocks, 1)])
+    order = np.lexsort((dst, src))
+    xadj = np.zeros(n_blocks + 1, np.int64)
+    np.cumsum(np.bincount(src, minlength=n_blocks), out=xadj[1:])
+    return xadj, dst[order]
+
+
+def node_owners(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: int, method: str = "blocks"):
+    """The part of every internal node. ``'blocks'``: the ranges of :func:`node_cuts`;
+    ``'metis'``: the blocks split by METIS (pymetis) on their conflict graph, weighted by
+    their sizes, and each node that no block holds given to the part of the moving node
+    before it in the internal order (the first one's, at the start)."""
+    if method == "blocks":
+        return owners(node_cuts(n_nodes, colour_nodes, block_ptr, n_parts), np.arange(n_nodes))
+    if method != "metis":
+        raise ValueError(f"partition must be one of {', '.join(PARTITION_METHODS)}, got {method!r}")
+    n_blocks = block_ptr.size - 1
+    if n_parts == 1 or n_blocks == 0:
+        return np.zeros(n_nodes, np.int64)
+    try:
+        import pymetis
+    except ImportError:
+        raise ValueError("partition='metis' needs pymetis: pip install pymetis") from None
+    xadj, adjncy = block_graph(topo.conn, colour_ptr, block_ptr, colour_nodes, n_nodes)
+    if n_blocks < n_parts:
+        part = np.arange(n_blocks) % n_parts
+    else:
+        graph = pymetis.CSRAdjacency(xadj, adjncy)
+        _, part = pymetis.part_graph(n_parts, graph, vweights=np.diff(block_ptr))
+    owner = np.full(n_nodes, -1, np.int64)
+    owner[colour_nodes] = np.repeat(np.asarray(part, np.int64), np.diff(block_ptr))
+    last = np.maximum.accumulate(np.where(owner >= 0, np.arange(n_nodes), -1))
+    first = int(np.flatnonzero(owner >= 0)[0])
+    return np.where(last >= 0, owner[np.maximum(last, 0)], owner[first])
+
+
 def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: int, chunk_bounds,
-              geometry_nodes=None):
-    """``(cuts, pieces)``: the node cuts (:func:`node_cuts`) and one :class:`Piece` per
-    part. ``topo`` is the smoother's :class:`~localsmooth.topology.adjacency.Topology`,
-    ``colour_ptr``, ``block_ptr``, ``colour_nodes`` its block colouring, ``chunk_bounds``
-    the monitor chunks (``(n_chunks, 2)``) and ``geometry_nodes`` the nodes every part
-    must hold besides its cells' (the boundary geometry of sliding nodes)."""
+              geometry_nodes=None, method: str = "blocks"):
+    """``(owner, pieces)``: the part of every node (:func:`node_owners`) and one
+    :class:`Piece` per part. ``topo`` is the smoother's
+    :class:`~localsmooth.topology.adjacency.Topology`, ``colour_ptr``, ``block_ptr``,
+    ``colour_nodes`` its block colouring, ``chunk_bounds`` the monitor chunks
+    (``(n_chunks, 2)``) and ``geometry_nodes`` the nodes every part must hold besides its
+    cells' (the boundary geometry of sliding nodes)."""
     conn, ctype = topo.conn, topo.ctype
     n_cells = conn.shape[0]
     n_colours = colour_ptr.size - 1
-    cuts = node_cuts(n_nodes, colour_nodes, block_ptr, n_parts)
+    owner = node_owners(topo, colour_ptr, block_ptr, colour_nodes, n_nodes, n_parts, method)
     big = np.iinfo(np.int64).max
     cell_min = np.where(conn >= 0, conn, big).min(axis=1) if n_cells else np.zeros(0, np.int64)
-    cell_owner = owners(cuts, cell_min)
+    cell_owner = owner[cell_min]
     n_chunks = chunk_bounds.shape[0]
     first_cell = np.minimum(chunk_bounds[:, 0], max(n_cells - 1, 0))
     chunk_owner = cell_owner[first_cell] if n_cells else np.zeros(n_chunks, np.int64)
     # the block of each colour-ordered block slot, its colour and owner
     n_blocks = block_ptr.size - 1
     block_colour = np.repeat(np.arange(n_colours), np.diff(colour_ptr))
-    block_owner = owners(cuts, colour_nodes[block_ptr[:-1]]) if n_blocks else np.zeros(0, np.int64)
+    block_owner = owner[colour_nodes[block_ptr[:-1]]] if n_blocks else np.zeros(0, np.int64)
     node_colour = np.full(n_nodes, -1, np.int64)
     node_colour[colour_nodes] = np.repeat(block_colour, np.diff(block_ptr))
-    moving_owner = owners(cuts, colour_nodes)
+    moving_owner = owner[colour_nodes]
     geometry_nodes = np.zeros(0, np.int64) if geometry_nodes is None else np.asarray(geometry_nodes, np.int64)
     pieces = []
     ghosts = []  # per part: (global ids of its moving ghost nodes, their owner, their colour)
@@ -135,18 +191,18 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
         lbounds = np.empty((own_chunks.size, 2), np.int64)
         lbounds[:, 0] = np.searchsorted(cells, b[:, 0])
         lbounds[:, 1] = lbounds[:, 0] + span
-        ghost = used[(node_colour[used] >= 0) & (owners(cuts, used) != p)]
-        ghosts.append((ghost, owners(cuts, ghost), node_colour[ghost]))
+        ghost = used[(node_colour[used] >= 0) & (owner[used] != p)]
+        ghosts.append((ghost, owner[ghost], node_colour[ghost]))
         pieces.append(dict(part=p, nodes=nodes, cells=cells, conn=lconn, ctype=lctype, node_ptr=ptr, node_cell=ncell,
                            node_corner=ncorner, owned=np.searchsorted(nodes, own_moving).astype(np.int64),
                            colour_ptr=lcolour_ptr, block_ptr=lblock_ptr, colour_nodes=lnodes, chunks=own_chunks,
                            bounds=lbounds))
     send = [[[] for _ in range(n_colours)] for _ in range(n_parts)]
     recv = [[[] for _ in range(n_colours)] for _ in range(n_parts)]
-    for p, (ghost, owner, colour) in enumerate(ghosts):
-        for q in np.unique(owner):
-            for c in np.unique(colour[owner == q]):
-                g = ghost[(owner == q) & (colour == c)]  # ascending
+    for p, (ghost, ghost_owner, colour) in enumerate(ghosts):
+        for q in np.unique(ghost_owner):
+            for c in np.unique(colour[ghost_owner == q]):
+                g = ghost[(ghost_owner == q) & (colour == c)]  # ascending
                 recv[p][c].append((int(q), np.searchsorted(pieces[p]["nodes"], g).astype(np.int64)))
                 send[q][c].append((p, np.searchsorted(pieces[q]["nodes"], g).astype(np.int64)))
     out = []
@@ -160,7 +216,7 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
                                                                                  d["colour_nodes"], sent)
         out.append(Piece(send=tuple(tuple(sorted(s, key=lambda e: e[0])) for s in send[p]),
                          recv=tuple(tuple(sorted(r, key=lambda e: e[0])) for r in recv[p]), **d))
-    return cuts, out
+    return owner, out
 
 
 def _interface_first(colour_ptr, block_ptr, nodes, sent):
