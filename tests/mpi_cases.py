@@ -40,8 +40,49 @@ def cases():
     pt, _ = g.tangle(pt, ~fixed, 0.05, h=1 / 20, seed=3)
     out["tangled"] = (pt, cells, dict(max_untangle_iterations=30))
     v = np.linspace(0.5, 2.0, 2 * 20 * 20) / (2 * 20 * 20)
-    out["target"] = (p, c, dict(target=v, theta=0.5))
+    out["target"] = (p, c, dict(target=v, theta=np.linspace(0.1, 0.9, 2 * 20 * 20)))
     return out
+
+
+def api_checks(comm, report):
+    """The Python API over a communicator: a callback on process 0 that stops the run,
+    snapshots, a second run of the same smoother on new points, and an error on process
+    0 that reaches every process."""
+    rank = comm.Get_rank()
+    p, c, fixed = perturbed("quad", n=16, amplitude=0.2)
+    kw = dict(block_size=8, levels=1)
+    dist = ls.Smoother(p if rank == 0 else None, c if rank == 0 else None, comm=comm, **kw)
+    one = ls.Smoother(p, c, **kw) if rank == 0 else None
+    # a callback that stops after the third iteration, and snapshots
+    seen_d, seen_s = [], []
+    def stop(rec):
+        return rec.iteration < 3
+    rd = dist.smooth(callback=stop if rank == 0 else None,
+                     snapshot=(lambda k, x: seen_d.append(x.copy())) if rank == 0 else None)
+    # a second run on other points
+    p2 = g.perturb(p, 0.15 / 16, fixed, seed=9)
+    rd2 = dist.smooth(p2 if rank == 0 else None, max_iterations=5)
+    # an error on process 0 (folded input, untangle='never'): every process hears of it
+    pt, _ = g.tangle(p, ~fixed, 0.05, h=1 / 16, seed=1)
+    try:
+        dist.smooth(pt if rank == 0 else None, untangle="never")
+        error = None
+    except Exception as exc:  # noqa: BLE001 - the test reports which
+        error = type(exc).__name__
+    errors = comm.gather(error, root=0)
+    if rank != 0:
+        assert rd.points is None and rd.reason == "callback" and len(rd.history) == 4
+        return
+    rs = one.smooth(callback=stop, snapshot=lambda k, x: seen_s.append(x.copy()))
+    rs2 = one.smooth(p2, max_iterations=5)
+    report["api"] = {
+        "callback": rd.reason == rs.reason == "callback" and len(rd.history) == len(rs.history) == 4,
+        "same_points": bool(np.array_equal(rd.points, rs.points) and np.array_equal(rd2.points, rs2.points)),
+        "same_history": [[getattr(r, f) for f in FIELDS] for r in rd2.history]
+        == [[getattr(r, f) for f in FIELDS] for r in rs2.history],
+        "snapshots": len(seen_d) == len(seen_s) == 3 and all(np.array_equal(a, b) for a, b in zip(seen_d, seen_s)),
+        "errors": errors,
+    }
 
 
 def main():
@@ -70,6 +111,8 @@ def main():
             }
         else:
             assert dist.points is None and len(dist.history) > 1
+    if not names or "api" in names:
+        api_checks(comm, report)
     if rank == 0:
         Path(path).write_text(json.dumps(report, indent=1))
 

@@ -3,6 +3,7 @@
 single process's points and records to the bit (tests/mpi_cases.py; skipped where
 mpi4py or mpiexec is missing)."""
 
+import csv
 import json
 import os
 import shutil
@@ -234,13 +235,18 @@ def _mpi_missing():
 def test_mpiexec_matches_one_process(n, tmp_path):
     """Under ``mpiexec -n`` 1 to 4, triangle, quad, mixed, tetrahedral, hexahedral and
     hybrid meshes, sliding boundaries (the polyline, an analytic circle, a surface),
-    untangling and per-cell targets give the single process's points and records."""
+    untangling and per-cell targets and theta give the single process's points and
+    records; so do a run stopped by process 0's callback, its snapshots and a second run
+    of the same smoother, and an error on process 0 reaches every process."""
     out = tmp_path / "report.json"
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
     proc = subprocess.run(["mpiexec", "-n", str(n), sys.executable, str(HERE / "mpi_cases.py"), str(out)],
                           capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
+    api = report.pop("api")
+    assert api["callback"] and api["same_points"] and api["same_history"] and api["snapshots"], api
+    assert api["errors"] == ["InvertedCellsError"] + ["DistributedSetupError"] * (n - 1)
     assert len(report) == 11
     for name, r in report.items():
         assert r["same_points"] and r["same_history"], (name, r)
@@ -260,10 +266,13 @@ def test_mpiexec_command_line(tmp_path):
     p, c, _ = perturbed("quad", n=12, amplitude=0.2)
     src = tmp_path / "in.vtu"
     meshio.Mesh(p, c, point_data={"id": np.arange(len(p), dtype=float)}).write(src)
-    assert main(["smooth", str(src), str(tmp_path / "one.vtu"), "--levels", "1", "-q"]) == 0
+    extra = ["--levels", "1", "--max-iterations", "4", "-q"]
+    assert main(["smooth", str(src), str(tmp_path / "one.vtu"), "--history", str(tmp_path / "one.csv"),
+                 "--steps", str(tmp_path / "one_{:02d}.vtu")] + extra) == 0
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth", str(src),
-                           str(tmp_path / "three.vtu"), "--levels", "1", "-q"]
+                           str(tmp_path / "three.vtu"), "--history", str(tmp_path / "three.csv"),
+                           "--steps", str(tmp_path / "three_{:02d}.vtu")] + extra
                           + (["--partition", "metis"] if _has_pymetis() else []), capture_output=True, text=True,
                           env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -271,6 +280,15 @@ def test_mpiexec_command_line(tmp_path):
     one, three = meshio.read(tmp_path / "one.vtu"), meshio.read(tmp_path / "three.vtu")
     assert np.array_equal(one.points, three.points) and not np.array_equal(one.points, p)
     assert np.array_equal(three.point_data["id"], np.arange(len(p)))
+    for k in range(1, 5):  # the meshes after every iteration
+        assert np.array_equal(meshio.read(tmp_path / f"one_{k:02d}.vtu").points,
+                              meshio.read(tmp_path / f"three_{k:02d}.vtu").points)
+
+    def history(name):  # the records but their wall times
+        rows = list(csv.DictReader(open(tmp_path / name)))
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+
+    assert history("one.csv") == history("three.csv") and len(history("one.csv")) == 5
     (tmp_path / "bad.vtu").write_text("not a mesh")
     proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth",
                            str(tmp_path / "bad.vtu"), str(tmp_path / "x.vtu")], capture_output=True, text=True,
