@@ -220,13 +220,20 @@ def test_single_process_runs_do_not_import_mpi():
     assert out.stdout.strip() == "False"
 
 
+def _mpiexec():
+    """The launcher of the MPI library installed with this interpreter (the mpich wheel
+    puts it beside it), else the one on PATH."""
+    here = Path(sys.executable).parent / "mpiexec"
+    return str(here) if here.exists() else shutil.which("mpiexec")
+
+
 def _mpi_missing():
     try:
         import mpi4py  # noqa: F401
     except ImportError:
         return "mpi4py is not installed (pip install localsmooth[mpi])"
-    if shutil.which("mpiexec") is None:
-        return "no mpiexec on PATH (pip install mpich)"
+    if _mpiexec() is None:
+        return "no mpiexec beside the interpreter or on PATH (pip install mpich)"
     return None
 
 
@@ -240,7 +247,7 @@ def test_mpiexec_matches_one_process(n, tmp_path):
     of the same smoother, and an error on process 0 reaches every process."""
     out = tmp_path / "report.json"
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    proc = subprocess.run(["mpiexec", "-n", str(n), sys.executable, str(HERE / "mpi_cases.py"), str(out)],
+    proc = subprocess.run([_mpiexec(), "-n", str(n), sys.executable, str(HERE / "mpi_cases.py"), str(out)],
                           capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
@@ -270,7 +277,7 @@ def test_mpiexec_command_line(tmp_path):
     assert main(["smooth", str(src), str(tmp_path / "one.vtu"), "--history", str(tmp_path / "one.csv"),
                  "--steps", str(tmp_path / "one_{:02d}.vtu")] + extra) == 0
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
-    proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth", str(src),
+    proc = subprocess.run([_mpiexec(), "-n", "3", sys.executable, "-m", "localsmooth", "smooth", str(src),
                            str(tmp_path / "three.vtu"), "--history", str(tmp_path / "three.csv"),
                            "--steps", str(tmp_path / "three_{:02d}.vtu")] + extra
                           + (["--partition", "metis"] if _has_pymetis() else []), capture_output=True, text=True,
@@ -290,7 +297,7 @@ def test_mpiexec_command_line(tmp_path):
 
     assert history("one.csv") == history("three.csv") and len(history("one.csv")) == 5
     (tmp_path / "bad.vtu").write_text("not a mesh")
-    proc = subprocess.run(["mpiexec", "-n", "3", sys.executable, "-m", "localsmooth", "smooth",
+    proc = subprocess.run([_mpiexec(), "-n", "3", sys.executable, "-m", "localsmooth", "smooth",
                            str(tmp_path / "bad.vtu"), str(tmp_path / "x.vtu")], capture_output=True, text=True,
                           env=env, timeout=300)
     assert proc.returncode == EXIT_READ, (proc.returncode, proc.stderr[-2000:])
