@@ -50,10 +50,50 @@ def _oriented_facets(conn, ctype):
     return np.concatenate(keys), np.concatenate(dirs), np.concatenate(cells)
 
 
+@njit
+def _self_partner(nbr, c, f):
+    """The other facet of cell ``c`` that is its own neighbour across facet ``f``."""
+    for g in range(nbr.shape[1]):
+        if g != f and nbr[c, g] == c:
+            return g
+    return -1
+
+
+@njit
+def _neighbour_pairs(nbr, same):
+    n, w = nbr.shape
+    count = 0
+    for c in range(n):
+        for f in range(w):
+            o = nbr[c, f]
+            if o > c or (o == c and f < _self_partner(nbr, c, f)):
+                count += 1
+    a = np.empty(count, np.int64)
+    b = np.empty(count, np.int64)
+    s = np.empty(count, np.bool_)
+    k = 0
+    for c in range(n):
+        for f in range(w):
+            o = nbr[c, f]
+            if o > c or (o == c and f < _self_partner(nbr, c, f)):
+                a[k] = c
+                b[k] = o
+                s[k] = same[c, f]
+                k += 1
+    return a, b, s
+
+
 def neighbour_pairs(nbr, same):
     """:func:`facet_pairs` from the facet neighbours ``(nbr, same)``
     (:func:`localsmooth.incidence.facet_neighbours`), each pair once, in the order of
-    the first cell and its facet."""
+    the first cell and its facet: compiled, one pass to count and one to write (the
+    meshes that have facet neighbours are the large ones); :func:`neighbour_pairs_reference`
+    is its NumPy form."""
+    return _neighbour_pairs(np.ascontiguousarray(nbr, dtype=np.int64), np.ascontiguousarray(same, dtype=np.bool_))
+
+
+def neighbour_pairs_reference(nbr, same):
+    """:func:`neighbour_pairs` by NumPy (the tests' reference)."""
     c, f = np.nonzero(nbr >= 0)
     other = nbr[c, f]
     # each pair once: from its lower cell (a cell whose two facets match each other: from the first)

@@ -12,7 +12,7 @@ from localsmooth import generate as g
 from localsmooth.cells import FACETS, FLIP, TABLES
 from localsmooth.incidence import SHARED, facet_neighbours, node_cells
 from localsmooth.mesh import build_model
-from localsmooth.orientation import facet_pairs, neighbour_pairs
+from localsmooth.orientation import facet_pairs, neighbour_pairs, neighbour_pairs_reference
 from localsmooth.topology.boundary import boundary_facets, boundary_facets_by_sorting
 from localsmooth.topology.ordering import _cell_order, cell_order_by_sorting, morton_order
 
@@ -98,15 +98,18 @@ def test_facet_neighbours_of_a_non_manifold_edge_and_a_degenerate_cell():
     assert nbr[0, 0] == nbr[1, 0] == nbr[2, 0] == SHARED
     assert np.all(nbr[3] == -1)
     assert nbr[4, 0] == -1 and nbr[4, 1] == 4 and nbr[4, 2] == 4 and not same[4, 1]
-    a, b, s = neighbour_pairs(nbr, same)
-    assert [(int(x), int(y)) for x, y in zip(a, b)] == [(4, 4)]
+    for a, b, s in (neighbour_pairs(nbr, same), neighbour_pairs_reference(nbr, same)):
+        assert [(int(x), int(y)) for x, y in zip(a, b)] == [(4, 4)]
 
 
 @pytest.mark.parametrize("name", sorted(MESHES))
 def test_neighbour_pairs_are_the_sorted_facet_pairs(name):
     m = _model(name)
     conn, ctype = _shuffled(m.conn, m.ctype, 3, reverse=0.4)
-    a, b, same = neighbour_pairs(*facet_neighbours(conn, ctype))
+    nbr_same = facet_neighbours(conn, ctype)
+    a, b, same = neighbour_pairs(*nbr_same)
+    for got, want in zip((a, b, same), neighbour_pairs_reference(*nbr_same)):  # the same pairs, in the same order
+        assert np.array_equal(got, want)
     ra, rb, rsame = facet_pairs(conn, ctype)
     got = {(min(x, y), max(x, y), bool(s)) for x, y, s in zip(a, b, same)}
     want = {(min(x, y), max(x, y), bool(s)) for x, y, s in zip(ra, rb, rsame)}
