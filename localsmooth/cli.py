@@ -27,6 +27,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 
 from .options import BOUNDARY, CRITERIA, CYCLES, FIELDS, HEX_RULES, UNTANGLE, Options
 from .options import DEFAULTS as D
@@ -756,7 +757,8 @@ def _main(argv=None, *, out=None, err=None) -> int:
              (ValueError, EXIT_USAGE))
     stop = _Interrupts(err)
     try:
-        with stop:
+        with stop, warnings.catch_warnings():
+            warnings.showwarning = _warning_printer(err)
             _WORLD.join()
             if _WORLD.comm is not None and _WORLD.comm.Get_rank() != 0:
                 return _WORLD.work(args)
@@ -780,6 +782,23 @@ def _main(argv=None, *, out=None, err=None) -> int:
         text = str(exc).replace("\n", " ")
         print(f"localsmooth: internal error: {type(exc).__name__}: {text}{hint}", file=err)
         return EXIT_INTERNAL
+
+
+def _warning_printer(err):
+    """``warnings.showwarning`` for a command: the package's own warnings as one line,
+    ``localsmooth: warning: ...``, without the source line Python would add (the others
+    as Python prints them)."""
+    from .errors import LocalsmoothWarning
+
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, LocalsmoothWarning):
+            print(f"localsmooth: warning: {message}", file=err)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    return show
 
 
 def _stopped_at_once(err) -> int:

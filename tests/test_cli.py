@@ -371,3 +371,17 @@ def test_compression_a_format_cannot_give_stops_before_the_run(tmp_path, mesh_fi
     assert code == EXIT_USAGE
     assert f"{name}: " in err and f"cannot be written with {compression} compression" in err
     assert "iteration" not in err and not (tmp_path / name).exists()
+
+
+def test_warnings_are_one_line(tmp_path):
+    """The package's warnings reach the command's error stream as one line each,
+    ``localsmooth: warning: ...``, naming the file, without Python's source line."""
+    p, c, _ = perturbed("tri", n=6)
+    p = np.vstack([p, [[5.0, 5.0]]])  # a point no cell uses
+    src = tmp_path / "in.vtu"
+    meshio.Mesh(p, c).write(src)
+    err = io.StringIO()
+    assert main(["smooth", str(src), str(tmp_path / "out.vtu"), "-q"], out=io.StringIO(), err=err) == EXIT_OK
+    lines = [ln for ln in err.getvalue().splitlines() if "used by no cell" in ln]
+    assert len(lines) == 1 and lines[0].startswith("localsmooth: warning: ") and "in.vtu" in lines[0]
+    assert "LocalsmoothWarning" not in err.getvalue() and "from_meshio(" not in err.getvalue()
