@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import localsmooth as ls
 from localsmooth import generate as g
@@ -170,6 +172,18 @@ def test_pieces_sweep_like_one_process(kind, kw, n_parts, method):
     assert not np.array_equal(x, sm._points(None))  # the sweeps moved nodes
     assert np.array_equal(out, x)
     assert np.array_equal(parts, whole)
+
+
+@given(kind=st.sampled_from(["tri", "quad"]), n=st.integers(3, 11), seed=st.integers(0, 1000),
+       n_parts=st.integers(1, 9), block_size=st.integers(1, 12), chunks=st.sampled_from([None, 5, 97]),
+       slide=st.booleans())
+def test_any_partition_sweeps_like_one_process(kind, n, seed, n_parts, block_size, chunks, slide):
+    """Property: for any small mesh, block size, number of parts and monitor chunks, two
+    sweeps of the pieces give the single process's coordinates and monitor rows."""
+    p, c, _ = perturbed(kind, n=n, amplitude=0.2, seed=seed)
+    sm = ls.Smoother(p, c, block_size=block_size, boundary="slide" if slide else "fixed")
+    x, out, whole, parts = _emulated_sweeps(sm, n_parts, 2, chunks=chunks)
+    assert np.array_equal(out, x) and np.array_equal(parts, whole)
 
 
 def test_without_the_exchanges_the_pieces_sweep_otherwise():
