@@ -44,6 +44,8 @@ from .topology.partition import PARTITION_METHODS, geometry_nodes, local_constra
 
 #: what a process other than 0 holds of a run that failed on process 0
 _FAILED = "failed"
+#: the tag of the pieces' and runs' hand-out
+_HAND_OUT = 7
 
 
 class DistributedSetupError(RuntimeError):
@@ -66,6 +68,16 @@ def _check(comm, action):
     if status == _FAILED:
         raise DistributedSetupError(f"process 0 stopped: {msg}")
     return None
+
+
+def _hand_out(comm, shares):
+    """Process ``r`` gets ``shares[r]`` (given on process 0): sent one by one, and process
+    0's own share kept as it is, without a copy."""
+    if comm.Get_rank() == 0:
+        for r in range(1, comm.Get_size()):
+            comm.send(shares[r], dest=r, tag=_HAND_OUT)
+        return shares[0]
+    return comm.recv(source=0, tag=_HAND_OUT)
 
 
 def cancel_run(comm, why: str) -> None:
@@ -104,7 +116,7 @@ def set_up_distributed(sm, comm, set_up, method: str = "blocks") -> None:
         return [(p, local_constraints(sm.constraints, p.nodes), common) for p in pieces]
 
     shares = _check(comm, on_root)
-    piece, con, common = comm.scatter(shares, root=0)
+    piece, con, common = _hand_out(comm, shares)
     if rank != 0:
         sm.options = common["options"]
         sm.model = None
@@ -173,7 +185,7 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
 
     started = _check(comm, on_root)
     st, shares = started if rank == 0 else (None, None)
-    run, x, cp = comm.scatter(shares, root=0)
+    run, x, cp = _hand_out(comm, shares)
     cp = _params(cp)
     opts = run["opts"]
     history = [run["record"]]

@@ -164,6 +164,9 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
     geometry_nodes = np.zeros(0, np.int64) if geometry_nodes is None else np.asarray(geometry_nodes, np.int64)
     pieces = []
     ghosts = []  # per part: (global ids of its moving ghost nodes, their owner, their colour)
+    cell_mark = np.zeros(n_cells, np.bool_)
+    node_mark = np.zeros(n_nodes, np.bool_)
+    local_id = np.full(n_nodes, -1, np.int64)
     for p in range(n_parts):
         own_moving = np.sort(colour_nodes[moving_owner == p])
         patch = _gather_ranges(topo.node_ptr, topo.node_cell, own_moving)
@@ -172,11 +175,19 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
         span = b[:, 1] - b[:, 0]
         chunk_cells = (np.repeat(b[:, 0], span) + np.arange(int(span.sum()))
                        - np.repeat(np.concatenate(([0], np.cumsum(span)[:-1])), span)) if span.size else b[:0, 0]
-        cells = np.unique(np.concatenate([patch, chunk_cells]))
+        # sets by marks (linear, no sort): the cells, the nodes they use, with the geometry's
+        cell_mark[patch] = True
+        cell_mark[chunk_cells] = True
+        cells = np.flatnonzero(cell_mark)
+        cell_mark[cells] = False
         sub = conn[cells]
-        used = np.unique(sub[sub >= 0])
-        nodes = np.union1d(used, geometry_nodes)
-        lconn = np.where(sub >= 0, np.searchsorted(nodes, np.maximum(sub, 0)), -1).astype(np.int64)
+        node_mark[sub[sub >= 0]] = True
+        used = np.flatnonzero(node_mark)
+        node_mark[geometry_nodes] = True
+        nodes = np.flatnonzero(node_mark)
+        node_mark[nodes] = False
+        local_id[nodes] = np.arange(nodes.size)
+        lconn = np.where(sub >= 0, local_id[np.maximum(sub, 0)], -1).astype(np.int64)
         lctype = np.ascontiguousarray(ctype[cells])
         ptr, ncell, ncorner = node_adjacency(lconn, lctype, nodes.size)
         # this part's blocks, colour by colour, in the single process's order
@@ -187,14 +198,16 @@ def partition(topo, colour_ptr, block_ptr, colour_nodes, n_nodes: int, n_parts: 
         lblock_ptr = np.zeros(mine.size + 1, np.int64)
         np.cumsum(sizes, out=lblock_ptr[1:])
         gnodes = _gather_ranges(block_ptr, colour_nodes, mine)
-        lnodes = np.searchsorted(nodes, gnodes).astype(np.int64)
+        lnodes = local_id[gnodes]
         lbounds = np.empty((own_chunks.size, 2), np.int64)
         lbounds[:, 0] = np.searchsorted(cells, b[:, 0])
         lbounds[:, 1] = lbounds[:, 0] + span
         ghost = used[(node_colour[used] >= 0) & (owner[used] != p)]
         ghosts.append((ghost, owner[ghost], node_colour[ghost]))
+        owned = local_id[own_moving]
+        local_id[nodes] = -1
         pieces.append(dict(part=p, nodes=nodes, cells=cells, conn=lconn, ctype=lctype, node_ptr=ptr, node_cell=ncell,
-                           node_corner=ncorner, owned=np.searchsorted(nodes, own_moving).astype(np.int64),
+                           node_corner=ncorner, owned=owned,
                            colour_ptr=lcolour_ptr, block_ptr=lblock_ptr, colour_nodes=lnodes, chunks=own_chunks,
                            bounds=lbounds))
     send = [[[] for _ in range(n_colours)] for _ in range(n_parts)]
