@@ -174,7 +174,7 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
         opts = sm._run_options(options, kwargs)
         if sm._levels(opts.levels) > 1:
             warnings.warn(f"levels={opts.levels!r}: coarse levels are not distributed yet, so a distributed run "
-                          "sweeps the fine level only (levels=1)", LocalsmoothWarning, stacklevel=4)
+                          "sweeps the fine level only (levels=1)", LocalsmoothWarning, stacklevel=5)
         st = sm._start(points, opts)
         cps = [_local_params(st.cp, cells) for cells in sm._piece_cells]
         xs = [np.ascontiguousarray(st.x[nodes]) for nodes in sm._piece_nodes]
