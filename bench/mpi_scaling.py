@@ -9,7 +9,8 @@ single-level sweeps with their monitor (``tol=0``), takes the set-up time of pro
 messages every process sends per sweep in its ghost exchanges, and checks that its
 points have the bits of the one-process run.
 
-* strong scaling: one mesh (``--strong`` nodes), P = 1, 2, 4;
+* strong scaling: one mesh (``--strong`` nodes), P = 1, 2, 4 (``--parts``), each row
+  the fastest of ``--repeats`` runs interleaved with the others';
 * weak scaling: ``--weak`` nodes per process, P = 1, 2, 4;
 * the model: partitions of a tetrahedral mesh (``--model-nodes``) are built in one
   process for ``--model-parts`` parts, and the ghosts sent per sweep per part are
@@ -146,7 +147,9 @@ def write(results, path_md, path_json, info) -> None:
              f"Machine: {info['cpu']}, {info['cores']} cores, Python {info['python']}, numba {info['numba']}; "
              f"{info['date']}, commit {info['commit']}. Made by `python bench/mpi_scaling.py`. Every process runs "
              f"one numba thread; with more processes than the machine's {info['cores']} cores they share the cores "
-             "(oversubscribed), so the times of those rows are not scaling but its cost on this machine.", ""]
+             "(oversubscribed), so the times of those rows are not scaling but its cost on this machine. Each row is the "
+             f"fastest of {results['strong'][0]['runs']} runs, interleaved with the other rows' (the sweep time is the "
+             "median of the run's sweeps; the set-up time the fastest of the runs').", ""]
     for name in ("strong", "weak"):
         rows = results[name]
         lines += [f"## {name.capitalize()} scaling ({rows[0]['kind']})", "",
@@ -187,6 +190,7 @@ def main() -> None:
     ap.add_argument("--weak", type=int, default=100_000)
     ap.add_argument("--sweeps", type=int, default=10)
     ap.add_argument("--parts", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each row, interleaved; the fastest is kept")
     ap.add_argument("--model-nodes", type=int, default=300_000)
     ap.add_argument("--model-parts", type=int, default=64)
     ap.add_argument("--model-cells", type=float, default=1e8)
@@ -202,14 +206,19 @@ def main() -> None:
 
     info = machine()
     results = {"strong": [], "weak": []}
-    for p in args.parts:
-        r = launch(args.kind, args.strong, p, args.sweeps)
-        print("strong", r, flush=True)
-        results["strong"].append(r)
-    for p in args.parts:
-        r = launch(args.kind, args.weak * p, p, args.sweeps)
-        print("weak", r, flush=True)
-        results["weak"].append(r)
+    runs = {}
+    for rep in range(args.repeats):  # interleaved: a drift of the machine's speed reaches every row alike
+        for name, size in (("strong", lambda p: args.strong), ("weak", lambda p: args.weak * p)):
+            for p in args.parts:
+                r = launch(args.kind, size(p), p, args.sweeps)
+                print(name, rep, r, flush=True)
+                runs.setdefault((name, p), []).append(r)
+    for (name, p), rs in runs.items():  # the fastest run of each row (its sweep time and set-up)
+        best = min(rs, key=lambda r: r["sweep_s"])
+        best = dict(best, setup_s=min(r["setup_s"] for r in rs), runs=len(rs),
+                    sweep_s_all=[round(r["sweep_s"], 4) for r in rs])
+        assert len({r["points_hash"] for r in rs}) == 1
+        results[name].append(best)
     results["model"] = model(args)
     print("model", results["model"], flush=True)
     write(results, args.out + ".md", args.out + ".json", info)
