@@ -515,26 +515,45 @@ def _phase_line(timings) -> str:
 
 
 def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
-    from . import io
     from .driver import Smoother
-    from .plot import before_after
 
     opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
     world = _WORLD.comm
     if world is not None:
         _WORLD.start()
     dist = {} if world is None else {"comm": world, "partition": getattr(args, "partition", "blocks")}
-    sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, **dist)
+    try:
+        sm = Smoother(mesh, name=args.input, geometry=args.geometry, options=opts, **dist)
+    except BaseException as exc:
+        _WORLD.told(exc)
+        raise
     if stop.count:
         _WORLD.cancel("interrupted")
         return _stopped_in_setup(err)
+    try:
+        return _run_and_write(args, mesh, sm, opts, t0, started, out, err, stop, read_s)
+    except BaseException as exc:
+        _WORLD.told(exc)
+        raise
+
+
+def _run_and_write(args, mesh, sm, opts, t0, started, out, err, stop, read_s) -> int:
+    from . import io
+    from .plot import before_after
+
+    world = _WORLD.comm
     procs = f", {world.Get_size()} processes" if world is not None else ""
     print(f"{args.input}: {sm.model.n_points} points, {sm.model.n_cells} cells "
           f"({', '.join(sorted({b.cell_type for b in sm.model.blocks}))}), {int(sm.free.sum())} free nodes, "
           f"{sm.n_colours} colours{procs}; theta={opts.theta} target={opts.target} "
           f"max_iterations={opts.max_iterations} tol={opts.tol} criterion={opts.criterion} "
           f"boundary={opts.boundary}", file=out)
-    snapshot = _steps_writer(mesh, args.steps, args.allow_lossy, args.compression) if getattr(args, "steps", None) else None
+    try:
+        snapshot = (_steps_writer(mesh, args.steps, args.allow_lossy, args.compression)
+                    if getattr(args, "steps", None) else None)
+    except BaseException:
+        _WORLD.cancel("the --steps writer failed")
+        raise
     progress = None if args.quiet else _progress(err, started)
 
     def callback(rec):
@@ -676,8 +695,9 @@ class _World:
         self.comm = None
         self.started = self.done = False
 
-    def join(self) -> None:
+    def join(self, command: str) -> None:
         self.comm, self.started, self.done = None, False, False
+        self.together = command in ("smooth", "demo")  # the commands the processes run together
         size = next((os.environ[v] for v in MPI_SIZE_VARIABLES if v in os.environ), "1")
         if not size.isdigit() or int(size) <= 1:
             return
@@ -701,12 +721,18 @@ class _World:
             self.done = True
 
     def finish(self, code: int) -> None:
-        if self.comm is None or self.comm.Get_rank() != 0:
+        if self.comm is None or self.comm.Get_rank() != 0 or not self.together:
             return
         if not self.started:
             self.comm.bcast(("stop", code), root=0)
         elif not self.done:  # process 0 stopped in the midst of the run: the others wait in it
             self.comm.Abort(code or EXIT_INTERNAL)
+
+    def told(self, exc) -> None:
+        """Process 0's error ``exc`` ends the command: if the other processes already know
+        (``told_processes``, set by the distributed smoother), they stop on their own."""
+        if getattr(exc, "told_processes", False):
+            self.done = True
 
     def work(self, args) -> int:
         """A process other than 0: its share of the run process 0 starts, if it does."""
@@ -722,6 +748,12 @@ class _World:
             Smoother(None, comm=self.comm).smooth()
         except DistributedSetupError:
             return EXIT_OK  # process 0 says why, and its exit code is the command's
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # this process failed in the run: the others would wait for it
+            print(f"localsmooth: process {self.comm.Get_rank()}: internal error: {type(exc).__name__}: {exc}",
+                  file=sys.stderr, flush=True)
+            self.comm.Abort(EXIT_INTERNAL)
         return EXIT_OK
 
 
@@ -759,7 +791,7 @@ def _main(argv=None, *, out=None, err=None) -> int:
     try:
         with stop, warnings.catch_warnings():
             warnings.showwarning = _warning_printer(err)
-            _WORLD.join()
+            _WORLD.join(args.command)
             if _WORLD.comm is not None and _WORLD.comm.Get_rank() != 0:
                 return _WORLD.work(args)
             return handlers[args.command](args, out, err, stop)

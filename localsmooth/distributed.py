@@ -61,6 +61,10 @@ def _check(comm, action):
             value = action()
         except BaseException as exc:
             comm.bcast((_FAILED, f"{type(exc).__name__}: {exc}"), root=0)
+            try:
+                exc.told_processes = True  # the others know: they stop without waiting
+            except AttributeError:
+                pass
             raise
         comm.bcast(("ok", None), root=0)
         return value
@@ -68,6 +72,19 @@ def _check(comm, action):
     if status == _FAILED:
         raise DistributedSetupError(f"process 0 stopped: {msg}")
     return None
+
+
+def _release(halo) -> None:
+    """Free a distributed smoother's persistent requests (a local call: the processes
+    need not free theirs together)."""
+    halo.free()
+
+
+def _shared(comm, action):
+    """``action()`` on process 0 (its error raised on every process, as :func:`_check`
+    raises it) and its value on every process."""
+    value = _check(comm, action)
+    return comm.bcast(value if comm.Get_rank() == 0 else None, root=0)
 
 
 def _hand_out(comm, shares):
@@ -92,6 +109,8 @@ def set_up_distributed(sm, comm, set_up, method: str = "blocks") -> None:
     process 0, then every process's piece (``method``: how the blocks are shared out,
     :data:`~localsmooth.topology.partition.PARTITION_METHODS`)."""
     t0 = time.perf_counter()
+    # the smoother's own messages never meet the caller's: a duplicate of the communicator
+    comm = sm.comm = comm.Dup()
     rank, size = comm.Get_rank(), comm.Get_size()
 
     def on_root():
@@ -135,7 +154,7 @@ def set_up_distributed(sm, comm, set_up, method: str = "blocks") -> None:
     local = comm.Split_type(sm._halo.MPI.COMM_TYPE_SHARED)
     sm._default_threads = max(1, numba.config.NUMBA_NUM_THREADS // local.Get_size())
     local.Free()
-    weakref.finalize(sm, sm._halo.free)  # before MPI is finalized at exit
+    weakref.finalize(sm, _release, sm._halo)  # before MPI is finalized at exit
     if rank == 0:
         sm.setup_seconds = time.perf_counter() - t0
 
@@ -172,6 +191,8 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
 
     def on_root():
         opts = sm._run_options(options, kwargs)
+        if opts.threads is not None and not 1 <= int(opts.threads) <= numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(f"threads must be between 1 and {numba.config.NUMBA_NUM_THREADS}, got {opts.threads}")
         if sm._levels(opts.levels) > 1:
             warnings.warn(f"levels={opts.levels!r}: coarse levels are not distributed yet, so a distributed run "
                           "sweeps the fine level only (levels=1)", LocalsmoothWarning, stacklevel=5)
@@ -205,26 +226,28 @@ def smooth_distributed(sm, points, callback, snapshot, options, kwargs) -> Smoot
         return xg
 
     stop_asked = None
-    if run["callback"]:
+    if run["callback"]:  # process 0's callback; its answer (or its error) reaches every process
         def stop_asked(rec):
-            return comm.bcast(callback(rec) is False if rank == 0 else None, root=0)
+            return _shared(comm, lambda: callback(rec) is False)
 
     snap = None
     if run["snapshot"]:
         def snap(k):
             xg = gather_points()
-            if rank == 0:
-                snapshot(k, sm._caller_points(xg, points))
+            _check(comm, lambda: snapshot(k, sm._caller_points(xg, points)))
 
     t_loop = time.perf_counter()
-    with thread_limit(sm._default_threads if opts.threads is None else opts.threads):
+    # the threads a run asks for, at most this process's (results do not depend on them)
+    threads = sm._default_threads if opts.threads is None else min(int(opts.threads), numba.config.NUMBA_NUM_THREADS)
+    with thread_limit(threads):
         con = sm._local_con._replace(loc=sm._local_con.loc.copy())
         sweep_chunks = max(8, 4 * numba.get_num_threads())
         it = DistributedIterations(sm._local_plan, x, cp, con, comm, sm._halo, piece.chunks, piece.bounds,
                                    sm._common["rows"], sweep_chunks, opts.safety, piece.interface_end)
         reason, converged, n_untangle = run_phases(
             it, x, history, opts, run["phase"], run["eps"], run["v_mean"], run["n_inverted"], run["det_min"],
-            sm._unit, max_iterations, max_untangle, reason, converged, None, stop_asked, snap)
+            sm._unit, max_iterations, max_untangle, reason, converged, None, stop_asked, snap,
+            catch_interrupts=False)
     t_end = time.perf_counter()
     xg = gather_points()
     timings = {"setup": sm.setup_seconds, "before": t_loop - t_start, "iterations": t_end - t_loop, "hierarchy": 0.0}

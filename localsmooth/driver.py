@@ -654,14 +654,17 @@ class Smoother:
 
 
 def run_phases(it, x, history, opts, phase, eps, v_mean, n_inverted, det_min, unit, max_iterations, max_untangle,
-               reason, converged, schedule, stop_asked=None, snapshot=None):
+               reason, converged, schedule, stop_asked=None, snapshot=None, catch_interrupts=True):
     """The iterations of a run after its input record ``history[0]``: the untangle phase
     (if ``phase`` is 'untangle'), then the smooth phase until a stopping rule holds.
     ``it`` makes the records (:class:`~localsmooth.solve.iteration.Iterations`, or a
     distributed run's :class:`~localsmooth.solve.distributed.DistributedIterations`,
     whose records every process makes alike); ``x`` its coordinates, updated in place.
     ``stop_asked(record)`` true stops the run (the callback), ``snapshot(k)`` is called
-    after each record. Returns ``(reason, converged, untangle iterations)``."""
+    after each record. An interrupt (Ctrl-C) ends the run with the last record's state
+    (``reason='interrupted'``) if ``catch_interrupts``, else it propagates (a distributed
+    run: its processes could not agree on the state to return). Returns ``(reason,
+    converged, untangle iterations)``."""
     n_untangle = 0
     # the state of the last record: an interrupt can come in the midst of an iteration
     x_rec = x.copy()
@@ -720,6 +723,8 @@ def run_phases(it, x, history, opts, phase, eps, v_mean, n_inverted, det_min, un
         # Ctrl-C inside a compiled function can reach here as the dispatcher's
         # SystemError, caused by the KeyboardInterrupt
         if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__cause__, KeyboardInterrupt):
+            raise
+        if not catch_interrupts:
             raise
         reason = "interrupted"
         x[:] = best.x if in_untangle else x_rec

@@ -41,7 +41,24 @@ def cases():
     out["tangled"] = (pt, cells, dict(max_untangle_iterations=30))
     v = np.linspace(0.5, 2.0, 2 * 20 * 20) / (2 * 20 * 20)
     out["target"] = (p, c, dict(target=v, theta=np.linspace(0.1, 0.9, 2 * 20 * 20)))
+    # cells in the caller's order (not sorted along the curve) and METIS's parts: the monitor
+    # chunks' owners come in no order of the processes
+    pm, cm, _ = perturbed("mixed", n=20, amplitude=0.2, seed=4)
+    out["unsorted"] = (pm, cm, dict(reorder=False, partition="metis" if _has_pymetis() else "blocks"))
+    centre = np.concatenate([p[t].mean(axis=1) for t in c.values()])
+    out["regions"] = (p, c, dict(regions=(centre[:, 0] > 0.5).astype(int), boundary="slide"))
+    pt3, ct3, _ = perturbed("tri", n=3, amplitude=0.2)
+    out["tiny"] = (pt3, ct3, {})  # fewer blocks than processes
+    out["all_fixed"] = (p, c, dict(fixed=np.arange(len(p))))
     return out
+
+
+def _has_pymetis():
+    try:
+        import pymetis  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def api_checks(comm, report):
@@ -70,6 +87,15 @@ def api_checks(comm, report):
     except Exception as exc:  # noqa: BLE001 - the test reports which
         error = type(exc).__name__
     errors = comm.gather(error, root=0)
+    # process 0's callback raises: every process hears of it, none waits
+    def broken(rec):
+        raise RuntimeError("the callback failed")
+    try:
+        dist.smooth(callback=broken if rank == 0 else None)
+        error = None
+    except Exception as exc:  # noqa: BLE001
+        error = type(exc).__name__
+    callback_errors = comm.gather(error, root=0)
     if rank != 0:
         assert rd.points is None and rd.reason == "callback" and len(rd.history) == 4
         return
@@ -82,6 +108,7 @@ def api_checks(comm, report):
         == [[getattr(r, f) for f in FIELDS] for r in rs2.history],
         "snapshots": len(seen_d) == len(seen_s) == 3 and all(np.array_equal(a, b) for a, b in zip(seen_d, seen_s)),
         "errors": errors,
+        "callback_errors": callback_errors,
     }
 
 
@@ -94,13 +121,14 @@ def main():
         if names and name not in names:
             continue
         kw = dict(max_iterations=12, block_size=8, levels=1, **opts)
-        geometry = kw.pop("geometry", ())
+        data = {k: kw.pop(k) for k in ("geometry", "regions", "fixed") if k in kw}
+        partition = kw.pop("partition", "blocks")
         target = kw.pop("target", "mean")
-        sm = ls.Smoother(points if rank == 0 else None, cells if rank == 0 else None, comm=comm, geometry=geometry,
-                         **kw)
+        sm = ls.Smoother(points if rank == 0 else None, cells if rank == 0 else None, comm=comm, partition=partition,
+                         **data, **kw)
         dist = sm.smooth(target=target)
         if rank == 0:
-            ref = ls.Smoother(points, cells, geometry=geometry, **kw).smooth(target=target)
+            ref = ls.Smoother(points, cells, **data, **kw).smooth(target=target)
             rows = [[getattr(r, f) for f in FIELDS] for r in ref.history]
             report[name] = {
                 "same_points": bool(np.array_equal(ref.points, dist.points)),
@@ -110,7 +138,7 @@ def main():
                 "untangle": ref.untangle_iterations,
             }
         else:
-            assert dist.points is None and len(dist.history) > 1
+            assert dist.points is None and len(dist.history) >= 1
     if not names or "api" in names:
         api_checks(comm, report)
     if rank == 0:
@@ -118,4 +146,10 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except BaseException:  # one process failing must end them all (the test then fails at once, not by timeout)
+        import traceback
+
+        traceback.print_exc()
+        MPI.COMM_WORLD.Abort(1)

@@ -256,23 +256,27 @@ def _mpi_missing():
 def test_mpiexec_matches_one_process(n, tmp_path):
     """Under ``mpiexec -n`` 1 to 4, triangle, quad, mixed, tetrahedral, hexahedral and
     hybrid meshes, sliding boundaries (the polyline, an analytic circle, a surface),
-    untangling and per-cell targets and theta give the single process's points and
-    records; so do a run stopped by process 0's callback, its snapshots and a second run
-    of the same smoother, and an error on process 0 reaches every process."""
+    untangling, per-cell targets and theta, regions, cells in the caller's order with
+    METIS's parts, a mesh of fewer blocks than processes and one without moving nodes give
+    the single process's points and records; so do a run stopped by process 0's callback,
+    its snapshots and a second run of the same smoother, and an error on process 0 (in
+    the set-up of a run, or raised by its callback) reaches every process."""
     out = tmp_path / "report.json"
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
     proc = subprocess.run([_mpiexec(), "-n", str(n), sys.executable, str(HERE / "mpi_cases.py"), str(out)],
-                          capture_output=True, text=True, env=env, timeout=900)
+                          capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
     api = report.pop("api")
     assert api["callback"] and api["same_points"] and api["same_history"] and api["snapshots"], api
     assert api["errors"] == ["InvertedCellsError"] + ["DistributedSetupError"] * (n - 1)
-    assert len(report) == 11
+    assert api["callback_errors"] == ["RuntimeError"] + ["DistributedSetupError"] * (n - 1)
+    assert len(report) == 15
     for name, r in report.items():
         assert r["same_points"] and r["same_history"], (name, r)
-        assert r["reason"] == r["dist_reason"] and r["q_gain"] > 0
-    assert report["tangled"]["untangle"] > 0
+        assert r["reason"] == r["dist_reason"]
+        assert r["q_gain"] > 0 or name == "all_fixed"
+    assert report["tangled"]["untangle"] > 0 and report["all_fixed"]["reason"] == "no_free_nodes"
 
 
 @pytest.mark.skipif(_mpi_missing() is not None, reason=str(_mpi_missing()))
@@ -310,6 +314,11 @@ def test_mpiexec_command_line(tmp_path):
         return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
 
     assert history("one.csv") == history("three.csv") and len(history("one.csv")) == 5
+    # a command the processes do not run together: process 0 alone, the others end at once
+    proc = subprocess.run([_mpiexec(), "-n", "3", sys.executable, "-m", "localsmooth", "quality", str(src)],
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count(f"{src}: {len(p)} points") == 1
     (tmp_path / "bad.vtu").write_text("not a mesh")
     proc = subprocess.run([_mpiexec(), "-n", "3", sys.executable, "-m", "localsmooth", "smooth",
                            str(tmp_path / "bad.vtu"), str(tmp_path / "x.vtu")], capture_output=True, text=True,

@@ -144,10 +144,12 @@ class DistributedIterations:
         rel = local.shape[1] > 5
         mins = np.array([local[:, 0].min(initial=np.inf), local[:, 1].min(initial=np.inf),
                          local[:, 2].min(initial=np.inf), local[:, 5].min(initial=np.inf) if rel else np.inf])
-        sums = np.array([local[:, 3].sum(), float(n_moved)])
+        # with each minimum, whether it is NaN anywhere: numpy's min keeps a NaN, MPI's may not
+        sums = np.concatenate([[local[:, 3].sum(), float(n_moved)], np.isnan(mins)])
         comm = self.comm
         comm.Allreduce(MPI.IN_PLACE, mins, op=MPI.MIN)
         comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
+        mins[sums[2:] > 0] = np.nan
         e_local = np.ascontiguousarray(local[:, 4])
         comm.Allgatherv(e_local, [self._energies, self._counts])
         self._chunk_energy[self._order] = self._energies
