@@ -27,6 +27,12 @@ def njit_parallel(fn):
     return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", parallel=PARALLEL)(fn)
 
 
+def njit_parallel_exact(fn):
+    """:func:`njit_parallel` without ``fastmath``: for kernels whose arithmetic must
+    round as NumPy's does (a division stays a division)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy", parallel=PARALLEL)(fn)
+
+
 #: decorator for the helpers that choose a path by a constant of the calling kernel (the
 #: dimension, the cell family, the functional form): inlined at the Numba IR level, so
 #: that the constant reaches them and the paths it rules out are left out before typing

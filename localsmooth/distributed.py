@@ -142,6 +142,7 @@ def set_up_distributed(sm, comm, set_up, method: str = "blocks") -> None:
         sm.name = None
         sm._unit = common["unit"]
         sm.setup_seconds = 0.0
+        sm.setup_timings = {}
     sm._piece = piece
     sm._local_con = con
     sm._common = common

@@ -35,6 +35,7 @@ from .cells import TABLES
 from .cells import family as cell_family
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
+from .incidence import renumbered_node_cells
 from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
 from .metric.evaluate import (
     cell_params,
@@ -54,7 +55,7 @@ from .solve.stopping import converged as converged_rule
 from .solve.sweep import slides
 from .solve.untangle import BestIterate, penalty
 from .topology.adjacency import Topology, max_patch_points, node_adjacency, patch_points
-from .topology.boundary import boundary_facets, facet_nodes, nonmanifold_message
+from .topology.boundary import boundary_facets, facet_nodes, nonmanifold_message, open_facets
 from .topology.colouring import block_colouring
 from .topology.constraints import (
     CALLABLE,
@@ -63,7 +64,7 @@ from .topology.constraints import (
     build_constraints,
     constraints_from_entities,
 )
-from .topology.ordering import locality_orders
+from .topology.ordering import locality_orders, renumbered_cells
 
 #: constraint classes whose nodes move
 MOVING = ("interior", "curve", "surface", "ridge", "analytic")
@@ -80,6 +81,19 @@ def default_block_size(n_moving: int, dim: int) -> int:
     mesh only, never on the number of threads."""
     cap = 16384 if dim == 2 else 1024
     return min(cap, max(16, n_moving // 64))
+
+
+class _Laps:
+    """Seconds between calls, by name: ``lap("name")`` closes the phase ``name``."""
+
+    def __init__(self, t0):
+        self.t = t0
+        self.seconds = {}
+
+    def __call__(self, name):
+        t = time.perf_counter()
+        self.seconds[name] = t - self.t
+        self.t = t
 
 
 class SweepPlan(NamedTuple):
@@ -235,12 +249,17 @@ class Smoother:
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
-            model = from_meshio(mesh_or_points, hex_rule=hex_rule, name=name)
+            model = from_meshio(mesh_or_points, hex_rule=hex_rule, name=name, keep_incidence=True)
         else:
             if cells is None:
                 raise TypeError("cells are required when points are given as an array")
-            model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name)
+            model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name, keep_incidence=True)
+        incidence = model.incidence  # renumbered below, then not kept
+        if incidence is not None and model is not mesh_or_points:
+            model = replace(model, incidence=None)
         self.model = model
+        lap = _Laps(t_start)
+        lap("model")
         self.name = name
         n = model.n_points
         # the internal frame (see frame); determinants scale with unit = scale ** dim
@@ -248,30 +267,36 @@ class Smoother:
         with np.errstate(over="ignore", under="ignore"):  # a 3D mesh near 1e150 has sizes beyond floats
             self._unit = float(np.float64(self._scale) ** model.dim)
         if opts.reorder:
-            self.node_order, self.cell_order = locality_orders(model.points, model.conn)
+            self.node_order, self.cell_order = locality_orders(model.points, model.conn, model.node_order)
         else:
             self.node_order, self.cell_order = np.arange(n), np.arange(model.n_cells)
+        lap("ordering")
         self._node_rank = np.empty_like(self.node_order)
         self._node_rank[self.node_order] = np.arange(n)
         self._cell_rank = np.empty_like(self.cell_order)
         self._cell_rank[self.cell_order] = np.arange(model.n_cells)
-        src = model.conn[self.cell_order]
-        conn = np.where(src >= 0, self._node_rank[np.maximum(src, 0)], -1)
-        ctype = np.ascontiguousarray(model.ctype[self.cell_order])
-        ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
+        conn, ctype = renumbered_cells(model.conn, model.ctype, self.cell_order, self._node_rank)
+        if incidence is not None:
+            ptr, ncell, ncorner = renumbered_node_cells(incidence, self.node_order, self._cell_rank)
+        else:
+            ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
+        del incidence
         self.topology = Topology(conn, ctype, ptr, ncell, ncorner)
-        x_int = np.ascontiguousarray(self._to_internal(model.points)[self.node_order])
+        lap("renumbering")
+        x_int = np.ascontiguousarray(self._to_internal(model.points[self.node_order]))
         held = _node_mask(fixed, n, "fixed")[self.node_order]
         if opts.fix_lower_dim:
             held |= model.lower_dim_nodes[self.node_order]
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
-        known = None if model.facet_neighbours is None else model.facet_neighbours[self.cell_order]
-        bf, _, bad = boundary_facets(conn, ctype, (ptr, ncell), known)
+        known = None if model.facet_neighbours is None else open_facets(model.facet_neighbours, model.ctype,
+                                                                         self._cell_rank)
+        bf, _, bad = boundary_facets(conn, ctype, (ptr, ncell, ncorner), open_=known)
         if bad.size and entities is None and opts.detect_boundary:
             warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
                           LocalsmoothWarning, stacklevel=3)
         on_boundary = facet_nodes(n, bf, bad)  # internal numbering
+        lap("boundary")
         shapes, shape_nodes, projectors = self._shapes(geometry, on_boundary)
         if entities is not None:
             r = self._node_rank
@@ -296,12 +321,14 @@ class Smoother:
             if ids.size:
                 self._projectors.append((fn, ids))
         moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
+        lap("constraints")
         block_size = opts.block_size
         if block_size is None:
             block_size = default_block_size(int(moving.sum()), model.dim)
         self.block_size = int(block_size)
         self.colour_ptr, self.block_ptr, self.colour_nodes, colour = block_colouring(
-            conn, TABLES.n_verts[ctype], moving, self.block_size)
+            conn, TABLES.n_verts[ctype], moving, self.block_size, (ptr, ncell))
+        lap("colouring")
         self._max_pts = max_patch_points(conn, ctype, ptr, ncell, ncorner)
         self._weights = cell_weights(ctype)
         self._initial_loc = self.constraints.loc.copy()
@@ -320,8 +347,13 @@ class Smoother:
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                               tuple(self._projectors), self._max_pts, self._unconstrained, self.family,
                               slides(self.constraints, self.colour_nodes))
+        lap("plan")
         #: wall time of building this smoother (model, ordering, adjacency, boundary, colouring), s
         self.setup_seconds = time.perf_counter() - t_start
+        #: its phases, s: ``model`` (validation, orientation, facet neighbours), ``ordering``,
+        #: ``renumbering`` (connectivity and incidence in the internal numbering),
+        #: ``boundary``, ``constraints``, ``colouring``, ``plan`` (the rest)
+        self.setup_timings = lap.seconds
         self._hierarchy_seconds = 0.0
 
     def _regions(self, regions):

@@ -2,8 +2,9 @@
 
 :func:`node_cells` builds the node-to-(cell, corner) incidence in CSR form by counting;
 :func:`facet_neighbours` finds, for every facet of every cell, the other cells with the
-same vertex set by looking only at the cells around the facet's smallest vertex. Both
-are linear in the size of the mesh. The orientation (:mod:`localsmooth.orientation`)
+same vertex set: each node sorts the few facets whose smallest vertex it is (found
+among its own cells) and matches equal ones, so every facet is matched once, by one
+thread, without a global sort. Both are linear in the size of the mesh. The orientation (:mod:`localsmooth.orientation`)
 and the boundary (:mod:`localsmooth.topology.boundary`) are read off the neighbours;
 ``tests/test_incidence.py`` checks both against the sort-based NumPy forms they
 replace.
@@ -11,6 +12,7 @@ replace.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import prange
 
@@ -29,6 +31,15 @@ for _t, _fs in FACETS.items():
     for _f, _verts in enumerate(_fs):
         FACET_LEN[_t, _f] = len(_verts)
         FACET_VERTS[_t, _f, : len(_verts)] = _verts
+#: ``AT_CORNER[t, j, :N_AT_CORNER[t, j]]``: the facets of type ``t`` that have local vertex ``j``
+MAX_AT_CORNER = max(sum(j in f for f in _fs) for _fs in FACETS.values() for j in range(8))
+AT_CORNER = np.full((N_TYPES, 8, MAX_AT_CORNER), -1, np.int64)
+N_AT_CORNER = np.zeros((N_TYPES, 8), np.int64)
+for _t, _fs in FACETS.items():
+    for _f, _verts in enumerate(_fs):
+        for _j in _verts:
+            AT_CORNER[_t, _j, N_AT_CORNER[_t, _j]] = _f
+            N_AT_CORNER[_t, _j] += 1
 
 #: meshes of fewer cells find their facet neighbours, orientation pairs and boundary by
 #: sorting (the reference forms) rather than by the compiled kernels: below this size the
@@ -49,11 +60,11 @@ SHARED = -2
 
 
 @njit
-def _node_cells(conn, nv, n_nodes):
+def _node_cells(conn, ctype, n_verts, n_nodes):
     n = conn.shape[0]
     ptr = np.zeros(n_nodes + 1, np.int64)
     for c in range(n):
-        for j in range(nv[c]):
+        for j in range(n_verts[ctype[c]]):
             ptr[conn[c, j] + 1] += 1
     for i in range(n_nodes):
         ptr[i + 1] += ptr[i]
@@ -61,7 +72,7 @@ def _node_cells(conn, nv, n_nodes):
     cell = np.empty(ptr[n_nodes], np.int64)
     corner = np.empty(ptr[n_nodes], np.int64)
     for c in range(n):  # cells ascending, and corners ascending within a cell
-        for j in range(nv[c]):
+        for j in range(n_verts[ctype[c]]):
             k = fill[conn[c, j]]
             cell[k] = c
             corner[k] = j
@@ -74,34 +85,50 @@ def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     ``node_cell[node_ptr[i]:node_ptr[i+1]]`` are the cells that use it, ascending, and
     ``node_corner`` its local vertex in each (a cell that lists a node twice appears
     twice, corners ascending). Node ids must lie in ``[0, n_nodes)``."""
-    nv = TABLES.n_verts[np.asarray(ctype)]
-    return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), nv, int(n_nodes))
+    return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), np.ascontiguousarray(ctype, dtype=np.int64),
+                       TABLES.n_verts, int(n_nodes))
 
 
-@njit_leaf
-def _sort4(a, b, c, d):
-    """``(a, b, c, d)`` in ascending order (a sorting network)."""
-    if a > b:
-        a, b = b, a
-    if c > d:
-        c, d = d, c
-    if a > c:
-        a, c = c, a
-    if b > d:
-        b, d = d, b
-    if b > c:
-        b, c = c, b
-    return a, b, c, d
+@njit_parallel
+def _renumbered(ptr, cell, corner, node_order, cell_rank):
+    n = node_order.shape[0]
+    new_ptr = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        new_ptr[i + 1] = new_ptr[i] + ptr[node_order[i] + 1] - ptr[node_order[i]]
+    new_cell = np.empty(new_ptr[n], np.int64)
+    new_corner = np.empty(new_ptr[n], np.int64)
+    for i in prange(n):
+        o = node_order[i]
+        s = new_ptr[i]
+        for k in range(ptr[o], ptr[o + 1]):  # an insertion sort by the new cell numbers
+            c = cell_rank[cell[k]]
+            j = corner[k]
+            q = s + k - ptr[o]
+            while q > s and new_cell[q - 1] > c:  # stable: a cell's corners stay ascending
+                new_cell[q] = new_cell[q - 1]
+                new_corner[q] = new_corner[q - 1]
+                q -= 1
+            new_cell[q] = c
+            new_corner[q] = j
+    return new_ptr, new_cell, new_corner
 
 
-@njit_leaf
-def _facet_key(conn, c, fverts, t, f, L):
-    """The sorted vertex list of facet ``f`` of cell ``c`` (type ``t``), ``-1`` padded in front."""
-    v0 = conn[c, fverts[t, f, 0]]
-    v1 = conn[c, fverts[t, f, 1]]
-    v2 = conn[c, fverts[t, f, 2]] if L > 2 else -1
-    v3 = conn[c, fverts[t, f, 3]] if L > 3 else -1
-    return _sort4(v0, v1, v2, v3)
+def renumbered_node_cells(adjacency, node_order: np.ndarray, cell_rank: np.ndarray):
+    """:func:`node_cells` of the mesh renumbered: new node ``i`` is old node
+    ``node_order[i]``, old cell ``c`` is new cell ``cell_rank[c]``, and each cell keeps its
+    vertex order. The same arrays as :func:`node_cells` of the renumbered connectivity,
+    from the old ones ``adjacency`` (in parallel, without counting the cells again)."""
+    ptr, cell, corner = adjacency
+    return _renumbered(ptr, cell, corner, np.ascontiguousarray(node_order, dtype=np.int64),
+                       np.ascontiguousarray(cell_rank, dtype=np.int64))
+
+
+def node_cells_of(conn: np.ndarray, n_verts_of_cell: np.ndarray, n_nodes: int):
+    """:func:`node_cells` of cells with ``n_verts_of_cell[c]`` vertices each (rather than
+    types)."""
+    n_verts_of_cell = np.ascontiguousarray(n_verts_of_cell, dtype=np.int64)
+    return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), np.arange(n_verts_of_cell.size),
+                       n_verts_of_cell, int(n_nodes))
 
 
 @njit_leaf
@@ -122,98 +149,99 @@ def _facet_sense(conn, c, fverts, t, f, L):
     return 1 if nxt < prv else -1
 
 
-@njit_leaf
-def _has(conn, c, nv, v):
-    """Whether cell ``c`` (``nv`` vertices) has vertex ``v``."""
-    for j in range(nv):
-        if conn[c, j] == v:
-            return True
-    return False
-
-
 @njit
-def _cell_facet_neighbours(c, conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same):
-    """:func:`facet_neighbours` of cell ``c`` (a function of its own, called by the
-    parallel loop: compiled once, and far faster to compile than the loop's body)."""
-    t = ctype[c]
-    for f in range(nfac[t], nbr.shape[1]):  # the columns past the type's facets
-        nbr[c, f] = -1
-    # a cell that lists a vertex twice may match a facet of its own
-    repeats = False
-    for i in range(nv[t]):
-        for j in range(i):
-            if conn[c, i] == conn[c, j]:
-                repeats = True
-    for f in range(nfac[t]):
-        L = flen[t, f]
-        k0, k1, k2, k3 = _facet_key(conn, c, fverts, t, f, L)
-        # the cells of the facet's vertex with the fewest (and of a second vertex) are
-        # searched; they must have the others
-        a = k2 if L == 2 else (k1 if L == 3 else k0)  # the real vertices: a, b, e, k3
-        b = k3 if L == 2 else (k2 if L == 3 else k1)
-        e = k3 if L < 4 else k2
-        v, w0, w1, w2 = a, b, e, k3
-        best = ptr[a + 1] - ptr[a]
-        if ptr[b + 1] - ptr[b] < best:
-            v, w0, w1, w2 = b, a, e, k3
-            best = ptr[b + 1] - ptr[b]
-        if L > 2 and ptr[e + 1] - ptr[e] < best:
-            v, w0, w1, w2 = e, a, b, k3
-            best = ptr[e + 1] - ptr[e]
-        if L > 3 and ptr[k3 + 1] - ptr[k3] < best:
-            v, w0, w1, w2 = k3, a, b, e
-        count = 0
-        other = -1
-        f_other = -1
-        prev = -1
-        # the cells of both v and w0: the two ascending lists merged
-        i = ptr[v]
-        i_end = ptr[v + 1]
-        j = ptr[w0]
-        j_end = ptr[w0 + 1]
-        while i < i_end and j < j_end:
-            ci = cell[i]
-            cj = cell[j]
-            if ci < cj:
-                i += 1
-                continue
-            if cj < ci:
-                j += 1
-                continue
-            i += 1
-            j += 1
-            c2 = ci
-            if c2 == prev or (c2 == c and not repeats):  # listed twice; itself
-                continue
-            prev = c2
-            t2 = ctype[c2]
-            n2 = nv[t2]
-            if L > 2 and not (_has(conn, c2, n2, w1) and (L == 3 or _has(conn, c2, n2, w2))):
-                continue
-            for f2 in range(nfac[t2]):
-                if (c2 == c and f2 == f) or flen[t2, f2] != L:
+def _node_facets(v, conn, ctype, ptr, cell, corner, at_corner, n_at_corner, fverts, flen, keys, owner, nbr, same):
+    """The facets whose smallest vertex is node ``v``: found among the cells of ``v``,
+    sorted by their other vertices, and each run of equal ones matched (two facets: a
+    pair of neighbours; more: non-manifold). ``keys``, ``owner``: scratch rows."""
+    m = 0
+    for i in range(ptr[v], ptr[v + 1]):
+        c = cell[i]
+        t = ctype[c]
+        jv = corner[i]
+        for s in range(n_at_corner[t, jv]):
+            f = at_corner[t, jv, s]
+            L = flen[t, f]
+            o0 = o1 = o2 = -1  # the other vertices, ascending, -1 padded
+            smallest = True
+            for q in range(L):
+                u = conn[c, fverts[t, f, q]]
+                if u == v:
                     continue
-                j0, j1, j2, j3 = _facet_key(conn, c2, fverts, t2, f2, L)
-                if j0 == k0 and j1 == k1 and j2 == k2 and j3 == k3:
-                    count += 1
-                    other = c2
-                    f_other = f2
-            if count > 1:  # two other cells on the facet: non-manifold, whatever the rest
-                break
-        if count == 0:
-            nbr[c, f] = -1
-        elif count == 1:
-            nbr[c, f] = other
-            same[c, f] = (_facet_sense(conn, c, fverts, t, f, L)
-                          == _facet_sense(conn, other, fverts, ctype[other], f_other, L))
-        else:
-            nbr[c, f] = -2
+                if u < v:
+                    smallest = False
+                    break
+                if o0 < 0 or u < o0:
+                    o0, o1, o2 = u, o0, o1
+                elif o1 < 0 or u < o1:
+                    o1, o2 = u, o1
+                else:
+                    o2 = u
+            if not smallest:
+                continue
+            # insertion into the sorted scratch rows
+            k = m
+            while k > 0 and (keys[k - 1, 0] > o0 or (keys[k - 1, 0] == o0 and (
+                    keys[k - 1, 1] > o1 or (keys[k - 1, 1] == o1 and keys[k - 1, 2] > o2)))):
+                keys[k, 0] = keys[k - 1, 0]
+                keys[k, 1] = keys[k - 1, 1]
+                keys[k, 2] = keys[k - 1, 2]
+                owner[k, 0] = owner[k - 1, 0]
+                owner[k, 1] = owner[k - 1, 1]
+                k -= 1
+            keys[k, 0] = o0
+            keys[k, 1] = o1
+            keys[k, 2] = o2
+            owner[k, 0] = c
+            owner[k, 1] = f
+            m += 1
+    a = 0
+    while a < m:
+        b = a + 1
+        while b < m and keys[b, 0] == keys[a, 0] and keys[b, 1] == keys[a, 1] and keys[b, 2] == keys[a, 2]:
+            b += 1
+        # the distinct (cell, facet) of the run: a cell that lists a vertex twice may
+        # bring one of its facets twice, from two of its corners
+        distinct = 0
+        second = -1
+        for k in range(a, b):
+            new = True
+            for k2 in range(a, k):
+                if owner[k2, 0] == owner[k, 0] and owner[k2, 1] == owner[k, 1]:
+                    new = False
+                    break
+            if new:
+                distinct += 1
+                if distinct == 2:
+                    second = k
+        if distinct == 2:
+            c1, f1, c2, f2 = owner[a, 0], owner[a, 1], owner[second, 0], owner[second, 1]
+            nbr[c1, f1] = c2
+            nbr[c2, f2] = c1
+            L = flen[ctype[c1], f1]
+            sm = (_facet_sense(conn, c1, fverts, ctype[c1], f1, L)
+                  == _facet_sense(conn, c2, fverts, ctype[c2], f2, L))
+            same[c1, f1] = sm
+            same[c2, f2] = sm
+        elif distinct > 2:
+            for k in range(a, b):
+                nbr[owner[k, 0], owner[k, 1]] = -2
+        a = b
 
 
 @njit_parallel
-def _facet_neighbours(conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same):
-    for c in prange(conn.shape[0]):
-        _cell_facet_neighbours(c, conn, ctype, nv, ptr, cell, fverts, flen, nfac, nbr, same)
+def _facet_neighbours(conn, ctype, ptr, cell, corner, at_corner, n_at_corner, fverts, flen, nbr, same, n_chunks,
+                      rows):
+    n_nodes = ptr.shape[0] - 1
+    for c in prange(conn.shape[0]):  # then every facet without one other cell on it
+        for f in range(nbr.shape[1]):
+            nbr[c, f] = -1
+    for p in prange(n_chunks):  # each facet is matched by the chunk of its smallest vertex alone
+        keys = np.empty((rows, 3), np.int64)
+        owner = np.empty((rows, 2), np.int64)
+        for v in range(p * n_nodes // n_chunks, (p + 1) * n_nodes // n_chunks):
+            _node_facets(v, conn, ctype, ptr, cell, corner, at_corner, n_at_corner, fverts, flen, keys, owner,
+                         nbr, same)
 
 
 def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
@@ -223,20 +251,23 @@ def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
     non-manifold facet); and ``same[c, f]``, true where that neighbour traverses the
     facet in the same sense as ``c`` (the two disagree in orientation). There is a
     column for each facet of the types present with the most facets; entries past a
-    type's facets are :data:`NO_NEIGHBOUR`. ``adjacency``: ``(node_ptr, node_cell)`` of
-    :func:`node_cells` if already built."""
+    type's facets are :data:`NO_NEIGHBOUR`. ``adjacency``: ``(node_ptr, node_cell,
+    node_corner)`` of :func:`node_cells` if already built."""
     conn = np.ascontiguousarray(conn, dtype=np.int64)
     ctype = np.ascontiguousarray(ctype, dtype=np.int64)
     n = conn.shape[0]
     if adjacency is None:
         n_nodes = int(conn.max()) + 1 if n else 0
-        adjacency = node_cells(conn, ctype, n_nodes)[:2]
-    ptr, cell = adjacency
+        adjacency = node_cells(conn, ctype, n_nodes)
+    ptr, cell, corner = adjacency
     width = int(N_FACETS[types_present(ctype)].max()) if n else 1
     nbr = np.empty((n, width), np.int64)  # every entry written by the kernel
     same = np.zeros((n, width), np.bool_)
     if n:
-        _facet_neighbours(conn, ctype, TABLES.n_verts, ptr, cell, FACET_VERTS, FACET_LEN, N_FACETS, nbr, same)
+        n_chunks = max(1, min(4 * numba.get_num_threads(), ptr.shape[0] // 256))
+        rows = max(1, int(np.max(np.diff(ptr))) * MAX_AT_CORNER)
+        _facet_neighbours(conn, ctype, ptr, cell, corner, AT_CORNER, N_AT_CORNER, FACET_VERTS, FACET_LEN,
+                          nbr, same, n_chunks, rows)
     return nbr, same
 
 

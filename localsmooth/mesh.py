@@ -22,10 +22,12 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
+from numba import prange
 
 from . import cells as ct
-from ._jit import njit
+from ._jit import njit, njit_parallel, njit_parallel_exact
 from .cells import BY_VERTEX_COUNT, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, LocalsmoothWarning, UnsupportedCellTypeError
 
@@ -62,6 +64,12 @@ class MeshModel:
     #: ``sum_q sigma_q det S_q`` of every cell, for the points in their frame
     #: (:func:`frame`): each cell's signed measure, as the orientation found it
     cell_measures: np.ndarray | None = None
+    #: the points sorted along a Z-order curve (:func:`morton_order`), the smoother's
+    #: internal node order
+    node_order: np.ndarray | None = None
+    #: ``(node_ptr, node_cell, node_corner)`` of ``conn``
+    #: (:func:`localsmooth.incidence.node_cells`), if kept (``keep_incidence``)
+    incidence: tuple | None = None
 
     @property
     def n_points(self) -> int:
@@ -118,12 +126,15 @@ def _as_blocks(cells, dim_hint):
     return [(table[arr.shape[1]], arr)]
 
 
-def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: str | None = None) -> MeshModel:
+def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: str | None = None,
+                keep_incidence: bool = False) -> MeshModel:
     """Validate ``points`` and ``cells`` and build a :class:`MeshModel`.
 
     ``cells`` may be a 2D array of one cell type (inferred from its width), a dict
     ``{meshio type: array}``, a list of ``(type, array)`` pairs or meshio CellBlocks.
-    ``name`` (a file name, say) prefixes error messages.
+    ``name`` (a file name, say) prefixes error messages. ``keep_incidence``: keep the
+    node-to-cell incidence that a large mesh's orientation builds
+    (:attr:`MeshModel.incidence`; the smoother renumbers it rather than counting again).
     """
     where = f"{name}: " if name else ""
     if hex_rule not in HEX_RULES:
@@ -192,10 +203,13 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         z = pts[:, 2].copy()
     xy = np.ascontiguousarray(pts[:, :dim]) if dim == 2 else np.ascontiguousarray(pts)
 
-    conn_parts, type_parts, refs, passed = [], [], [], []
-    lower = np.zeros(n, bool)
+    type_parts, refs, passed = [], [], []
+    lower = np.zeros(n, bool)  # the nodes of pass-through cells
+    used = np.zeros(n, bool)  # the nodes of smoothed cells
     start = 0
     max_v = max(ct.N_VERTS[ct.MESHIO_TYPES[t]] for t in types_present if t in smooth_types)
+    n_rows = sum(np.shape(d)[0] for t, d in blocks if t in smooth_types and np.ndim(d) == 2)
+    conn = np.empty((n_rows, max_v), np.int64)  # filled block by block by _check_cells
     for bi, (t, data) in enumerate(blocks):
         arr = np.asarray(data)
         if arr.size == 0:
@@ -208,21 +222,21 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
                     f"{where}cell block {bi} ({t}) must be a 2D integer array, got {arr.dtype} {arr.shape}"
                 )
         arr = np.ascontiguousarray(arr, dtype=np.int64)
-        n_bad, first, repeats = _check_cells(arr, n)
+        smoothed = t in smooth_types
+        code = ct.MESHIO_TYPES.get(t, -1)
+        if smoothed and arr.shape[1] != ct.N_VERTS[code]:
+            raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, "
+                                   f"expected {ct.N_VERTS[code]}")
+        n_bad, first, repeats = _check_cells(arr, n, used if smoothed else lower, conn, start if smoothed else -1)
         if n_bad:
             ci, k = divmod(int(first), arr.shape[1])
             raise InvalidMeshError(
                 f"{where}{n_bad} node index(es) out of range [0, {n}) in cell block {bi} "
                 f"({t}); first: cell {ci} vertex {k} is {arr[ci, k]}"
             )
-        if t not in smooth_types:
-            lower[arr.ravel()] = True
+        if not smoothed:
             passed.append((bi, t, arr))
             continue
-        code = ct.MESHIO_TYPES[t]
-        nv = ct.N_VERTS[code]
-        if arr.shape[1] != nv:
-            raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, expected {nv}")
         rep = np.flatnonzero(repeats)
         if rep.size:
             raise InvalidMeshError(
@@ -232,26 +246,24 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
             )
         if code == ct.HEX and hex_rule == "bound":
             code = ct.HEX_BOUND
-        c = np.full((arr.shape[0], max_v), -1, np.int64)
-        c[:, :nv] = arr
-        conn_parts.append(c)
         type_parts.append(np.full(arr.shape[0], code, np.int64))
         refs.append(Block(bi, t, start, start + arr.shape[0]))
         start += arr.shape[0]
-    conn = np.ascontiguousarray(np.concatenate(conn_parts))
-    ctype = np.concatenate(type_parts)
+    conn = conn[:start]
+    ctype = type_parts[0] if len(type_parts) == 1 else np.concatenate(type_parts)
     msgs += _passed_through(passed, dims, dim, conn, ctype)
 
-    used = np.zeros(n, bool)
-    used[conn[conn >= 0]] = True
     n_unused = int(n - used.sum() - (lower & ~used).sum())
     if n_unused > 0:
         idx = np.flatnonzero(~used & ~lower)
         msgs.append(f"{n_unused} point(s) are used by no cell and stay where they are, first: {idx[:5].tolist()}")
-    n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used))
+    keys = morton_keys(xy)
+    node_order = morton_order(xy, keys)
+    n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used), (keys, node_order))
+    del keys
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
-    conn, flipped, orient_msgs, nbr, measures = _orient(xy, conn, ctype, dim)
+    conn, flipped, orient_msgs, nbr, measures, incidence = _orient(xy, conn, ctype, dim)
     msgs += orient_msgs
     for m in msgs:
         warnings.warn(where + m, LocalsmoothWarning, stacklevel=3)
@@ -260,7 +272,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         points=xy, dim=dim, conn=conn, ctype=ctype, blocks=tuple(refs), lower_dim_nodes=lower,
         source=source, z=z, point_shape=pts.shape,
         flipped=tuple(flipped), warnings=tuple(msgs), facet_neighbours=nbr,
-        cell_measures=measures,
+        cell_measures=measures, node_order=node_order, incidence=incidence if keep_incidence else None,
     )
     return model
 
@@ -270,22 +282,32 @@ _CELL_DIMS = {"vertex": 0, "line": 1, "triangle": 2, "quad": 2, "polygon": 2,
 
 
 @njit
-def _check_cells(arr, n):
+def _check_cells(arr, n, mark, out, start):
     """Node indices of the cells ``arr`` outside ``[0, n)`` (their number and the flat
-    position of the first), and which cells list a node twice."""
+    position of the first), and which cells list a node twice. Marks the cells' nodes
+    in ``mark`` and, if ``start >= 0``, copies the cells into the rows of ``out`` from
+    ``start`` on (``-1`` padded)."""
     n_bad = 0
     first = -1
     repeats = np.zeros(arr.shape[0], np.bool_)
+    w = arr.shape[1]
     for c in range(arr.shape[0]):
-        for j in range(arr.shape[1]):
+        for j in range(w):
             v = arr[c, j]
             if v < 0 or v >= n:
                 if n_bad == 0:
-                    first = c * arr.shape[1] + j
+                    first = c * w + j
                 n_bad += 1
+            else:
+                mark[v] = True
             for i in range(j):
                 if arr[c, i] == v:
                     repeats[c] = True
+        if start >= 0:
+            for j in range(w):
+                out[start + c, j] = arr[c, j]
+            for j in range(w, out.shape[1]):
+                out[start + c, j] = -1
     return n_bad, first, repeats
 
 
@@ -342,9 +364,24 @@ def _row_keys(a):
     return a.view(np.dtype((np.void, 8 * a.shape[1]))).ravel()
 
 
-def _shared_coordinates(xy, idx):
+def _shared_coordinates(xy, idx, morton=None):
     """Number of distinct coordinates that several of the points ``idx`` share, and
-    those points (ascending): a lexicographic sort and a comparison of neighbours."""
+    those points (ascending): a lexicographic sort and a comparison of neighbours.
+    ``morton``: the points' ``(keys, order)`` of :func:`morton_keys`, if known; points of
+    one coordinate have one key, so only the runs of equal keys in that order are
+    compared then."""
+    if morton is not None:
+        keys, order = morton
+        ks = keys[order]
+        eq = ks[1:] == ks[:-1]
+        if not eq.any():
+            return 0, np.zeros(0, np.int64)
+        run = np.zeros(len(ks), bool)
+        run[1:] |= eq
+        run[:-1] |= eq
+        candidate = np.zeros(len(ks), bool)
+        candidate[order[run]] = True
+        idx = idx[candidate[idx]]
     v = xy[idx]
     # sorted by x first: points of distinct x (most meshes) share no coordinates
     by_x = np.argsort(v[:, 0], kind="stable")
@@ -391,6 +428,111 @@ def _plane_normal(pts):
     return np.where(np.abs(normal) < 1e-12, 0.0, normal) + 0.0  # no -0 in messages
 
 
+@njit_parallel
+def _bounds(pts, n_chunks):
+    n, d = pts.shape
+    lo = np.empty((n_chunks, d))
+    hi = np.empty((n_chunks, d))
+    for p in prange(n_chunks):
+        for j in range(d):
+            lo[p, j] = np.inf
+            hi[p, j] = -np.inf
+        for i in range(p * n // n_chunks, (p + 1) * n // n_chunks):
+            for j in range(d):
+                v = pts[i, j]
+                if v < lo[p, j] or v != v:  # a NaN stays
+                    lo[p, j] = v
+                if v > hi[p, j] or v != v:
+                    hi[p, j] = v
+    return lo, hi
+
+
+def bounds(points) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest and largest coordinate of ``points`` (n, d) per axis (``inf`` and
+    ``-inf`` for no points, NaN where a coordinate is NaN), as ``points.min(axis=0)``
+    and ``points.max(axis=0)`` give them; compiled for large meshes."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape[0] < 65536:
+        return pts.min(axis=0, initial=np.inf), pts.max(axis=0, initial=-np.inf)
+    lo, hi = _bounds(np.ascontiguousarray(pts), 4 * numba.get_num_threads())
+    return lo.min(axis=0), hi.max(axis=0)
+
+
+def _spread(v: np.ndarray, dim: int) -> np.ndarray:
+    """Insert ``dim - 1`` zero bits between the bits of ``v`` (uint64)."""
+    v = v.astype(np.uint64)
+    if dim == 2:
+        v &= np.uint64(0xFFFFFFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+        v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
+        v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
+        return v
+    v &= np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+@njit_parallel_exact
+def _morton_keys(points, lo, span, scale):
+    n, dim = points.shape
+    key = np.zeros(n, np.uint64)
+    for i in prange(n):
+        k = np.uint64(0)
+        for d in range(dim):
+            v = np.uint64((points[i, d] - lo[d]) / span[d] * scale)  # as NumPy rounds, then truncated
+            if dim == 2:
+                v &= np.uint64(0xFFFFFFFF)
+                v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+                v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+                v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+                v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
+                v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
+            else:
+                v &= np.uint64(0x1FFFFF)
+                v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+                v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+                v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+                v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+                v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+            k |= v << np.uint64(d)
+        key[i] = k
+    return key
+
+
+def morton_keys(points: np.ndarray, compiled=None) -> np.ndarray:
+    """The points' positions on a Z-order curve (uint64): their coordinates scaled to
+    32 (2D) or 21 (3D) bits over the bounding box, the bits interleaved. Points of one
+    coordinate have one key. ``compiled``: by the parallel kernel (the default for
+    :func:`localsmooth.incidence.use_compiled` sizes) or by NumPy; the same keys."""
+    from .incidence import use_compiled
+
+    dim = points.shape[1]
+    bits = 32 if dim == 2 else 21
+    lo, hi = bounds(points)
+    span = np.maximum(hi - lo, 1e-300)
+    if compiled is None:
+        compiled = use_compiled(points.shape[0])
+    if compiled:
+        return _morton_keys(np.ascontiguousarray(points, dtype=np.float64), lo, span, float(2**bits - 1))
+    q = ((points - lo) / span * (2**bits - 1)).astype(np.uint64)
+    key = np.zeros(len(points), np.uint64)
+    for d in range(dim):
+        key |= _spread(q[:, d], dim) << np.uint64(d)
+    return key
+
+
+def morton_order(points: np.ndarray, keys=None) -> np.ndarray:
+    """Permutation sorting ``points`` along a Z-order curve (stable for ties);
+    ``keys``: their :func:`morton_keys`, if known."""
+    return np.argsort(morton_keys(points) if keys is None else keys, kind="stable")
+
+
 def frame(points) -> tuple[np.ndarray, float]:
     """The internal frame of a mesh: ``x_internal = (x - shift) / scale``, with ``scale``
     the power of two nearest the mesh's extent and ``shift`` zero unless the mesh lies far
@@ -400,7 +542,7 @@ def frame(points) -> tuple[np.ndarray, float]:
     on the mesh's scale or position, and the kernels never meet sizes near over- or
     underflow."""
     pts = np.asarray(points, dtype=np.float64)
-    lo, hi = pts.min(axis=0, initial=np.inf), pts.max(axis=0, initial=-np.inf)
+    lo, hi = bounds(pts)
     extent = float(np.max(hi - lo, initial=0.0))
     if not (np.isfinite(extent) and extent > 0.0):
         return np.zeros(pts.shape[1]), 1.0
@@ -414,9 +556,10 @@ def _orient(xy, conn, ctype, dim):
     """Orient the cells consistently per connected component, each component with a
     positive signed measure (:mod:`localsmooth.orientation`); returns the internal
     connectivity, the names of the types with reversed cells, messages for the user and
-    the facet neighbours and signed measures (in the frame of ``xy``) of the cells of
-    the internal connectivity."""
-    from .incidence import facet_neighbours, use_compiled
+    the facet neighbours, signed measures (in the frame of ``xy``) and node-to-cell
+    incidence of the cells of the internal connectivity (neighbours and incidence
+    ``None`` for a small mesh)."""
+    from .incidence import facet_neighbours, node_cells, use_compiled
     from .metric.evaluate import evaluate
     from .orientation import apply, orient
 
@@ -424,7 +567,8 @@ def _orient(xy, conn, ctype, dim):
     shift, scale = frame(xy)
     xy = np.ascontiguousarray((xy - shift) / scale)  # signs of determinants at any scale
     vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-    neighbours = facet_neighbours(conn, ctype) if use_compiled(m) else None  # small meshes: by sorting
+    incidence = node_cells(conn, ctype, xy.shape[0]) if use_compiled(m) else None  # small meshes: by sorting
+    neighbours = None if incidence is None else facet_neighbours(conn, ctype, incidence)
     o = orient(conn, ctype, vals.det_sum, neighbours=neighbours)
     nbr = None if neighbours is None else neighbours[0]
     msgs = []
@@ -441,8 +585,9 @@ def _orient(xy, conn, ctype, dim):
     if o.flip.any():
         conn = apply(conn, ctype, o.flip)
         vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-        if nbr is not None:
-            nbr = facet_neighbours(conn, ctype)[0]  # the reversed cells' facets are numbered anew
+        if nbr is not None:  # the reversed cells' facets and corners are numbered anew
+            incidence = node_cells(conn, ctype, xy.shape[0])
+            nbr = facet_neighbours(conn, ctype, incidence)[0]
     q = ct.TABLES.n_q[ctype]
     twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
     if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
@@ -450,12 +595,13 @@ def _orient(xy, conn, ctype, dim):
                     "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
                     "4-5-6-7 above them in the same order)")
     flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype[o.flip])})
-    return conn, flipped, msgs, nbr, vals.det_sum
+    return conn, flipped, msgs, nbr, vals.det_sum, incidence
 
 
-def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None) -> MeshModel:
+def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep_incidence: bool = False) -> MeshModel:
     """Build a :class:`MeshModel` from a :class:`meshio.Mesh`."""
-    return build_model(mesh.points, mesh.cells, hex_rule=hex_rule, source=mesh, name=name)
+    return build_model(mesh.points, mesh.cells, hex_rule=hex_rule, source=mesh, name=name,
+                       keep_incidence=keep_incidence)
 
 
 def restore_layout(points, x):

@@ -162,7 +162,7 @@ def _run_large_setup(report) -> Step:
 
     def call():
         tp = sm.topology
-        facet_neighbours(tp.conn, tp.ctype, (tp.node_ptr, tp.node_cell))
+        facet_neighbours(tp.conn, tp.ctype, (tp.node_ptr, tp.node_cell, tp.node_corner))
         cell_order_by_counting(tp.conn, np.arange(sm.model.n_points))
         order_statistics(np.linspace(0.0, 1.0, 16), np.array([0, 5], np.int64), SELECT_BINS)
 

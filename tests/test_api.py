@@ -216,6 +216,10 @@ def test_timings_of_a_run():
     t = res.timings
     assert set(t) == {"setup", "before", "iterations", "hierarchy", "after"}
     assert all(v >= 0 for v in t.values()) and t["setup"] == sm.setup_seconds
+    phases = sm.setup_timings  # the set-up's phases add up to it
+    assert list(phases) == ["model", "ordering", "renumbering", "boundary", "constraints", "colouring", "plan"]
+    assert all(v >= 0 for v in phases.values()) and sum(phases.values()) <= sm.setup_seconds
+    assert sum(phases.values()) == pytest.approx(sm.setup_seconds, abs=1e-3)
     assert t["hierarchy"] > 0  # the first cycle built it
     records = sum(r.seconds for r in res.history[1:])
     assert records <= t["iterations"] + t["hierarchy"] + 1e-3

@@ -129,8 +129,8 @@ def test_boundary_facets_are_those_of_the_sorting_form(name, seed):
     for x, y in zip(got, want):
         assert x.dtype == y.dtype and np.array_equal(x, y)
     # the same with the neighbours and the adjacency given
-    ptr, cell, _ = node_cells(conn, ctype, int(conn.max()) + 1)
-    again = boundary_facets(conn, ctype, (ptr, cell), facet_neighbours(conn, ctype)[0])
+    ptr, cell, corner = node_cells(conn, ctype, int(conn.max()) + 1)
+    again = boundary_facets(conn, ctype, (ptr, cell, corner), facet_neighbours(conn, ctype)[0])
     for x, y in zip(again, want):
         assert np.array_equal(x, y)
 
@@ -209,3 +209,44 @@ def test_small_and_large_mesh_paths_build_the_same_smoother(name, monkeypatch):
     for attr in ("node_order", "cell_order", "boundary", "free", "colour", "colour_ptr", "block_ptr", "colour_nodes"):
         assert np.array_equal(getattr(small, attr), getattr(large, attr)), attr
     assert np.array_equal(r_small.points, r_large.points)
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)))
+def test_renumbered_incidence_is_that_of_the_renumbered_cells(seed, name):
+    from localsmooth.incidence import renumbered_node_cells
+    from localsmooth.topology.ordering import renumbered_cells
+
+    m = _model(name)
+    conn, ctype = _shuffled(m.conn, m.ctype, seed)
+    rng = np.random.default_rng(seed)
+    node_order = rng.permutation(m.n_points)
+    cell_order = rng.permutation(conn.shape[0])
+    node_rank, cell_rank = np.argsort(node_order), np.argsort(cell_order)
+    new_conn, new_ctype = renumbered_cells(conn, ctype, cell_order, node_rank)
+    want_conn = np.where(conn[cell_order] >= 0, node_rank[np.maximum(conn[cell_order], 0)], -1)
+    assert np.array_equal(new_conn, want_conn) and np.array_equal(new_ctype, ctype[cell_order])
+    got = renumbered_node_cells(node_cells(conn, ctype, m.n_points), node_order, cell_rank)
+    for a, b in zip(got, node_cells(new_conn, new_ctype, m.n_points)):
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compiled_bounds_and_morton_keys_are_numpy_s(dim):
+    from localsmooth.mesh import bounds, morton_keys
+
+    rng = np.random.default_rng(dim)
+    for pts in (rng.normal(size=(70_000, dim)) * 1e3,
+                rng.integers(-3, 4, (70_000, dim)) * 0.25,  # ties, -0.0 and 0.0
+                np.full((70_000, dim), 2.5)):  # no extent
+        lo, hi = bounds(pts)
+        assert np.array_equal(lo, pts.min(axis=0)) and np.array_equal(hi, pts.max(axis=0))
+        keys = morton_keys(pts, compiled=True)
+        assert np.array_equal(keys, morton_keys(pts, compiled=False))
+        eq = np.all(pts[:, None, :] == pts[None, :9, :], axis=2)
+        assert np.all((keys[:, None] == keys[None, :9])[eq])  # equal points, equal keys
+    pts = rng.normal(size=(70_000, dim))
+    pts[5, dim - 1] = np.nan
+    lo, hi = bounds(pts)
+    assert np.isnan(lo[dim - 1]) and np.isnan(hi[dim - 1]) and np.isfinite(lo[0])
+    lo, hi = bounds(np.zeros((0, dim)))
+    assert np.all(lo == np.inf) and np.all(hi == -np.inf)

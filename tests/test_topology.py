@@ -66,6 +66,52 @@ def test_block_colouring_is_proper(kind, block_size):
     assert not check_block_colouring(tp.conn, nv, sm.colour_nodes, sm.block_ptr, bad_ptr)
 
 
+def _greedy_block_colours_oracle(conn, nv, active, block_size):
+    """Per node, the colour of its block by a plain greedy colouring of the blocks in
+    order (conflicts: two blocks with nodes in one cell), with Python sets."""
+    act = np.flatnonzero(active)
+    block = {int(i): k // block_size for k, i in enumerate(act)}
+    conflicts = {b: set() for b in range(-(-act.size // block_size))}
+    for row, n in zip(conn, nv):
+        bs = {block[int(v)] for v in row[:n] if int(v) in block}
+        for b in bs:
+            conflicts[b] |= bs - {b}
+    colour = {}
+    for b in sorted(conflicts):
+        used = {colour[o] for o in conflicts[b] if o in colour}
+        colour[b] = min(set(range(len(used) + 1)) - used)
+    out = np.full(active.size, -1)
+    for i, b in block.items():
+        out[i] = colour[b]
+    return out
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed", "tet", "hybrid"])
+@pytest.mark.parametrize("block_size", [1, 3, 50])
+def test_block_colouring_is_the_plain_greedy_colouring(kind, block_size):
+    if kind in ("tet", "hybrid"):
+        pts, cells = g.box_mesh(4, kind)
+        sm = Smoother(pts, cells, block_size=block_size)
+    else:
+        pts, cells, _ = perturbed(kind, 9)
+        sm = Smoother(pts, cells, block_size=block_size)
+    tp = sm.topology
+    nv = TABLES.n_verts[tp.ctype]
+    active = np.zeros(len(pts), bool)
+    active[sm.colour_nodes] = True
+    want = _greedy_block_colours_oracle(tp.conn, nv, active, block_size)
+    assert np.array_equal(sm.colour[sm.node_order], want)
+    # without the node adjacency, and with few slots per block (asked again with more)
+    from localsmooth.topology import colouring
+
+    nbr, count = colouring.block_conflicts(tp.conn, nv, active, block_size)
+    got = colouring.block_colouring(tp.conn, nv, active, block_size)[3]
+    assert np.array_equal(got, want)
+    small = colouring._block_neighbours(tp.conn, nv, tp.node_ptr, tp.node_cell, np.flatnonzero(active), block_size,
+                                        np.where(active, np.cumsum(active) - 1, -1) // block_size, 2)[1]
+    assert np.all(small >= np.minimum(count, 3)) and np.array_equal(small[count <= 2], count[count <= 2])
+
+
 def test_check_colouring_detects_conflict():
     pts, cells, _ = perturbed("tri", 4)
     sm = Smoother(pts, cells, block_size=1)

@@ -17,7 +17,26 @@ def _facet_keys(f: np.ndarray, n_nodes: int):
     return [srt[:, 0] * n_nodes + srt[:, 1], srt[:, 2] * n_nodes + srt[:, 3]]
 
 
-def boundary_facets(conn: np.ndarray, ctype: np.ndarray, adjacency=None, neighbours=None):
+def open_facets(neighbours: np.ndarray, ctype: np.ndarray, cell_rank=None):
+    """The facets of no other cell and the cells of non-manifold facets, read off the
+    facet neighbours (:func:`localsmooth.incidence.facet_neighbours`): ``(cells, local,
+    shared)``, facet ``local[i]`` of cell ``cells[i]`` (by cell, then facet) and the
+    cells with a facet of several others (ascending). ``cell_rank``: new cell numbers
+    of the cells of ``neighbours``, to give them in (the facets' local numbers are the
+    same)."""
+    cells, local = np.nonzero(neighbours == NO_NEIGHBOUR)
+    real = local < N_FACETS[np.asarray(ctype)[cells]]
+    cells, local = cells[real], local[real]
+    shared = np.unique(np.nonzero(neighbours == SHARED)[0])
+    if cell_rank is not None:
+        cells = cell_rank[cells]
+        order = np.lexsort((local, cells))
+        cells, local = cells[order], local[order]
+        shared = np.sort(cell_rank[shared])
+    return cells, local, shared
+
+
+def boundary_facets(conn: np.ndarray, ctype: np.ndarray, adjacency=None, neighbours=None, open_=None):
     """Facets used by exactly one cell, and facets used by more than two.
 
     Returns ``(boundary (m, w), boundary_cell (m,), nonmanifold (k, w))`` (``w`` as in
@@ -25,27 +44,26 @@ def boundary_facets(conn: np.ndarray, ctype: np.ndarray, adjacency=None, neighbo
     the order of their sorted vertex lists, and a non-manifold facet is given by the
     first of its cells in the order of :func:`facets`, as
     :func:`boundary_facets_by_sorting` gives them. ``adjacency``: ``(node_ptr,
-    node_cell)`` if already built (:func:`localsmooth.incidence.node_cells`);
+    node_cell, node_corner)`` if already built (:func:`localsmooth.incidence.node_cells`);
     ``neighbours``: the cells' facet neighbours
     (:func:`localsmooth.incidence.facet_neighbours`; only which facets have no or
-    several neighbours is read), if known; without them a small mesh
+    several neighbours is read), if known, or ``open_``, those facets
+    (:func:`open_facets`); without them a small mesh
     (:func:`localsmooth.incidence.use_compiled`) is done by sorting.
     """
     conn = np.asarray(conn)
     width = facet_width(ctype)
     if conn.shape[0] == 0:
         return np.empty((0, width), np.int64), np.empty(0, np.int64), np.empty((0, width), np.int64)
-    if neighbours is None and not use_compiled(conn.shape[0]):  # a small mesh: by sorting
+    if neighbours is None and open_ is None and not use_compiled(conn.shape[0]):  # a small mesh: by sorting
         return boundary_facets_by_sorting(conn, ctype)
-    nbr = facet_neighbours(conn, ctype, adjacency)[0] if neighbours is None else neighbours
-    cells, local = np.nonzero(nbr == NO_NEIGHBOUR)
-    real = local < N_FACETS[np.asarray(ctype)[cells]]
-    cells, local = cells[real], local[real]
+    if open_ is None:
+        open_ = open_facets(facet_neighbours(conn, ctype, adjacency)[0] if neighbours is None else neighbours, ctype)
+    cells, local, shared = open_
     f = facet_vertices(conn, ctype, cells, local, width)
     keys = _facet_keys(f, int(conn.max()) + 2)
     order = np.lexsort(keys[::-1]) if len(keys) > 1 else np.argsort(keys[0], kind="stable")
     bad = np.empty((0, width), np.int64)
-    shared = np.unique(np.nonzero(nbr == SHARED)[0])
     if shared.size:  # rare: the cells of the non-manifold facets, through the sorting form
         _, _, bad = boundary_facets_by_sorting(conn[shared], np.asarray(ctype)[shared])
     return f[order], cells[order], bad

@@ -13,8 +13,10 @@ conflict if they share a cell).
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
-from .._jit import njit
+from .._jit import njit, njit_parallel
+from ..incidence import node_cells_of
 
 
 def check_colouring(conn, n_verts_of_cell, colour) -> bool:
@@ -37,40 +39,79 @@ def _smallest_free(forbidden, stamp):
     return col
 
 
+@njit_parallel
+def _block_neighbours(conn, n_verts_of_cell, node_ptr, node_cell, act, block_size, block_of, cap):
+    """The blocks that conflict with each block (a cell has nodes of both), found
+    around the block's own nodes, in parallel over blocks: ``(nbr (n_blocks, cap),
+    count)``, block ``b``'s first ``min(count[b], cap)`` in ``nbr[b]``; a count over
+    ``cap`` only bounds the number (the caller asks again with a larger ``cap``)."""
+    n_blocks = -(-act.size // block_size)
+    nbr = np.empty((n_blocks, cap), np.int64)
+    count = np.zeros(n_blocks, np.int64)
+    for b in prange(n_blocks):
+        d = 0
+        last = -1
+        for a in range(b * block_size, min((b + 1) * block_size, act.size)):
+            i = act[a]
+            for e in range(node_ptr[i], node_ptr[i + 1]):
+                c = node_cell[e]
+                for k in range(n_verts_of_cell[c]):
+                    o = block_of[conn[c, k]]
+                    if o < 0 or o == b or o == last:
+                        continue
+                    last = o
+                    seen = False
+                    for q in range(min(d, cap)):
+                        if nbr[b, q] == o:
+                            seen = True
+                            break
+                    if not seen:
+                        if d < cap:
+                            nbr[b, d] = o
+                        d += 1
+        count[b] = d
+    return nbr, count
+
+
 @njit
-def _block_adjacency_colour(conn, n_verts_of_cell, block_of, n_blocks, max_colours):
-    """Greedy colouring of blocks: two blocks conflict when a cell has movable nodes
-    of both. Returns the colour of every block."""
-    # block -> cells that touch it, CSR
-    counts = np.zeros(n_blocks + 1, np.int64)
-    for c in range(conn.shape[0]):
-        for k in range(n_verts_of_cell[c]):
-            b = block_of[conn[c, k]]
-            if b >= 0:
-                counts[b + 1] += 1
-    ptr = np.cumsum(counts)
-    cells = np.empty(ptr[-1], np.int64)
-    fill = ptr[:-1].copy()
-    for c in range(conn.shape[0]):
-        for k in range(n_verts_of_cell[c]):
-            b = block_of[conn[c, k]]
-            if b >= 0:
-                cells[fill[b]] = c
-                fill[b] += 1
-    colour = np.full(n_blocks, -1, np.int64)
-    forbidden = np.full(max_colours + 1, -1, np.int64)
-    for b in range(n_blocks):
-        for e in range(ptr[b], ptr[b + 1]):
-            c = cells[e]
-            for k in range(n_verts_of_cell[c]):
-                o = block_of[conn[c, k]]
-                if o >= 0 and o != b and colour[o] >= 0:
-                    forbidden[colour[o]] = b
+def _greedy_block_colours(nbr, count):
+    """Greedy colouring of the blocks in index order: each takes the smallest colour
+    none of its already coloured neighbours has."""
+    n = count.shape[0]
+    colour = np.full(n, -1, np.int64)
+    forbidden = np.full((count.max() if n else 0) + 2, -1, np.int64)
+    for b in range(n):
+        for q in range(count[b]):
+            o = nbr[b, q]
+            if colour[o] >= 0:
+                forbidden[colour[o]] = b
         colour[b] = _smallest_free(forbidden, b)
     return colour
 
 
-def block_colouring(conn, n_verts_of_cell, active, block_size: int):
+def block_conflicts(conn, n_verts_of_cell, active, block_size: int, adjacency=None):
+    """The conflict graph of the blocks of :func:`block_colouring`: ``(nbr, count)``,
+    the ``count[b]`` blocks that share a cell with block ``b`` in ``nbr[b]`` (in the
+    order the block's nodes, their cells and the cells' vertices meet them).
+    ``adjacency``: ``(node_ptr, node_cell)`` of the nodes, if built."""
+    conn = np.ascontiguousarray(conn, dtype=np.int64)
+    n_verts_of_cell = np.ascontiguousarray(n_verts_of_cell, dtype=np.int64)
+    if adjacency is None:
+        adjacency = node_cells_of(conn, n_verts_of_cell, active.size)
+    node_ptr, node_cell = adjacency[0], adjacency[1]
+    act = np.flatnonzero(active)
+    block_of = np.full(active.size, -1, np.int64)
+    block_of[act] = np.arange(act.size) // block_size
+    cap = 32
+    while True:
+        nbr, count = _block_neighbours(conn, n_verts_of_cell, node_ptr, node_cell, act, int(block_size), block_of,
+                                       cap)
+        if count.size == 0 or count.max() <= cap:
+            return nbr, count
+        cap = int(count.max())
+
+
+def block_colouring(conn, n_verts_of_cell, active, block_size: int, adjacency=None):
     """Blocks of consecutive active nodes and a colouring of the blocks.
 
     The active nodes, in index order (a space-filling-curve order makes the blocks
@@ -79,14 +120,12 @@ def block_colouring(conn, n_verts_of_cell, active, block_size: int):
     the blocks of colour ``c`` are ``colour_ptr[c]:colour_ptr[c+1]``, the nodes of
     block ``b`` are ``nodes[block_ptr[b]:block_ptr[b+1]]`` (ascending), and
     ``node_colour`` is the colour of each node's block (-1 if inactive). With
-    ``block_size=1`` this is the greedy node colouring.
+    ``block_size=1`` this is the greedy node colouring. ``adjacency``: ``(node_ptr,
+    node_cell)`` of the nodes, if built.
     """
     act = np.flatnonzero(active)
     n_blocks = -(-act.size // block_size)
-    block_of = np.full(active.size, -1, np.int64)
-    block_of[act] = np.arange(act.size) // block_size
-    degree_bound = 64 * int(n_verts_of_cell.max(initial=1)) * max(1, block_size) + 1
-    bcol = _block_adjacency_colour(conn, n_verts_of_cell, block_of, n_blocks, degree_bound)
+    bcol = _greedy_block_colours(*block_conflicts(conn, n_verts_of_cell, active, block_size, adjacency))
     order = np.argsort(bcol, kind="stable")  # blocks grouped by colour, ascending within
     n_col = int(bcol.max()) + 1 if n_blocks else 0
     colour_ptr = np.zeros(n_col + 1, np.int64)
@@ -94,9 +133,10 @@ def block_colouring(conn, n_verts_of_cell, active, block_size: int):
     sizes = np.minimum(block_size, act.size - order * block_size)
     block_ptr = np.zeros(n_blocks + 1, np.int64)
     np.cumsum(sizes, out=block_ptr[1:])
-    nodes = np.concatenate([act[b * block_size:(b + 1) * block_size] for b in order]) if n_blocks else act
+    # the blocks' runs of active nodes, one after another in colour order
+    nodes = act[np.repeat(order * block_size - block_ptr[:-1], sizes) + np.arange(act.size)]
     node_colour = np.full(active.size, -1, np.int64)
-    node_colour[act] = bcol[block_of[act]]
+    node_colour[act] = bcol[np.arange(act.size) // block_size]
     return colour_ptr, block_ptr, np.ascontiguousarray(nodes, dtype=np.int64), node_colour
 
 

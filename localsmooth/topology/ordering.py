@@ -12,41 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit
+from numba import prange
+
+from .._jit import njit, njit_parallel
 from ..incidence import use_compiled
-
-
-def _spread(v: np.ndarray, dim: int) -> np.ndarray:
-    """Insert ``dim - 1`` zero bits between the bits of ``v`` (uint64)."""
-    v = v.astype(np.uint64)
-    if dim == 2:
-        v &= np.uint64(0xFFFFFFFF)
-        v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
-        v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
-        v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-        v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
-        v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
-        return v
-    v &= np.uint64(0x1FFFFF)
-    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return v
-
-
-def morton_order(points: np.ndarray) -> np.ndarray:
-    """Permutation sorting ``points`` along a Z-order curve (stable for ties)."""
-    dim = points.shape[1]
-    bits = 32 if dim == 2 else 21
-    lo = points.min(axis=0)
-    span = np.maximum(points.max(axis=0) - lo, 1e-300)
-    q = ((points - lo) / span * (2**bits - 1)).astype(np.uint64)
-    key = np.zeros(len(points), np.uint64)
-    for d in range(dim):
-        key |= _spread(q[:, d], dim) << np.uint64(d)
-    return np.argsort(key, kind="stable")
+from ..mesh import morton_order
 
 
 @njit
@@ -95,13 +65,15 @@ def _cell_order(conn, rank, n_nodes):
     return order
 
 
-def locality_orders(points: np.ndarray, conn: np.ndarray):
+def locality_orders(points: np.ndarray, conn: np.ndarray, node_order=None):
     """``(node_order, cell_order)``: internal-to-caller permutations of nodes and cells.
 
     Cells are sorted by their sorted internal vertex ids, so both orders depend only
     on the geometry and the vertex sets, not on how the caller numbered them.
+    ``node_order``: :func:`localsmooth.mesh.morton_order` of ``points``, if known.
     """
-    node_order = morton_order(points)
+    if node_order is None:
+        node_order = morton_order(points)
     rank = np.empty_like(node_order)
     rank[node_order] = np.arange(node_order.size)
     if use_compiled(conn.shape[0]):
@@ -122,3 +94,25 @@ def cell_order_by_sorting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
     sorted vertex ranks (the reference form)."""
     key = np.sort(np.where(conn >= 0, rank[np.maximum(conn, 0)], np.iinfo(np.int64).max), axis=1)
     return np.lexsort(key.T[::-1])
+
+
+@njit_parallel
+def _renumbered_cells(conn, ctype, cell_order, node_rank):
+    n, w = conn.shape
+    out = np.empty((n, w), np.int64)
+    types = np.empty(n, np.int64)
+    for i in prange(n):
+        c = cell_order[i]
+        types[i] = ctype[c]
+        for j in range(w):
+            v = conn[c, j]
+            out[i, j] = node_rank[v] if v >= 0 else -1
+    return out, types
+
+
+def renumbered_cells(conn: np.ndarray, ctype: np.ndarray, cell_order: np.ndarray, node_rank: np.ndarray):
+    """The connectivity and cell types in the internal numbering: row ``i`` is cell
+    ``cell_order[i]``, with node ``v`` renamed ``node_rank[v]`` (``-1`` padding kept)."""
+    return _renumbered_cells(np.ascontiguousarray(conn, dtype=np.int64), np.ascontiguousarray(ctype, dtype=np.int64),
+                             np.ascontiguousarray(cell_order, dtype=np.int64),
+                             np.ascontiguousarray(node_rank, dtype=np.int64))
