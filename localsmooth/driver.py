@@ -35,7 +35,6 @@ from .cells import TABLES
 from .cells import family as cell_family
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
-from .incidence import renumbered_node_cells
 from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
 from .metric.evaluate import (
     cell_params,
@@ -64,7 +63,7 @@ from .topology.constraints import (
     build_constraints,
     constraints_from_entities,
 )
-from .topology.ordering import locality_orders, renumbered_cells
+from .numbering import framed_points, locality_orders, renumbered_cells
 
 #: constraint classes whose nodes move
 MOVING = ("interior", "curve", "surface", "ridge", "analytic")
@@ -249,14 +248,14 @@ class Smoother:
         if isinstance(mesh_or_points, MeshModel):
             model = mesh_or_points
         elif cells is None and hasattr(mesh_or_points, "cells") and hasattr(mesh_or_points, "points"):
-            model = from_meshio(mesh_or_points, hex_rule=hex_rule, name=name, keep_incidence=True)
+            model = from_meshio(mesh_or_points, hex_rule=hex_rule, name=name, keep_internal=True)
         else:
             if cells is None:
                 raise TypeError("cells are required when points are given as an array")
-            model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name, keep_incidence=True)
-        incidence = model.incidence  # renumbered below, then not kept
-        if incidence is not None and model is not mesh_or_points:
-            model = replace(model, incidence=None)
+            model = build_model(mesh_or_points, cells, hex_rule=hex_rule, name=name, keep_internal=True)
+        internal = model.internal  # the model's cells in the internal numbering: taken over, not kept twice
+        if internal is not None and model is not mesh_or_points:
+            model = replace(model, internal=None)
         self.model = model
         lap = _Laps(t_start)
         lap("model")
@@ -266,7 +265,10 @@ class Smoother:
         self._shift, self._scale = frame(model.points)
         with np.errstate(over="ignore", under="ignore"):  # a 3D mesh near 1e150 has sizes beyond floats
             self._unit = float(np.float64(self._scale) ** model.dim)
-        if opts.reorder:
+        own = opts.reorder and model.cell_order is not None  # the model's internal numbering
+        if own:
+            self.node_order, self.cell_order = model.node_order, model.cell_order
+        elif opts.reorder:
             self.node_order, self.cell_order = locality_orders(model.points, model.conn, model.node_order)
         else:
             self.node_order, self.cell_order = np.arange(n), np.arange(model.n_cells)
@@ -275,22 +277,25 @@ class Smoother:
         self._node_rank[self.node_order] = np.arange(n)
         self._cell_rank = np.empty_like(self.cell_order)
         self._cell_rank[self.cell_order] = np.arange(model.n_cells)
-        conn, ctype = renumbered_cells(model.conn, model.ctype, self.cell_order, self._node_rank)
-        if incidence is not None:
-            ptr, ncell, ncorner = renumbered_node_cells(incidence, self.node_order, self._cell_rank)
+        if own and internal is not None:
+            conn, ctype, incidence = internal
         else:
-            ptr, ncell, ncorner = node_adjacency(conn, ctype, n)
-        del incidence
+            conn, ctype = renumbered_cells(model.conn, model.ctype, self.cell_order, self._node_rank)
+            incidence = None
+        ptr, ncell, ncorner = node_adjacency(conn, ctype, n) if incidence is None else incidence
+        del internal, incidence
         self.topology = Topology(conn, ctype, ptr, ncell, ncorner)
         lap("renumbering")
-        x_int = np.ascontiguousarray(self._to_internal(model.points[self.node_order]))
+        x_int = framed_points(model.points, self.node_order, self._shift, self._scale, model.dim)
         held = _node_mask(fixed, n, "fixed")[self.node_order]
         if opts.fix_lower_dim:
             held |= model.lower_dim_nodes[self.node_order]
         movable = (np.diff(ptr) > 0) & ~held
         regions = self._regions(regions)
-        known = None if model.facet_neighbours is None else open_facets(model.facet_neighbours, model.ctype,
-                                                                         self._cell_rank)
+        known = None  # the boundary off the model's facet neighbours (its internal numbering)
+        if model.facet_neighbours is not None and model.cell_order is not None:
+            known = open_facets(model.facet_neighbours, ctype, None) if own else \
+                open_facets(model.facet_neighbours, model.ctype[model.cell_order], self._cell_rank[model.cell_order])
         bf, _, bad = boundary_facets(conn, ctype, (ptr, ncell, ncorner), open_=known)
         if bad.size and entities is None and opts.detect_boundary:
             warnings.warn((f"{name}: " if name else "") + nonmanifold_message(bad, self.node_order),
@@ -417,10 +422,6 @@ class Smoother:
                 projectors.append((self._framed_projector(shape), mask))
         return shapes, masks, projectors
 
-    def _to_internal(self, x):
-        """Coordinates ``x`` (any numbering) in the internal frame."""
-        return (np.asarray(x, dtype=np.float64)[:, : self.model.dim] - self._shift) / self._scale
-
     def _framed_projector(self, fn):
         """The user's projector ``fn`` (caller's coordinates) in the internal frame."""
         shift, scale = self._shift, self._scale
@@ -445,7 +446,7 @@ class Smoother:
         """Validated coordinates as a new C array in the internal numbering."""
         m = self.model
         if points is None:
-            return np.ascontiguousarray(self._to_internal(m.points[self.node_order]))
+            return framed_points(m.points, self.node_order, self._shift, self._scale, m.dim)
         arr = np.asarray(points, dtype=np.float64)
         cols = m.point_shape[1] or m.dim  # the layout the mesh was given in; (n, dim) as well
         if arr.ndim != 2 or arr.shape[0] != m.n_points or arr.shape[1] not in (cols, m.dim):
@@ -466,7 +467,7 @@ class Smoother:
                     f"the z column of points differs from the planar mesh's z at {off.size} node(s), first: "
                     f"{off[:5].tolist()} ({by}); only x and y of a 2D mesh are smoothed and z is kept, so it "
                     f"must be the mesh's own z (or give ({m.n_points}, 2) points)")
-        return np.ascontiguousarray(self._to_internal(arr[self.node_order]))
+        return framed_points(arr, self.node_order, self._shift, self._scale, m.dim)
 
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:
         """``theta`` per cell in the internal cell order, and the scalar it was."""

@@ -89,40 +89,6 @@ def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
                        TABLES.n_verts, int(n_nodes))
 
 
-@njit_parallel
-def _renumbered(ptr, cell, corner, node_order, cell_rank):
-    n = node_order.shape[0]
-    new_ptr = np.zeros(n + 1, np.int64)
-    for i in range(n):
-        new_ptr[i + 1] = new_ptr[i] + ptr[node_order[i] + 1] - ptr[node_order[i]]
-    new_cell = np.empty(new_ptr[n], np.int64)
-    new_corner = np.empty(new_ptr[n], np.int64)
-    for i in prange(n):
-        o = node_order[i]
-        s = new_ptr[i]
-        for k in range(ptr[o], ptr[o + 1]):  # an insertion sort by the new cell numbers
-            c = cell_rank[cell[k]]
-            j = corner[k]
-            q = s + k - ptr[o]
-            while q > s and new_cell[q - 1] > c:  # stable: a cell's corners stay ascending
-                new_cell[q] = new_cell[q - 1]
-                new_corner[q] = new_corner[q - 1]
-                q -= 1
-            new_cell[q] = c
-            new_corner[q] = j
-    return new_ptr, new_cell, new_corner
-
-
-def renumbered_node_cells(adjacency, node_order: np.ndarray, cell_rank: np.ndarray):
-    """:func:`node_cells` of the mesh renumbered: new node ``i`` is old node
-    ``node_order[i]``, old cell ``c`` is new cell ``cell_rank[c]``, and each cell keeps its
-    vertex order. The same arrays as :func:`node_cells` of the renumbered connectivity,
-    from the old ones ``adjacency`` (in parallel, without counting the cells again)."""
-    ptr, cell, corner = adjacency
-    return _renumbered(ptr, cell, corner, np.ascontiguousarray(node_order, dtype=np.int64),
-                       np.ascontiguousarray(cell_rank, dtype=np.int64))
-
-
 def node_cells_of(conn: np.ndarray, n_verts_of_cell: np.ndarray, n_nodes: int):
     """:func:`node_cells` of cells with ``n_verts_of_cell[c]`` vertices each (rather than
     types)."""

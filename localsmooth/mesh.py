@@ -20,16 +20,15 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
-import numba
 import numpy as np
-from numba import prange
 
 from . import cells as ct
-from ._jit import njit, njit_parallel, njit_parallel_exact
+from ._jit import njit
 from .cells import BY_VERTEX_COUNT, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, LocalsmoothWarning, UnsupportedCellTypeError
+from .numbering import bounds, morton_keys, morton_order
 
 
 @dataclass(frozen=True)
@@ -57,19 +56,21 @@ class MeshModel:
     point_shape: tuple[int, int] = (0, 0)  # shape of the input points
     flipped: tuple[str, ...] = ()
     warnings: tuple[str, ...] = field(default=())
-    #: per cell and local facet (this model's cells and orientation): the other cell on
-    #: the facet, or NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`);
-    #: None for a mesh too small for the compiled form (``incidence.use_compiled``)
+    #: per cell and local facet, the cells in the internal numbering (``cell_order``) and
+    #: this model's orientation: the other cell on the facet (its internal number), or
+    #: NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`); None for a
+    #: mesh too small for the compiled form (``incidence.use_compiled``)
     facet_neighbours: np.ndarray | None = None
     #: ``sum_q sigma_q det S_q`` of every cell, for the points in their frame
     #: (:func:`frame`): each cell's signed measure, as the orientation found it
     cell_measures: np.ndarray | None = None
-    #: the points sorted along a Z-order curve (:func:`morton_order`), the smoother's
-    #: internal node order
+    #: the internal numbering (:mod:`localsmooth.numbering`): the points sorted along a
+    #: Z-order curve (:func:`localsmooth.numbering.morton_order`), and the cells by their
+    #: nodes' places in that order
     node_order: np.ndarray | None = None
-    #: ``(node_ptr, node_cell, node_corner)`` of ``conn``
-    #: (:func:`localsmooth.incidence.node_cells`), if kept (``keep_incidence``)
-    incidence: tuple | None = None
+    cell_order: np.ndarray | None = None
+    #: the cells in that numbering (:class:`Internal`), if kept (``keep_internal``)
+    internal: "Internal | None" = None
 
     @property
     def n_points(self) -> int:
@@ -103,7 +104,8 @@ def _is_block(b) -> bool:
 
 
 def _as_blocks(cells, dim_hint):
-    """Normalise the accepted forms of ``cells`` into a list of (type, array)."""
+    """Normalise the accepted forms of ``cells`` into a list of (type, array);
+    ``dim_hint()``: the dimension a bare array's cells are taken to have."""
     if isinstance(cells, dict):
         return [(str(k), v) for k, v in cells.items()]
     if isinstance(cells, (list, tuple)) and len(cells) > 0 and all(_is_block(b) for b in cells):
@@ -117,24 +119,24 @@ def _as_blocks(cells, dim_hint):
             "cells must be a 2D integer array of one cell type, a dict {cell_type: array} or a "
             f"list of (cell_type, array) blocks; got an array of shape {arr.shape}"
         )
-    table = BY_VERTEX_COUNT[2 if dim_hint == 2 else 3]
+    table = BY_VERTEX_COUNT[2 if dim_hint() == 2 else 3]
     if arr.shape[1] not in table:
         raise UnsupportedCellTypeError(
-            f"cannot infer the cell type of {arr.shape[1]}-vertex cells in {dim_hint}D; "
+            f"cannot infer the cell type of {arr.shape[1]}-vertex cells in {dim_hint()}D; "
             "pass cells as a dict {cell_type: array}"
         )
     return [(table[arr.shape[1]], arr)]
 
 
 def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: str | None = None,
-                keep_incidence: bool = False) -> MeshModel:
+                keep_internal: bool = False) -> MeshModel:
     """Validate ``points`` and ``cells`` and build a :class:`MeshModel`.
 
     ``cells`` may be a 2D array of one cell type (inferred from its width), a dict
     ``{meshio type: array}``, a list of ``(type, array)`` pairs or meshio CellBlocks.
-    ``name`` (a file name, say) prefixes error messages. ``keep_incidence``: keep the
-    node-to-cell incidence that a large mesh's orientation builds
-    (:attr:`MeshModel.incidence`; the smoother renumbers it rather than counting again).
+    ``name`` (a file name, say) prefixes error messages. ``keep_internal``: keep the
+    cells in the internal numbering, with their incidence, that the orientation builds
+    (:attr:`MeshModel.internal`: the smoother takes them over).
     """
     where = f"{name}: " if name else ""
     if hex_rule not in HEX_RULES:
@@ -154,8 +156,8 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
             + ", ".join(f"node {i} {pts[i].tolist()}" for i in bad[:5])
         )
     n = pts.shape[0]
-    flat = _planar(pts) or _plane_normal(pts) is not None  # no volume cells in a plane
-    blocks = _as_blocks(cells, 2 if flat else 3)
+    # a bare array's cells: no volume cells in a plane
+    blocks = _as_blocks(cells, lambda: 2 if _planar(pts) or _plane_normal(pts) is not None else 3)
     if not blocks or all(np.size(b[1]) == 0 for b in blocks):
         raise InvalidMeshError(f"{where}the mesh is empty: it has no cells")
     types_present = [t for t, _ in blocks]
@@ -263,7 +265,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     del keys
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
-    conn, flipped, orient_msgs, nbr, measures, incidence = _orient(xy, conn, ctype, dim)
+    conn, flipped, orient_msgs, cell_order, nbr, measures, internal = _orient(xy, conn, ctype, dim, node_order)
     msgs += orient_msgs
     for m in msgs:
         warnings.warn(where + m, LocalsmoothWarning, stacklevel=3)
@@ -272,7 +274,8 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         points=xy, dim=dim, conn=conn, ctype=ctype, blocks=tuple(refs), lower_dim_nodes=lower,
         source=source, z=z, point_shape=pts.shape,
         flipped=tuple(flipped), warnings=tuple(msgs), facet_neighbours=nbr,
-        cell_measures=measures, node_order=node_order, incidence=incidence if keep_incidence else None,
+        cell_measures=measures, node_order=node_order, cell_order=cell_order,
+        internal=internal if keep_internal else None,
     )
     return model
 
@@ -428,111 +431,6 @@ def _plane_normal(pts):
     return np.where(np.abs(normal) < 1e-12, 0.0, normal) + 0.0  # no -0 in messages
 
 
-@njit_parallel
-def _bounds(pts, n_chunks):
-    n, d = pts.shape
-    lo = np.empty((n_chunks, d))
-    hi = np.empty((n_chunks, d))
-    for p in prange(n_chunks):
-        for j in range(d):
-            lo[p, j] = np.inf
-            hi[p, j] = -np.inf
-        for i in range(p * n // n_chunks, (p + 1) * n // n_chunks):
-            for j in range(d):
-                v = pts[i, j]
-                if v < lo[p, j] or v != v:  # a NaN stays
-                    lo[p, j] = v
-                if v > hi[p, j] or v != v:
-                    hi[p, j] = v
-    return lo, hi
-
-
-def bounds(points) -> tuple[np.ndarray, np.ndarray]:
-    """The smallest and largest coordinate of ``points`` (n, d) per axis (``inf`` and
-    ``-inf`` for no points, NaN where a coordinate is NaN), as ``points.min(axis=0)``
-    and ``points.max(axis=0)`` give them; compiled for large meshes."""
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.shape[0] < 65536:
-        return pts.min(axis=0, initial=np.inf), pts.max(axis=0, initial=-np.inf)
-    lo, hi = _bounds(np.ascontiguousarray(pts), 4 * numba.get_num_threads())
-    return lo.min(axis=0), hi.max(axis=0)
-
-
-def _spread(v: np.ndarray, dim: int) -> np.ndarray:
-    """Insert ``dim - 1`` zero bits between the bits of ``v`` (uint64)."""
-    v = v.astype(np.uint64)
-    if dim == 2:
-        v &= np.uint64(0xFFFFFFFF)
-        v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
-        v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
-        v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-        v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
-        v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
-        return v
-    v &= np.uint64(0x1FFFFF)
-    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return v
-
-
-@njit_parallel_exact
-def _morton_keys(points, lo, span, scale):
-    n, dim = points.shape
-    key = np.zeros(n, np.uint64)
-    for i in prange(n):
-        k = np.uint64(0)
-        for d in range(dim):
-            v = np.uint64((points[i, d] - lo[d]) / span[d] * scale)  # as NumPy rounds, then truncated
-            if dim == 2:
-                v &= np.uint64(0xFFFFFFFF)
-                v = (v | (v << np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
-                v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
-                v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-                v = (v | (v << np.uint64(2))) & np.uint64(0x3333333333333333)
-                v = (v | (v << np.uint64(1))) & np.uint64(0x5555555555555555)
-            else:
-                v &= np.uint64(0x1FFFFF)
-                v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-                v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-                v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-                v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-                v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-            k |= v << np.uint64(d)
-        key[i] = k
-    return key
-
-
-def morton_keys(points: np.ndarray, compiled=None) -> np.ndarray:
-    """The points' positions on a Z-order curve (uint64): their coordinates scaled to
-    32 (2D) or 21 (3D) bits over the bounding box, the bits interleaved. Points of one
-    coordinate have one key. ``compiled``: by the parallel kernel (the default for
-    :func:`localsmooth.incidence.use_compiled` sizes) or by NumPy; the same keys."""
-    from .incidence import use_compiled
-
-    dim = points.shape[1]
-    bits = 32 if dim == 2 else 21
-    lo, hi = bounds(points)
-    span = np.maximum(hi - lo, 1e-300)
-    if compiled is None:
-        compiled = use_compiled(points.shape[0])
-    if compiled:
-        return _morton_keys(np.ascontiguousarray(points, dtype=np.float64), lo, span, float(2**bits - 1))
-    q = ((points - lo) / span * (2**bits - 1)).astype(np.uint64)
-    key = np.zeros(len(points), np.uint64)
-    for d in range(dim):
-        key |= _spread(q[:, d], dim) << np.uint64(d)
-    return key
-
-
-def morton_order(points: np.ndarray, keys=None) -> np.ndarray:
-    """Permutation sorting ``points`` along a Z-order curve (stable for ties);
-    ``keys``: their :func:`morton_keys`, if known."""
-    return np.argsort(morton_keys(points) if keys is None else keys, kind="stable")
-
-
 def frame(points) -> tuple[np.ndarray, float]:
     """The internal frame of a mesh: ``x_internal = (x - shift) / scale``, with ``scale``
     the power of two nearest the mesh's extent and ``shift`` zero unless the mesh lies far
@@ -552,24 +450,45 @@ def frame(points) -> tuple[np.ndarray, float]:
     return shift, scale
 
 
-def _orient(xy, conn, ctype, dim):
+class Internal(NamedTuple):
+    """The cells in the internal numbering (:mod:`localsmooth.numbering`): row ``i`` of
+    ``conn`` is cell ``cell_order[i]`` of the model, node ``j`` is node
+    ``node_order[j]``, with the model's orientation; ``incidence`` its ``(node_ptr,
+    node_cell, node_corner)`` (:func:`localsmooth.incidence.node_cells`), ``None`` for a
+    small mesh."""
+
+    conn: np.ndarray
+    ctype: np.ndarray
+    incidence: tuple | None
+
+
+def _orient(xy, conn, ctype, dim, node_order):
     """Orient the cells consistently per connected component, each component with a
-    positive signed measure (:mod:`localsmooth.orientation`); returns the internal
-    connectivity, the names of the types with reversed cells, messages for the user and
-    the facet neighbours, signed measures (in the frame of ``xy``) and node-to-cell
-    incidence of the cells of the internal connectivity (neighbours and incidence
-    ``None`` for a small mesh)."""
+    positive signed measure (:mod:`localsmooth.orientation`), working in the internal
+    numbering (the cells sorted by their nodes' places in ``node_order``, so that a
+    mesh numbered at random costs no more than one numbered row by row). Returns the
+    connectivity (the model's cell order, the internal orientation), the names of the
+    types with reversed cells, messages for the user, the cell order, the facet
+    neighbours (internal numbering; ``None`` for a small mesh), the signed measures (in
+    the frame of ``xy``, the model's cell order) and the :class:`Internal` cells."""
     from .incidence import facet_neighbours, node_cells, use_compiled
     from .metric.evaluate import evaluate
+    from .numbering import cell_order_by_counting, cell_order_by_sorting, framed_points, renumbered_cells
     from .orientation import apply, orient
 
     m = conn.shape[0]
+    n = xy.shape[0]
+    rank = np.empty_like(node_order)
+    rank[node_order] = np.arange(n)
+    large = use_compiled(m)
+    cell_order = cell_order_by_counting(conn, rank) if large else cell_order_by_sorting(conn, rank)
+    conn_i, ctype_i = renumbered_cells(conn, ctype, cell_order, rank)
     shift, scale = frame(xy)
-    xy = np.ascontiguousarray((xy - shift) / scale)  # signs of determinants at any scale
-    vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
-    incidence = node_cells(conn, ctype, xy.shape[0]) if use_compiled(m) else None  # small meshes: by sorting
-    neighbours = None if incidence is None else facet_neighbours(conn, ctype, incidence)
-    o = orient(conn, ctype, vals.det_sum, neighbours=neighbours)
+    x_i = framed_points(xy, node_order, shift, scale, dim)  # signs of determinants at any scale
+    vals = evaluate(x_i, conn_i, ctype_i, dim, np.zeros(m), np.ones(m))
+    incidence = node_cells(conn_i, ctype_i, n) if large else None  # small meshes: by sorting
+    neighbours = None if incidence is None else facet_neighbours(conn_i, ctype_i, incidence)
+    o = orient(conn_i, ctype_i, vals.det_sum, neighbours=neighbours)
     nbr = None if neighbours is None else neighbours[0]
     msgs = []
     if o.n_mixed:
@@ -581,27 +500,32 @@ def _orient(xy, conn, ctype, dim):
     if o.conflicts:
         msgs.append(f"the cells cannot all be oriented consistently ({o.conflicts} shared facet(s) disagree "
                     "whatever the orientation): the mesh is not orientable")
-    hexes = (ctype == ct.HEX) | (ctype == ct.HEX_BOUND)
+    hexes = (ctype_i == ct.HEX) | (ctype_i == ct.HEX_BOUND)
     if o.flip.any():
-        conn = apply(conn, ctype, o.flip)
-        vals = evaluate(xy, conn, ctype, dim, np.zeros(m), np.ones(m))
+        conn_i = apply(conn_i, ctype_i, o.flip)
+        flip = np.zeros(m, bool)
+        flip[cell_order[o.flip]] = True
+        conn = apply(conn, ctype, flip)
+        vals = evaluate(x_i, conn_i, ctype_i, dim, np.zeros(m), np.ones(m))
         if nbr is not None:  # the reversed cells' facets and corners are numbered anew
-            incidence = node_cells(conn, ctype, xy.shape[0])
-            nbr = facet_neighbours(conn, ctype, incidence)[0]
-    q = ct.TABLES.n_q[ctype]
+            incidence = node_cells(conn_i, ctype_i, n)
+            nbr = facet_neighbours(conn_i, ctype_i, incidence)[0]
+    q = ct.TABLES.n_q[ctype_i]
     twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
     if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
         msgs.append(f"{int(twisted.sum())} of {int(hexes.sum())} hexahedra have corners of both orientations: "
                     "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
                     "4-5-6-7 above them in the same order)")
-    flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype[o.flip])})
-    return conn, flipped, msgs, nbr, vals.det_sum, incidence
+    flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype_i[o.flip])})
+    measures = np.empty(m)
+    measures[cell_order] = vals.det_sum
+    return conn, flipped, msgs, cell_order, nbr, measures, Internal(conn_i, ctype_i, incidence)
 
 
-def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep_incidence: bool = False) -> MeshModel:
+def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep_internal: bool = False) -> MeshModel:
     """Build a :class:`MeshModel` from a :class:`meshio.Mesh`."""
     return build_model(mesh.points, mesh.cells, hex_rule=hex_rule, source=mesh, name=name,
-                       keep_incidence=keep_incidence)
+                       keep_internal=keep_internal)
 
 
 def restore_layout(points, x):

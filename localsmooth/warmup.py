@@ -34,7 +34,7 @@ from .solve.multilevel import coarse_scratch, coarse_sweep
 from .solve.newton import sweep_params
 from .solve.sweep import kernel_name, sweep_kernel
 from .solve.terms import term_buffers
-from .topology.ordering import cell_order_by_counting
+from .numbering import cell_order_by_counting
 
 #: the cell names ``localsmooth compile --cells`` takes, and the family of a mesh of that type alone
 CELL_FAMILIES = {"triangle": F_TRIANGLE, "quad": F_QUAD, "tetra": F_TETRA, "hexahedron": F_HEX,

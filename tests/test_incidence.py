@@ -14,7 +14,7 @@ from localsmooth.incidence import SHARED, facet_neighbours, node_cells
 from localsmooth.mesh import build_model
 from localsmooth.orientation import facet_pairs, neighbour_pairs, neighbour_pairs_reference
 from localsmooth.topology.boundary import boundary_facets, boundary_facets_by_sorting
-from localsmooth.topology.ordering import _cell_order, cell_order_by_sorting, morton_order
+from localsmooth.numbering import _cell_order, cell_order_by_sorting, morton_order
 
 
 def _meshes():
@@ -211,40 +211,43 @@ def test_small_and_large_mesh_paths_build_the_same_smoother(name, monkeypatch):
     assert np.array_equal(r_small.points, r_large.points)
 
 
-@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)))
-def test_renumbered_incidence_is_that_of_the_renumbered_cells(seed, name):
-    from localsmooth.incidence import renumbered_node_cells
-    from localsmooth.topology.ordering import renumbered_cells
+@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)), st.booleans())
+def test_renumbered_cells(seed, name, large):
+    from localsmooth import incidence
+    from localsmooth.numbering import renumbered_cells
 
     m = _model(name)
     conn, ctype = _shuffled(m.conn, m.ctype, seed)
     rng = np.random.default_rng(seed)
-    node_order = rng.permutation(m.n_points)
+    node_rank = rng.permutation(m.n_points)
     cell_order = rng.permutation(conn.shape[0])
-    node_rank, cell_rank = np.argsort(node_order), np.argsort(cell_order)
-    new_conn, new_ctype = renumbered_cells(conn, ctype, cell_order, node_rank)
+    old = incidence.COMPILED_MIN_CELLS
+    incidence.COMPILED_MIN_CELLS = 0 if large else old  # the compiled form or NumPy's
+    try:
+        new_conn, new_ctype = renumbered_cells(conn, ctype, cell_order, node_rank)
+    finally:
+        incidence.COMPILED_MIN_CELLS = old
     want_conn = np.where(conn[cell_order] >= 0, node_rank[np.maximum(conn[cell_order], 0)], -1)
     assert np.array_equal(new_conn, want_conn) and np.array_equal(new_ctype, ctype[cell_order])
-    got = renumbered_node_cells(node_cells(conn, ctype, m.n_points), node_order, cell_rank)
-    for a, b in zip(got, node_cells(new_conn, new_ctype, m.n_points)):
-        assert np.array_equal(a, b)
+    assert new_conn.dtype == new_ctype.dtype == np.int64
 
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_compiled_bounds_and_morton_keys_are_numpy_s(dim):
-    from localsmooth.mesh import bounds, morton_keys
+    from localsmooth.numbering import bounds, morton_keys
 
     rng = np.random.default_rng(dim)
-    for pts in (rng.normal(size=(70_000, dim)) * 1e3,
-                rng.integers(-3, 4, (70_000, dim)) * 0.25,  # ties, -0.0 and 0.0
-                np.full((70_000, dim), 2.5)):  # no extent
+    n = 120_000  # compiled (incidence.use_compiled)
+    for pts in (rng.normal(size=(n, dim)) * 1e3,
+                rng.integers(-3, 4, (n, dim)) * 0.25,  # ties, -0.0 and 0.0
+                np.full((n, dim), 2.5)):  # no extent
         lo, hi = bounds(pts)
         assert np.array_equal(lo, pts.min(axis=0)) and np.array_equal(hi, pts.max(axis=0))
         keys = morton_keys(pts, compiled=True)
         assert np.array_equal(keys, morton_keys(pts, compiled=False))
         eq = np.all(pts[:, None, :] == pts[None, :9, :], axis=2)
         assert np.all((keys[:, None] == keys[None, :9])[eq])  # equal points, equal keys
-    pts = rng.normal(size=(70_000, dim))
+    pts = rng.normal(size=(n, dim))
     pts[5, dim - 1] = np.nan
     lo, hi = bounds(pts)
     assert np.isnan(lo[dim - 1]) and np.isnan(hi[dim - 1]) and np.isfinite(lo[0])

@@ -1,7 +1,7 @@
 """The package's layers import one way, and no module takes another's private names.
 
 Layers, bottom first: definitions (cells, options, errors, geometry, numba settings);
-the mesh model, the cell incidences, the metric and the run's records; topology; the solver; the driver; the
+the mesh model, the cell incidences and numbering, the metric and the run's records; topology; the solver; the driver; the
 edges (io, plot, cli, Gmsh, generators, the reference solver, the public surface).
 A module may import from its own layer and the ones below it, never from above.
 """
@@ -15,7 +15,7 @@ PKG = Path(__file__).resolve().parents[1] / "localsmooth"
 
 LAYERS = [
     {"_jit", "_files", "cells", "options", "errors", "geometry"},
-    {"mesh", "metric", "result", "orientation", "incidence"},
+    {"mesh", "metric", "result", "orientation", "incidence", "numbering"},
     {"topology"},
     {"solve"},
     {"driver", "distributed"},
