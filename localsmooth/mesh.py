@@ -23,9 +23,10 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import prange
 
 from . import cells as ct
-from ._jit import njit
+from ._jit import njit_parallel
 from .cells import BY_VERTEX_COUNT, HEX_RULES, HIGHER_ORDER
 from .errors import InvalidMeshError, LocalsmoothWarning, UnsupportedCellTypeError
 from .numbering import bounds, morton_keys, morton_order
@@ -207,11 +208,10 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
 
     type_parts, refs, passed = [], [], []
     lower = np.zeros(n, bool)  # the nodes of pass-through cells
-    used = np.zeros(n, bool)  # the nodes of smoothed cells
     start = 0
     max_v = max(ct.N_VERTS[ct.MESHIO_TYPES[t]] for t in types_present if t in smooth_types)
     n_rows = sum(np.shape(d)[0] for t, d in blocks if t in smooth_types and np.ndim(d) == 2)
-    conn = np.empty((n_rows, max_v), np.int64)  # filled block by block by _check_cells
+    conn = np.empty((n_rows, max_v), np.int64)  # filled block by block by _pack_cells
     for bi, (t, data) in enumerate(blocks):
         arr = np.asarray(data)
         if arr.size == 0:
@@ -229,9 +229,17 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         if smoothed and arr.shape[1] != ct.N_VERTS[code]:
             raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, "
                                    f"expected {ct.N_VERTS[code]}")
-        n_bad, first, repeats = _check_cells(arr, n, used if smoothed else lower, conn, start if smoothed else -1)
+        if smoothed:
+            status = _pack_cells(arr, n, conn, start)  # 2 x (indices out of range) + (a node repeats)
+            n_bad = int((status >> 1).sum())
+            repeats = (status & 1).astype(bool)
+        else:
+            out_of_range = (arr < 0) | (arr >= n)
+            n_bad = int(out_of_range.sum())
+            lower[arr[~out_of_range]] = True
         if n_bad:
-            ci, k = divmod(int(first), arr.shape[1])
+            ci = int(np.flatnonzero((arr < 0).any(axis=1) | (arr >= n).any(axis=1))[0])
+            k = int(np.flatnonzero((arr[ci] < 0) | (arr[ci] >= n))[0])
             raise InvalidMeshError(
                 f"{where}{n_bad} node index(es) out of range [0, {n}) in cell block {bi} "
                 f"({t}); first: cell {ci} vertex {k} is {arr[ci, k]}"
@@ -255,17 +263,22 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
     ctype = type_parts[0] if len(type_parts) == 1 else np.concatenate(type_parts)
     msgs += _passed_through(passed, dims, dim, conn, ctype)
 
+    keys = morton_keys(xy)
+    node_order = morton_order(xy, keys)
+    conn, flipped, orient_msgs, cell_order, nbr, measures, internal = _orient(xy, conn, ctype, dim, node_order)
+    used = np.zeros(n, bool)  # the nodes of smoothed cells
+    if internal.incidence is not None:
+        used[node_order] = np.diff(internal.incidence[0]) > 0
+    else:
+        used[conn[conn >= 0]] = True
     n_unused = int(n - used.sum() - (lower & ~used).sum())
     if n_unused > 0:
         idx = np.flatnonzero(~used & ~lower)
         msgs.append(f"{n_unused} point(s) are used by no cell and stay where they are, first: {idx[:5].tolist()}")
-    keys = morton_keys(xy)
-    node_order = morton_order(xy, keys)
     n_shared, ids = _shared_coordinates(xy, np.flatnonzero(used), (keys, node_order))
     del keys
     if n_shared:
         msgs.append(f"{n_shared} coordinate(s) are shared by several points, first points: {ids[:6].tolist()}")
-    conn, flipped, orient_msgs, cell_order, nbr, measures, internal = _orient(xy, conn, ctype, dim, node_order)
     msgs += orient_msgs
     for m in msgs:
         warnings.warn(where + m, LocalsmoothWarning, stacklevel=3)
@@ -284,34 +297,27 @@ _CELL_DIMS = {"vertex": 0, "line": 1, "triangle": 2, "quad": 2, "polygon": 2,
               "tetra": 3, "hexahedron": 3, "wedge": 3, "pyramid": 3}
 
 
-@njit
-def _check_cells(arr, n, mark, out, start):
-    """Node indices of the cells ``arr`` outside ``[0, n)`` (their number and the flat
-    position of the first), and which cells list a node twice. Marks the cells' nodes
-    in ``mark`` and, if ``start >= 0``, copies the cells into the rows of ``out`` from
-    ``start`` on (``-1`` padded)."""
-    n_bad = 0
-    first = -1
-    repeats = np.zeros(arr.shape[0], np.bool_)
-    w = arr.shape[1]
-    for c in range(arr.shape[0]):
+@njit_parallel
+def _pack_cells(arr, n, out, start):
+    """Copies the cells ``arr`` into the rows of ``out`` from ``start`` on (``-1``
+    padded) and returns each cell's status: twice its node indices outside ``[0, n)``,
+    plus one if it lists a node twice."""
+    m, w = arr.shape
+    status = np.zeros(m, np.int64)
+    for c in prange(m):
+        s = 0
         for j in range(w):
             v = arr[c, j]
             if v < 0 or v >= n:
-                if n_bad == 0:
-                    first = c * w + j
-                n_bad += 1
-            else:
-                mark[v] = True
+                s += 2
             for i in range(j):
                 if arr[c, i] == v:
-                    repeats[c] = True
-        if start >= 0:
-            for j in range(w):
-                out[start + c, j] = arr[c, j]
-            for j in range(w, out.shape[1]):
-                out[start + c, j] = -1
-    return n_bad, first, repeats
+                    s |= 1
+            out[start + c, j] = v
+        for j in range(w, out.shape[1]):
+            out[start + c, j] = -1
+        status[c] = s
+    return status
 
 
 def _cell_dim(t: str):
@@ -472,7 +478,7 @@ def _orient(xy, conn, ctype, dim, node_order):
     neighbours (internal numbering; ``None`` for a small mesh), the signed measures (in
     the frame of ``xy``, the model's cell order) and the :class:`Internal` cells."""
     from .incidence import facet_neighbours, node_cells, use_compiled
-    from .metric.evaluate import evaluate
+    from .metric.evaluate import evaluate_measures
     from .numbering import cell_order_by_counting, cell_order_by_sorting, framed_points, renumbered_cells
     from .orientation import apply, orient
 
@@ -485,7 +491,7 @@ def _orient(xy, conn, ctype, dim, node_order):
     conn_i, ctype_i = renumbered_cells(conn, ctype, cell_order, rank)
     shift, scale = frame(xy)
     x_i = framed_points(xy, node_order, shift, scale, dim)  # signs of determinants at any scale
-    vals = evaluate(x_i, conn_i, ctype_i, dim, np.zeros(m), np.ones(m))
+    vals = evaluate_measures(x_i, conn_i, ctype_i, dim)
     incidence = node_cells(conn_i, ctype_i, n) if large else None  # small meshes: by sorting
     neighbours = None if incidence is None else facet_neighbours(conn_i, ctype_i, incidence)
     o = orient(conn_i, ctype_i, vals.det_sum, neighbours=neighbours)
@@ -506,7 +512,7 @@ def _orient(xy, conn, ctype, dim, node_order):
         flip = np.zeros(m, bool)
         flip[cell_order[o.flip]] = True
         conn = apply(conn, ctype, flip)
-        vals = evaluate(x_i, conn_i, ctype_i, dim, np.zeros(m), np.ones(m))
+        vals = evaluate_measures(x_i, conn_i, ctype_i, dim)
         if nbr is not None:  # the reversed cells' facets and corners are numbered anew
             incidence = node_cells(conn_i, ctype_i, n)
             nbr = facet_neighbours(conn_i, ctype_i, incidence)[0]

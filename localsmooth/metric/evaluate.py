@@ -23,6 +23,7 @@ from numba import prange
 from .._jit import njit_inline, njit_leaf, njit_parallel
 from ..cells import F_HEX, F_MIXED_3D, F_QUAD, F_TETRA, F_TRIANGLE, FAMILY_NAMES, HEX, QUAD, TABLES, TETRA, TRIANGLE
 from ..cells import family as cell_family
+from ..cells import types_present
 from ..errors import InvalidMeshError
 from .local import energy_from_distortion, penalised_energy, point_distortion
 
@@ -523,11 +524,31 @@ def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None)
     return out
 
 
+def measure_params(ctype) -> CellParams:
+    """The cell parameters of ``theta = 0``, ``v = 1`` in every cell, stored per type
+    (``theta``, ``v`` and ``es`` hold one value: for evaluations without a penalty)."""
+    types = types_present(ctype)
+    rows = np.zeros(max(2, TABLES.sigma.shape[0]))
+    rows[: TABLES.sigma.shape[0]] = TABLES.sigma
+    k = np.zeros((rows.shape[0], 3))
+    k[:, 0] = rows  # sigma (1 - theta); ck = cl = 0
+    one = int(types[0]) if types.size == 1 else -1
+    return CellParams(np.zeros(1), np.ones(1), k[:, 0], k[:, 1], k[:, 2], np.ones(1), False, one)
+
+
+def evaluate_measures(points, conn, ctype, dim, fam=None) -> CellValues:
+    """:func:`evaluate` at ``theta = 0``, ``v = 1`` without a penalty, without building
+    per-cell parameters: the cells' signed measures (``det_sum``), inverted points and
+    shape quality."""
+    m = conn.shape[0]
+    out = CellValues(np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m))
+    evaluate_cells(points, conn, ctype, TABLES, dim, measure_params(ctype), 0.0, *out, fam=fam)
+    return out
+
+
 def cell_measures(points, conn, ctype, dim) -> np.ndarray:
     """``sum_q sigma_q det S_q`` of every cell: its signed measure in reference units."""
-    m = conn.shape[0]
-    vals = evaluate(points, conn, ctype, dim, np.zeros(m), np.ones(m))
-    return vals.det_sum
+    return evaluate_measures(points, conn, ctype, dim).det_sum
 
 
 def cell_weights(ctype) -> np.ndarray:
