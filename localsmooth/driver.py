@@ -35,7 +35,7 @@ from .cells import TABLES
 from .cells import family as cell_family
 from .errors import InvalidMeshError, InvertedCellsError, LocalsmoothWarning
 from .geometry import SHAPES, framed
-from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, restore_layout, result_mesh
+from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, result_mesh
 from .metric.evaluate import (
     cell_params,
     cell_weights,
@@ -63,7 +63,7 @@ from .topology.constraints import (
     build_constraints,
     constraints_from_entities,
 )
-from .numbering import framed_points, locality_orders, renumbered_cells
+from .numbering import framed_points, locality_orders, renumbered_cells, unframed_points
 
 #: constraint classes whose nodes move
 MOVING = ("interior", "curve", "surface", "ridge", "analytic")
@@ -158,14 +158,6 @@ def _node_mask(spec, n, what) -> np.ndarray:
         raise InvalidMeshError(f"{what} node index {int(bad[0])} out of range [0, {n})")
     mask[arr] = True
     return mask
-
-
-def _caller_order(a, rank) -> np.ndarray:
-    """Per-cell values ``a`` (internal order) in the caller's order (``rank``: internal
-    index of each caller cell); an array of one value is made, not gathered."""
-    if a.size and a[0] == a[-1] and np.all(a == a[0]):
-        return np.full(a.shape, a[0])
-    return a[rank]
 
 
 class Smoother:
@@ -497,15 +489,15 @@ class Smoother:
         t = self.topology
         return evaluate(x, t.conn, t.ctype, self.model.dim, th, v, eps, fam=self.family)
 
-    def _report(self, x, th, v, th_scalar):
+    def _report(self, x, th, v, th_scalar, cp=None):
         """Quality report of internal coordinates ``x`` (``theta`` and ``v`` in the internal
-        cell order), and its per-cell values: evaluated on the model's connectivity, so
-        that the per-cell arrays come in the caller's cell order without a gather of
-        each (the values are those of the internal order, cell by cell)."""
-        m = self.model
-        xc = np.ascontiguousarray(x[self._node_rank])
-        vals = evaluate(xc, m.conn, m.ctype, m.dim, _caller_order(th, self._cell_rank),
-                        _caller_order(v, self._cell_rank), fam=self.family)
+        cell order; ``cp``: their cell parameters, if built), and its per-cell values in
+        the caller's cell order (the kernel puts each cell's values there, without a
+        gather of each array)."""
+        m, t = self.model, self.topology
+        if cp is None:
+            cp = cell_params(th, v, TABLES.sigma[t.ctype], ctype=t.ctype)
+        vals = evaluate(x, t.conn, t.ctype, m.dim, th, v, fam=self.family, cp=cp, dest=self.cell_order)
         user = vals
         if self._unit != 1.0:  # determinants in the caller's units
             user = user._replace(det_min=user.det_min * self._unit, det_sum=user.det_sum * self._unit)
@@ -593,7 +585,7 @@ class Smoother:
         timings = {"setup": self.setup_seconds, "before": t_loop - t_start,
                    "iterations": t_end - t_loop - hierarchy, "hierarchy": hierarchy}
         return self._result(x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings,
-                            t_end, tuple(it.timings))
+                            t_end, tuple(it.timings), cp)
 
     def _start(self, points, opts) -> "_Start":
         """What a run needs before its first iteration: the internal coordinates, theta
@@ -603,13 +595,13 @@ class Smoother:
         x = self._points(points)
         th, th_scalar = self._theta(opts.theta)
         v = self._target(x, opts.target, own_points=points is None)
-        before, vals = self._report(x, th, v, th_scalar)  # vals: per cell, the caller's order
-        if before.n_inverted_points and opts.untangle == "never":
-            raise self.inverted_error(before)
-        phase = "untangle" if (opts.untangle == "always" or before.n_inverted_points) else "smooth"
         v_mean = float(v.mean())
         es = v / v_mean  # the penalty of each cell relative to its own target size
         cp = cell_params(th, v, TABLES.sigma[self.topology.ctype], es, ctype=self.topology.ctype)
+        before, vals = self._report(x, th, v, th_scalar, cp)  # vals: per cell, the caller's order
+        if before.n_inverted_points and opts.untangle == "never":
+            raise self.inverted_error(before)
+        phase = "untangle" if (opts.untangle == "always" or before.n_inverted_points) else "smooth"
         eps = 0.0
         e0 = before.energy
         if phase == "untangle":
@@ -634,13 +626,19 @@ class Smoother:
 
     def _caller_points(self, x, points):
         """Internal coordinates ``x`` in the caller's numbering and layout."""
-        xs = x[self._node_rank] * self._scale + self._shift
-        return self.model.full_points(xs) if points is None else restore_layout(points, xs)
+        m = self.model
+        if points is None:  # the mesh's own layout: a planar mesh's z kept
+            out = np.empty((m.n_points, m.point_shape[1] if m.dim == 2 and m.point_shape[1] == 3 else m.dim))
+            if out.shape[1] > m.dim:
+                out[:, m.dim:] = m.z[:, None]
+        else:
+            out = np.array(np.asarray(points, dtype=np.float64), dtype=np.float64, copy=True)
+        return unframed_points(x, self._node_rank, self._shift, self._scale, out)
 
     def _result(self, x, points, th, v, th_scalar, before, history, converged, reason, n_untangle, timings, t_end,
-                iteration_timings=()):
+                iteration_timings=(), cp=None):
         m = self.model
-        after = self._report(x, th, v, th_scalar)[0]
+        after = self._report(x, th, v, th_scalar, cp)[0]
         out_points = self._caller_points(x, points)
         mesh = None
         if m.source is not None and points is None:

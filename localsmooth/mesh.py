@@ -534,14 +534,6 @@ def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep
                        keep_internal=keep_internal)
 
 
-def restore_layout(points, x):
-    """A copy of ``points`` (the caller's array) with its first columns replaced by ``x``."""
-    arr = np.asarray(points, dtype=np.float64)
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out[:, : x.shape[1]] = x
-    return out
-
-
 def cell_data_arrays(model: MeshModel, values: np.ndarray, fill=np.nan) -> list:
     """Per-block list of arrays (meshio ``cell_data`` layout) from internal per-cell values."""
     src = model.source

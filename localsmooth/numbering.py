@@ -246,3 +246,22 @@ def framed_points(points: np.ndarray, order: np.ndarray, shift: np.ndarray, scal
         return np.ascontiguousarray((pts[order, :dim] - shift) / scale)
     return _framed(pts, np.ascontiguousarray(order, dtype=np.int64), np.ascontiguousarray(shift, dtype=np.float64),
                    float(scale), int(dim))
+
+
+@njit_parallel_exact
+def _unframed(x, rank, shift, scale, out):
+    for i in prange(rank.shape[0]):
+        for d in range(x.shape[1]):
+            out[i, d] = x[rank[i], d] * scale + shift[d]
+
+
+def unframed_points(x: np.ndarray, rank: np.ndarray, shift: np.ndarray, scale: float, out: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`framed_points` into the first columns of ``out`` (the
+    caller's layout): ``out[i, :dim] = x[rank[i]] * scale + shift``, rounded as NumPy
+    rounds it (a product, then a sum). Returns ``out``."""
+    if not use_compiled(rank.shape[0]):
+        out[:, : x.shape[1]] = x[rank] * scale + shift
+        return out
+    _unframed(np.ascontiguousarray(x), np.ascontiguousarray(rank, dtype=np.int64),
+              np.ascontiguousarray(shift, dtype=np.float64), float(scale), out)
+    return out

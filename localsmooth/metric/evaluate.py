@@ -405,11 +405,12 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v):
 def _scan_kernel(fam: int):
     dim = 2 if fam < F_TETRA else 3
 
-    def scan_cells(x, conn, ctype, tab, cp, eps, bounds, out, q_theta, q_0, det_min, n_inv, energy, det_sum):
+    def scan_cells(x, conn, ctype, tab, cp, eps, bounds, out, dest, q_theta, q_0, det_min, n_inv, energy, det_sum):
         n_chunks = out.shape[0]
         n = conn.shape[0]
         rel = out.shape[1] > 5
         per_cell = q_theta.shape[0] > 0
+        scatter = dest.shape[0] > 0
         by_cell = cp.by_cell
         th_all = cp.theta[0] if n > 0 else 0.0
         v_all = cp.v[0] if n > 0 else 1.0
@@ -431,12 +432,13 @@ def _scan_kernel(fam: int):
                     v = cp.v[c]
                 emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
                 if per_cell:
-                    det_min[c] = dc
-                    n_inv[c] = nc
-                    det_sum[c] = dsum
-                    energy[c] = ec
-                    q_theta[c] = 0.0 if nc > 0 else 1.0 / emax
-                    q_0[c] = 0.0 if nc > 0 else 1.0 / bmax
+                    k = dest[c] if scatter else c
+                    det_min[k] = dc
+                    n_inv[k] = nc
+                    det_sum[k] = dsum
+                    energy[k] = ec
+                    q_theta[k] = 0.0 if nc > 0 else 1.0 / emax
+                    q_0[k] = 0.0 if nc > 0 else 1.0 / bmax
                 dmin = min(dmin, dc)
                 if rel:
                     dvmin = min(dvmin, dc / v)
@@ -458,7 +460,8 @@ def _scan_kernel(fam: int):
     scan_cells.__name__ = scan_cells.__qualname__ = "scan_cells_" + FAMILY_NAMES[fam]
     scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``; chunk ``k`` holds cells
     ``bounds[k, 0]`` to ``bounds[k, 1]``) and, where the per-cell arrays are not empty,
-    every cell's values (:func:`evaluate_cells`)."""
+    every cell's values (:func:`evaluate_cells`), cell ``c``'s at ``dest[c]`` if ``dest``
+    is not empty."""
     return njit_parallel(scan_cells)
 
 
@@ -474,18 +477,23 @@ def scan_kernel(dim: int, ctype, fam=None):
     return SCAN_KERNELS[cell_family(dim, ctype) if fam is None else fam]
 
 
-_NO_CELLS = (np.empty(0), np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0), np.empty(0))
+_NO_DEST = np.empty(0, np.int64)
+_NO_CELLS = (_NO_DEST, np.empty(0), np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0), np.empty(0))
 
 
-def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum, fam=None):
+def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_inv, energy, det_sum, fam=None,
+                   dest=None):
     """Per-cell worst ``Q_theta``, worst ``Q_0``, min ``det S``, inverted points,
     ``sum_q sigma_q E_theta`` and ``sum_q sigma_q det S`` (see :func:`_cell_values`),
-    by the scan of the mesh's cell family (``fam``, found from ``ctype`` if not given).
+    by the scan of the mesh's cell family (``fam``, found from ``ctype`` if not given);
+    cell ``c``'s values at ``dest[c]`` if given (a permutation: the cells' values in
+    another numbering, without a gather).
 
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
+    dest = _NO_DEST if dest is None else np.ascontiguousarray(dest, dtype=np.int64)
     scan_kernel(dim, ctype, fam)(x, conn, ctype, tab, cp, eps, chunk_bounds(conn.shape[0], MONITOR_CHUNKS),
-                                 np.empty((MONITOR_CHUNKS, 5)), q_theta, q_0, det_min, n_inv, energy, det_sum)
+                                 np.empty((MONITOR_CHUNKS, 5)), dest, q_theta, q_0, det_min, n_inv, energy, det_sum)
 
 
 def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None, bounds=None):
@@ -512,15 +520,18 @@ class CellValues(NamedTuple):
     det_sum: np.ndarray
 
 
-def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None) -> CellValues:
+def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None, cp=None, dest=None) -> CellValues:
     """Run the evaluation kernel; arrays are per cell. ``eps > 0`` evaluates the
-    energy of the penalised (untangling) functional. ``fam``: the cell family, if known."""
+    energy of the penalised (untangling) functional. ``fam``: the cell family, if known;
+    ``cp``: the :func:`cell_params` of ``theta_c`` and ``v_c``, if built (they are then
+    not read); ``dest``: where each cell's values go (:func:`evaluate_cells`)."""
     m = conn.shape[0]
     out = CellValues(
         np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m)
     )
-    cp = cell_params(theta_c, v_c, TABLES.sigma[ctype], ctype=ctype)
-    evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out, fam=fam)
+    if cp is None:
+        cp = cell_params(theta_c, v_c, TABLES.sigma[ctype], ctype=ctype)
+    evaluate_cells(points, conn, ctype, TABLES, dim, cp, float(eps), *out, fam=fam, dest=dest)
     return out
 
 

@@ -135,7 +135,7 @@ class QualityReport:
         return cls(
             theta=theta,
             n_cells=int(qt.size),
-            n_quadrature_points=int(TABLES.n_q[ctype].sum()),
+            n_quadrature_points=int(np.bincount(ctype, minlength=TABLES.n_q.size) @ TABLES.n_q),
             q_theta_min=float(qt.min()),
             q_theta_mean=float(qt.mean()),
             q_theta_percentiles=pct(qt),
