@@ -194,7 +194,7 @@ class Smoother:
         (``hex_rule``, ``boundary``, ``feature_angle``, ``fix_lower_dim``,
         ``detect_boundary``, ``reorder``, ``block_size``) shape what is built here; the
         others become the defaults of :meth:`smooth`. ``reorder`` works internally on
-        nodes sorted along a space-filling curve (:mod:`localsmooth.topology.ordering`);
+        nodes sorted along a space-filling curve (:mod:`localsmooth.numbering`);
         inputs and results always use the caller's numbering. ``block_size`` is the
         number of nodes per block of the parallel Gauss-Seidel sweep: consecutive
         movable nodes (in the internal order) form a block, blocks are coloured so that
@@ -347,8 +347,9 @@ class Smoother:
         lap("plan")
         #: wall time of building this smoother (model, ordering, adjacency, boundary, colouring), s
         self.setup_seconds = time.perf_counter() - t_start
-        #: its phases, s: ``model`` (validation, orientation, facet neighbours), ``ordering``,
-        #: ``renumbering`` (connectivity and incidence in the internal numbering),
+        #: its phases, s: ``model`` (validation, the internal numbering, orientation, facet
+        #: neighbours), ``ordering`` and ``renumbering`` (the internal numbering, when the
+        #: model's cannot be taken over: ``reorder=False`` or a model built without it),
         #: ``boundary``, ``constraints``, ``colouring``, ``plan`` (the rest)
         self.setup_timings = lap.seconds
         self._hierarchy_seconds = 0.0

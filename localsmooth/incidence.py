@@ -60,24 +60,22 @@ SHARED = -2
 
 
 @njit
-def _node_cells(conn, ctype, n_verts, n_nodes):
+def _node_cells(conn, ctype, n_verts, ptr, fill, cell, corner):
     n = conn.shape[0]
-    ptr = np.zeros(n_nodes + 1, np.int64)
+    n_nodes = ptr.shape[0] - 1
+    ptr[:] = 0
     for c in range(n):
         for j in range(n_verts[ctype[c]]):
             ptr[conn[c, j] + 1] += 1
     for i in range(n_nodes):
         ptr[i + 1] += ptr[i]
-    fill = ptr[:-1].copy()
-    cell = np.empty(ptr[n_nodes], np.int64)
-    corner = np.empty(ptr[n_nodes], np.int64)
+        fill[i] = ptr[i]
     for c in range(n):  # cells ascending, and corners ascending within a cell
         for j in range(n_verts[ctype[c]]):
             k = fill[conn[c, j]]
             cell[k] = c
             corner[k] = j
             fill[conn[c, j]] = k + 1
-    return ptr, cell, corner
 
 
 def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
@@ -85,16 +83,27 @@ def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
     ``node_cell[node_ptr[i]:node_ptr[i+1]]`` are the cells that use it, ascending, and
     ``node_corner`` its local vertex in each (a cell that lists a node twice appears
     twice, corners ascending). Node ids must lie in ``[0, n_nodes)``."""
-    return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), np.ascontiguousarray(ctype, dtype=np.int64),
-                       TABLES.n_verts, int(n_nodes))
+    ctype = np.ascontiguousarray(ctype, dtype=np.int64)
+    n_verts = TABLES.n_verts
+    nnz = int(np.bincount(ctype, minlength=n_verts.size) @ n_verts) if ctype.size else 0
+    # the arrays are NumPy's (large ones on huge pages), not the kernel's: a kernel's own
+    # allocation of large arrays pays a page fault per 4 KiB when first written
+    ptr, fill = np.empty(int(n_nodes) + 1, np.int64), np.empty(int(n_nodes), np.int64)
+    cell, corner = np.empty(nnz, np.int64), np.empty(nnz, np.int64)
+    _node_cells(np.ascontiguousarray(conn, dtype=np.int64), ctype, n_verts, ptr, fill, cell, corner)
+    return ptr, cell, corner
 
 
 def node_cells_of(conn: np.ndarray, n_verts_of_cell: np.ndarray, n_nodes: int):
     """:func:`node_cells` of cells with ``n_verts_of_cell[c]`` vertices each (rather than
     types)."""
     n_verts_of_cell = np.ascontiguousarray(n_verts_of_cell, dtype=np.int64)
-    return _node_cells(np.ascontiguousarray(conn, dtype=np.int64), np.arange(n_verts_of_cell.size),
-                       n_verts_of_cell, int(n_nodes))
+    nnz = int(n_verts_of_cell.sum())
+    ptr, fill = np.empty(int(n_nodes) + 1, np.int64), np.empty(int(n_nodes), np.int64)
+    cell, corner = np.empty(nnz, np.int64), np.empty(nnz, np.int64)
+    _node_cells(np.ascontiguousarray(conn, dtype=np.int64), np.arange(n_verts_of_cell.size), n_verts_of_cell, ptr,
+                fill, cell, corner)
+    return ptr, cell, corner
 
 
 @njit_leaf

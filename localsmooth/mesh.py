@@ -230,7 +230,7 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
             raise InvalidMeshError(f"{where}cell block {bi} ({t}) has {arr.shape[1]} vertices per cell, "
                                    f"expected {ct.N_VERTS[code]}")
         if smoothed:
-            status = _pack_cells(arr, n, conn, start)  # 2 x (indices out of range) + (a node repeats)
+            status = pack_cells(arr, n, conn, start)  # 2 x (indices out of range) + (a node repeats)
             n_bad = int((status >> 1).sum())
             repeats = (status & 1).astype(bool)
         else:
@@ -298,12 +298,11 @@ _CELL_DIMS = {"vertex": 0, "line": 1, "triangle": 2, "quad": 2, "polygon": 2,
 
 
 @njit_parallel
-def _pack_cells(arr, n, out, start):
+def _pack_cells(arr, n, out, start, status):
     """Copies the cells ``arr`` into the rows of ``out`` from ``start`` on (``-1``
-    padded) and returns each cell's status: twice its node indices outside ``[0, n)``,
+    padded) and gives each cell's status: twice its node indices outside ``[0, n)``,
     plus one if it lists a node twice."""
     m, w = arr.shape
-    status = np.zeros(m, np.int64)
     for c in prange(m):
         s = 0
         for j in range(w):
@@ -317,7 +316,27 @@ def _pack_cells(arr, n, out, start):
         for j in range(w, out.shape[1]):
             out[start + c, j] = -1
         status[c] = s
-    return status
+
+
+def pack_cells(arr: np.ndarray, n: int, out: np.ndarray, start: int) -> np.ndarray:
+    """Copy the cells ``arr`` into the rows of ``out`` from ``start`` on (``-1`` padded)
+    and give each cell's status: twice its node indices outside ``[0, n)``, plus one if
+    it lists a node twice; compiled for :func:`localsmooth.incidence.use_compiled`
+    sizes, by NumPy otherwise."""
+    from .incidence import use_compiled
+
+    m, w = arr.shape
+    if use_compiled(m):
+        status = np.empty(m, np.int64)
+        _pack_cells(arr, n, out, start, status)
+        return status
+    out[start:start + m, :w] = arr
+    out[start:start + m, w:] = -1
+    status = 2 * ((arr < 0) | (arr >= n)).sum(axis=1)
+    for j in range(w):
+        for i in range(j):
+            status |= arr[:, i] == arr[:, j]
+    return status.astype(np.int64)
 
 
 def _cell_dim(t: str):

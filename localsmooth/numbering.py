@@ -71,9 +71,8 @@ def _spread(v: np.ndarray, dim: int) -> np.ndarray:
 
 
 @njit_parallel_exact
-def _morton_keys(points, lo, span, scale):
+def _morton_keys(points, lo, span, scale, key):
     n, dim = points.shape
-    key = np.zeros(n, np.uint64)
     for i in prange(n):
         k = np.uint64(0)
         for d in range(dim):
@@ -94,7 +93,6 @@ def _morton_keys(points, lo, span, scale):
                 v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
             k |= v << np.uint64(d)
         key[i] = k
-    return key
 
 
 def morton_keys(points: np.ndarray, compiled=None) -> np.ndarray:
@@ -109,7 +107,9 @@ def morton_keys(points: np.ndarray, compiled=None) -> np.ndarray:
     if compiled is None:
         compiled = use_compiled(points.shape[0])
     if compiled:
-        return _morton_keys(np.ascontiguousarray(points, dtype=np.float64), lo, span, float(2**bits - 1))
+        key = np.empty(points.shape[0], np.uint64)  # NumPy's: see localsmooth.incidence.node_cells
+        _morton_keys(np.ascontiguousarray(points, dtype=np.float64), lo, span, float(2**bits - 1), key)
+        return key
     q = ((points - lo) / span * (2**bits - 1)).astype(np.uint64)
     key = np.zeros(len(points), np.uint64)
     for d in range(dim):
@@ -124,13 +124,12 @@ def morton_order(points: np.ndarray, keys=None) -> np.ndarray:
 
 
 @njit_parallel
-def _cell_order(conn, rank, n_nodes):
+def _cell_order(conn, rank, n_nodes, key, ptr, order, fill):
     """Cells sorted by their vertex ranks, each cell's sorted ascending (``-1`` padding
     last), compared lexicographically; ties keep the input order. A counting sort by the
     smallest rank, then an insertion sort of each (small) bucket, the buckets in
     parallel."""
     n, w = conn.shape
-    key = np.empty((n, w), np.int64)
     big = np.iinfo(np.int64).max
     for c in prange(n):
         for j in range(w):
@@ -141,13 +140,12 @@ def _cell_order(conn, rank, n_nodes):
                 key[c, i] = key[c, i - 1]
                 i -= 1
             key[c, i] = r
-    ptr = np.zeros(n_nodes + 1, np.int64)
+    ptr[:] = 0
     for c in range(n):
         ptr[key[c, 0] + 1] += 1
     for i in range(n_nodes):
         ptr[i + 1] += ptr[i]
-    order = np.empty(n, np.int64)
-    fill = ptr[:-1].copy()
+        fill[i] = ptr[i]
     for c in range(n):
         order[fill[key[c, 0]]] = c
         fill[key[c, 0]] += 1
@@ -167,7 +165,6 @@ def _cell_order(conn, rank, n_nodes):
                 order[k] = o
                 k -= 1
             order[k] = c
-    return order
 
 
 def locality_orders(points: np.ndarray, conn: np.ndarray, node_order=None):
@@ -191,7 +188,12 @@ def locality_orders(points: np.ndarray, conn: np.ndarray, node_order=None):
 def cell_order_by_counting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
     """The cell order of :func:`locality_orders` by the compiled counting sort (the form
     of meshes of at least :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells)."""
-    return _cell_order(np.ascontiguousarray(conn, dtype=np.int64), np.asarray(rank, dtype=np.int64), rank.size)
+    conn = np.ascontiguousarray(conn, dtype=np.int64)
+    n = rank.size
+    key, order = np.empty(conn.shape, np.int64), np.empty(conn.shape[0], np.int64)  # NumPy's arrays: see node_cells
+    _cell_order(conn, np.asarray(rank, dtype=np.int64), n, key, np.empty(n + 1, np.int64), order,
+                np.empty(n, np.int64))
+    return order
 
 
 def cell_order_by_sorting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
@@ -202,17 +204,14 @@ def cell_order_by_sorting(conn: np.ndarray, rank: np.ndarray) -> np.ndarray:
 
 
 @njit_parallel
-def _renumbered_cells(conn, ctype, cell_order, node_rank):
+def _renumbered_cells(conn, ctype, cell_order, node_rank, out, types):
     n, w = conn.shape
-    out = np.empty((n, w), np.int64)
-    types = np.empty(n, np.int64)
     for i in prange(n):
         c = cell_order[i]
         types[i] = ctype[c]
         for j in range(w):
             v = conn[c, j]
             out[i, j] = node_rank[v] if v >= 0 else -1
-    return out, types
 
 
 def renumbered_cells(conn: np.ndarray, ctype: np.ndarray, cell_order: np.ndarray, node_rank: np.ndarray):
@@ -223,18 +222,18 @@ def renumbered_cells(conn: np.ndarray, ctype: np.ndarray, cell_order: np.ndarray
         src = np.asarray(conn)[cell_order]
         return (np.where(src >= 0, np.asarray(node_rank)[np.maximum(src, 0)], -1).astype(np.int64),
                 np.ascontiguousarray(np.asarray(ctype)[cell_order], dtype=np.int64))
-    return _renumbered_cells(np.ascontiguousarray(conn, dtype=np.int64), np.ascontiguousarray(ctype, dtype=np.int64),
-                             np.ascontiguousarray(cell_order, dtype=np.int64),
-                             np.ascontiguousarray(node_rank, dtype=np.int64))
+    conn = np.ascontiguousarray(conn, dtype=np.int64)
+    out, types = np.empty(conn.shape, np.int64), np.empty(conn.shape[0], np.int64)  # NumPy's: see node_cells
+    _renumbered_cells(conn, np.ascontiguousarray(ctype, dtype=np.int64), np.ascontiguousarray(cell_order, dtype=np.int64),
+                      np.ascontiguousarray(node_rank, dtype=np.int64), out, types)
+    return out, types
 
 
 @njit_parallel_exact
-def _framed(points, order, shift, scale, dim):
-    out = np.empty((order.shape[0], dim))
+def _framed(points, order, shift, scale, out):
     for i in prange(order.shape[0]):
-        for d in range(dim):
+        for d in range(out.shape[1]):
             out[i, d] = (points[order[i], d] - shift[d]) / scale
-    return out
 
 
 def framed_points(points: np.ndarray, order: np.ndarray, shift: np.ndarray, scale: float, dim: int) -> np.ndarray:
@@ -244,8 +243,10 @@ def framed_points(points: np.ndarray, order: np.ndarray, shift: np.ndarray, scal
     pts = np.asarray(points, dtype=np.float64)
     if not use_compiled(order.shape[0]):
         return np.ascontiguousarray((pts[order, :dim] - shift) / scale)
-    return _framed(pts, np.ascontiguousarray(order, dtype=np.int64), np.ascontiguousarray(shift, dtype=np.float64),
-                   float(scale), int(dim))
+    out = np.empty((order.shape[0], int(dim)))  # NumPy's: see localsmooth.incidence.node_cells
+    _framed(pts, np.ascontiguousarray(order, dtype=np.int64), np.ascontiguousarray(shift, dtype=np.float64),
+            float(scale), out)
+    return out
 
 
 @njit_parallel_exact

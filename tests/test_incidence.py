@@ -14,7 +14,7 @@ from localsmooth.incidence import SHARED, facet_neighbours, node_cells
 from localsmooth.mesh import build_model
 from localsmooth.orientation import facet_pairs, neighbour_pairs, neighbour_pairs_reference
 from localsmooth.topology.boundary import boundary_facets, boundary_facets_by_sorting
-from localsmooth.numbering import _cell_order, cell_order_by_sorting, morton_order
+from localsmooth.numbering import cell_order_by_counting, cell_order_by_sorting, morton_order
 
 
 def _meshes():
@@ -173,7 +173,7 @@ def test_cell_order_is_the_lexicographic_sort(seed, name, duplicates):
     order = morton_order(m.points)
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
-    assert np.array_equal(_cell_order(conn, rank, order.size), cell_order_by_sorting(conn, rank))
+    assert np.array_equal(cell_order_by_counting(conn, rank), cell_order_by_sorting(conn, rank))
 
 
 @pytest.mark.parametrize("name", ["tri", "mixed2d", "tet", "hybrid"])

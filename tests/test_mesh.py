@@ -161,3 +161,18 @@ def test_bad_options():
         sm.smooth(pts[:-1])
     with pytest.raises(ValueError, match="hex_rule"):
         quality(pts, cells, hex_rule="middle")
+
+
+@pytest.mark.parametrize("large", [False, True])
+def test_pack_cells_copies_and_flags(large, monkeypatch):
+    from localsmooth import incidence
+    from localsmooth.mesh import pack_cells
+
+    if large:  # the compiled form
+        monkeypatch.setattr(incidence, "COMPILED_MIN_CELLS", 0)
+    arr = np.array([[0, 1, 2], [3, 3, 4], [5, -1, 9], [7, 7, 7], [2, 1, 0]], np.int64)
+    out = np.full((7, 4), 99, np.int64)
+    status = pack_cells(arr, 8, out, 1)
+    assert status.tolist() == [0, 1, 4, 1, 0]  # 2 x out of range + repeats
+    assert np.array_equal(out[1:6, :3], arr) and np.all(out[1:6, 3] == -1)
+    assert np.all(out[0] == 99) and np.all(out[6] == 99)

@@ -107,9 +107,15 @@ def test_block_colouring_is_the_plain_greedy_colouring(kind, block_size):
     nbr, count = colouring.block_conflicts(tp.conn, nv, active, block_size)
     got = colouring.block_colouring(tp.conn, nv, active, block_size)[3]
     assert np.array_equal(got, want)
-    small = colouring._block_neighbours(tp.conn, nv, tp.node_ptr, tp.node_cell, np.flatnonzero(active), block_size,
-                                        np.where(active, np.cumsum(active) - 1, -1) // block_size, 2)[1]
-    assert np.all(small >= np.minimum(count, 3)) and np.array_equal(small[count <= 2], count[count <= 2])
+    block_of = np.where(active, np.cumsum(active) - 1, -1) // block_size
+    for parallel in (False, True):  # a small mesh's serial form, a large one's parallel loop
+        nbr2, small = np.empty((count.size, 2), np.int64), np.zeros(count.size, np.int64)
+        args = (tp.conn, nv, tp.node_ptr, tp.node_cell, np.flatnonzero(active), block_size, block_of, nbr2, small)
+        if parallel:
+            colouring._block_neighbours_parallel(*args, 3)
+        else:
+            colouring._block_neighbours(0, count.size, *args)
+        assert np.all(small >= np.minimum(count, 3)) and np.array_equal(small[count <= 2], count[count <= 2])
 
 
 def test_check_colouring_detects_conflict():

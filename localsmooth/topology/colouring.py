@@ -12,11 +12,12 @@ conflict if they share a cell).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import prange
 
 from .._jit import njit, njit_parallel
-from ..incidence import node_cells_of
+from ..incidence import node_cells_of, use_compiled
 
 
 def check_colouring(conn, n_verts_of_cell, colour) -> bool:
@@ -39,16 +40,14 @@ def _smallest_free(forbidden, stamp):
     return col
 
 
-@njit_parallel
-def _block_neighbours(conn, n_verts_of_cell, node_ptr, node_cell, act, block_size, block_of, cap):
-    """The blocks that conflict with each block (a cell has nodes of both), found
-    around the block's own nodes, in parallel over blocks: ``(nbr (n_blocks, cap),
-    count)``, block ``b``'s first ``min(count[b], cap)`` in ``nbr[b]``; a count over
-    ``cap`` only bounds the number (the caller asks again with a larger ``cap``)."""
-    n_blocks = -(-act.size // block_size)
-    nbr = np.empty((n_blocks, cap), np.int64)
-    count = np.zeros(n_blocks, np.int64)
-    for b in prange(n_blocks):
+@njit
+def _block_neighbours(b0, b1, conn, n_verts_of_cell, node_ptr, node_cell, act, block_size, block_of, nbr, count):
+    """The blocks that conflict with blocks ``b0`` to ``b1`` (a cell has nodes of both),
+    found around each block's own nodes: block ``b``'s first ``min(count[b], cap)`` in
+    ``nbr[b]`` (``cap`` its columns); a count over ``cap`` only bounds the number (the
+    caller asks again with a larger ``cap``)."""
+    cap = nbr.shape[1]
+    for b in range(b0, b1):
         d = 0
         last = -1
         for a in range(b * block_size, min((b + 1) * block_size, act.size)):
@@ -70,7 +69,15 @@ def _block_neighbours(conn, n_verts_of_cell, node_ptr, node_cell, act, block_siz
                             nbr[b, d] = o
                         d += 1
         count[b] = d
-    return nbr, count
+
+
+@njit_parallel
+def _block_neighbours_parallel(conn, n_verts_of_cell, node_ptr, node_cell, act, block_size, block_of, nbr, count,
+                               n_chunks):
+    n_blocks = count.shape[0]
+    for p in prange(n_chunks):
+        _block_neighbours(p * n_blocks // n_chunks, (p + 1) * n_blocks // n_chunks, conn, n_verts_of_cell, node_ptr,
+                          node_cell, act, block_size, block_of, nbr, count)
 
 
 @njit
@@ -102,10 +109,16 @@ def block_conflicts(conn, n_verts_of_cell, active, block_size: int, adjacency=No
     act = np.flatnonzero(active)
     block_of = np.full(active.size, -1, np.int64)
     block_of[act] = np.arange(act.size) // block_size
+    n_blocks = -(-act.size // block_size)
     cap = 32
     while True:
-        nbr, count = _block_neighbours(conn, n_verts_of_cell, node_ptr, node_cell, act, int(block_size), block_of,
-                                       cap)
+        nbr, count = np.empty((n_blocks, cap), np.int64), np.zeros(n_blocks, np.int64)
+        if use_compiled(conn.shape[0]):  # in parallel over blocks
+            _block_neighbours_parallel(conn, n_verts_of_cell, node_ptr, node_cell, act, int(block_size), block_of,
+                                       nbr, count, min(n_blocks, 4 * numba.get_num_threads()))
+        else:  # a small mesh: without compiling the parallel loop
+            _block_neighbours(0, n_blocks, conn, n_verts_of_cell, node_ptr, node_cell, act, int(block_size), block_of,
+                              nbr, count)
         if count.size == 0 or count.max() <= cap:
             return nbr, count
         cap = int(count.max())
