@@ -48,8 +48,14 @@ njit_inline = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model=
 njit_leaf = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", forceinline=True)
 
 
-#: decorator for sums over the points of a patch (``solve.terms.patch_derivs_3d``): called, not
-#: inlined, and compiled with reassociation too, so that the compiler may sum several
-#: points at once (vector instructions); the order of the sum is then fixed by the
-#: compiled code, the same on every call, so results still do not depend on threads
-njit_reduce = numba.njit(cache=True, fastmath=FASTMATH | {"reassoc"}, nogil=True, error_model="numpy")
+#: decorator for sums over the points of a patch (``solve.terms.patch_derivs_3d``):
+#: compiled with reassociation too, so that the compiler may sum several points at once
+#: (vector instructions), and inlined by LLVM into every caller like the leaves. Inlined,
+#: not called: a called function of its own would exist twice in a process, its own
+#: compiled body and the copy linked into (and optimised again with) each caller, which
+#: reassociation lets round differently; which one a call reaches would then depend on
+#: what the process compiled or loaded from the cache first. Inlined, each caller's sum
+#: is fixed by that caller's compiled code, the same on every call and in every process,
+#: so results do not depend on threads, nor on the cache
+njit_reduce = numba.njit(cache=True, fastmath=FASTMATH | {"reassoc"}, nogil=True, error_model="numpy",
+                         forceinline=True)

@@ -38,6 +38,8 @@ fixed = np.any((p == 0.0) | (p == 1.0), axis=1)
 p = g.perturb(p, 0.02, fixed, seed=1)
 r = ls.smooth(p, cells, max_iterations=3)
 assert r.after.n_inverted_points == 0 and r.iterations > 0
+import hashlib
+print(hashlib.sha256(r.points.tobytes()).hexdigest())
 print(ls.__file__)
 print("COMPILED", n[0])
 """
@@ -54,7 +56,8 @@ def test_runs_compile_only_their_family_and_the_cache_works_without_a_writable_p
     directory (``$XDG_CACHE_HOME/numba``), so a second run compiles nothing. Smoothing
     a triangle mesh leaves no kernel of 3D, quadrilaterals, hexahedra, sliding or the
     multilevel cycle there; a tetrahedral mesh then adds 3D kernels
-    but none of hexahedra."""
+    but none of hexahedra. Runs with kernels compiled in the process and with the
+    same kernels from the cache give the same points."""
     site = tmp_path / "site"
     shutil.copytree(PKG, site / "localsmooth", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     for folder in [site / "localsmooth", *(p for p in (site / "localsmooth").rglob("*") if p.is_dir())]:
@@ -69,20 +72,25 @@ def test_runs_compile_only_their_family_and_the_cache_works_without_a_writable_p
         assert r.returncode == 0, r.stderr[-3000:]
         lines = r.stdout.splitlines()
         assert lines[-2] == str(site / "localsmooth" / "__init__.py")  # the copy ran
-        return int(lines[-1].split()[1])
+        return int(lines[-1].split()[1]), lines[-3]
 
-    assert run("tri") > 0
+    compiled, tri_points = run("tri")
+    assert compiled > 0
     cache = home / "numba"
     names = _entries(cache)
     assert any(n.endswith("sweep.sweep_triangle") for n in names), names  # the fallback cache holds the kernels
     assert any(n.endswith("scan_cells_triangle") for n in names), names
     for word in ("3d", "tetra", "hex", "quad", "mixed", "slide", "coarse", "hierarchy", "multilevel"):
         assert not [n for n in names if word in n.lower()], (word, names)
-    assert run("tri") == 0  # everything loaded from the cache
-    assert run("tet") > 0
+    assert run("tri") == (0, tri_points)  # everything loaded from the cache, and the same bits
+    compiled, tet_points = run("tet")
+    assert compiled > 0
     names = _entries(cache)
     assert any(n.endswith("sweep.sweep_tetra") for n in names) and any(n.endswith("scan_cells_tetra") for n in names)
     assert not [n for n in names if "hex" in n.lower()], names
+    # kernels compiled in the process and the same kernels loaded from the cache give the
+    # same bits (a sum compiled with reassociation and called, not inlined, did not)
+    assert run("tet") == (0, tet_points)
 
 
 def test_families_for_cell_names():
@@ -153,3 +161,34 @@ def test_multilevel_step_takes_the_wide_updates(monkeypatch):
     step = warmup._run_multilevel(F_TRIANGLE, None)
     assert "triangle coarse moves" in step.name
     assert 0.0 in calls and any(e > 0 for e in calls)
+
+
+# the child: smooth a small hybrid mesh, optionally after loading the 3D patch sums'
+# own compiled code first; print a digest of the points
+SUMS_FIRST = """
+import hashlib, sys
+import numpy as np
+from numba import float64, int64
+from localsmooth.solve import newton
+if sys.argv[1] == "1":  # the sum's own code in the process before the sweep's
+    newton.full_step_value_3d.compile((float64[:, ::1], int64, float64, float64, float64, float64))
+import localsmooth as ls
+from localsmooth import generate as g
+p, cells = g.box_mesh(20, "hybrid")
+r = ls.smooth(p, cells, max_iterations=2, tol=0, levels=1)
+print(hashlib.sha256(r.points.tobytes()).hexdigest())
+"""
+
+
+def test_bits_do_not_depend_on_what_the_process_loaded_first():
+    """The sweep of mixed 3D meshes gives the same points whether or not the 3D patch
+    sum's own compiled code was loaded into the process before it. (The sums, compiled
+    with reassociation, were once called rather than inlined: each cached sweep then
+    carried its own copy of a sum, rounded differently from the sum's own code, and a
+    call reached whichever copy the process had loaded first.)"""
+    out = [subprocess.run([sys.executable, "-c", SUMS_FIRST, flag], capture_output=True, text=True, check=False)
+           for flag in ("0", "1", "0")]
+    for r in out:
+        assert r.returncode == 0, r.stderr[-3000:]
+    digests = [r.stdout.split()[-1] for r in out]
+    assert digests[0] == digests[1] == digests[2]
