@@ -38,7 +38,6 @@ from .geometry import SHAPES, framed
 from .mesh import MeshModel, build_model, frame, from_meshio, keep_input_cell_data, result_mesh
 from .metric.evaluate import (
     cell_params,
-    cell_weights,
     evaluate,
     monitor_cells,
     monitor_chunks,
@@ -327,10 +326,9 @@ class Smoother:
             conn, TABLES.n_verts[ctype], moving, self.block_size, (ptr, ncell))
         lap("colouring")
         self._max_pts = max_patch_points(conn, ctype, ptr, ncell, ncorner)
-        self._weights = cell_weights(ctype)
         self._initial_loc = self.constraints.loc.copy()
         # per node, in the caller's numbering
-        self.node_class = np.asarray(CLASS_NAMES, dtype=object)[cls[self._node_rank]]
+        self._cls = cls  # the node classes, internal numbering (node_class: the caller's names)
         counts = np.bincount(cls, minlength=len(CLASS_NAMES))
         self._class_counts = {name: int(counts[k]) for k, name in sorted(enumerate(CLASS_NAMES), key=lambda e: e[1])
                               if counts[k]}
@@ -431,6 +429,11 @@ class Smoother:
         return dict(self._class_counts)
 
     # ------------------------------------------------------------------
+    @property
+    def node_class(self) -> np.ndarray:
+        """The constraint class of every node (``CLASS_NAMES``), in the caller's numbering."""
+        return np.asarray(CLASS_NAMES, dtype=object)[self._cls[self._node_rank]]
+
     @property
     def n_colours(self) -> int:
         return self.colour_ptr.size - 1

@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.peers import tmop  # noqa: E402
 from localsmooth import generate  # noqa: E402
 from localsmooth.driver import Smoother  # noqa: E402
+from localsmooth.metric.evaluate import cell_weights  # noqa: E402
 
 NV = {"triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
 
@@ -58,7 +59,7 @@ def test_energy_is_affine_in_I_h(kind, seed, theta):
     q, sm, conn = _mesh(kind, seed)
     prob = tmop.TmopProblem(q, conn, theta=theta, fixed=sm.fixed)
     v = prob.target_size
-    total_ref = float(np.sum(sm._weights))
+    total_ref = float(np.sum(cell_weights(sm.topology.ctype)))
     I_h = sm.quality(q, theta=theta, target=v).energy
     F = prob.energy()
     assert F == pytest.approx(v * (I_h - total_ref), rel=1e-10)

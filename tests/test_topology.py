@@ -183,3 +183,30 @@ def test_nonmanifold_edge_nodes_are_fixed():
     b, _, bad = boundary_facets(tris, np.zeros(3, np.int64))
     assert len(bad) == 1 and set(bad[0][:2]) == {0, 1}
     assert boundary_nodes(tris, np.zeros(3, np.int64), 5)[[0, 1]].all()
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet", "hybrid"])
+def test_open_facets_compiled_and_by_numpy(kind, monkeypatch):
+    """The compiled open facets (large meshes) are NumPy's: the facets without a
+    neighbour by cell then facet, the cells of non-manifold facets ascending, in the
+    cells' own numbering or in another."""
+    from localsmooth import incidence
+    from localsmooth.mesh import build_model
+    from localsmooth.topology.boundary import open_facets
+
+    if kind in ("tet", "hybrid"):
+        pts, cells = g.box_mesh(4, kind)
+    else:
+        pts, cells, _ = perturbed(kind, 9)
+    m = build_model(pts, cells)
+    nbr, _ = incidence.facet_neighbours(m.conn, m.ctype)
+    nbr[3, 1] = incidence.SHARED  # as if non-manifold
+    nbr[len(nbr) // 2, 0] = incidence.SHARED
+    rank = np.random.default_rng(2).permutation(len(nbr))
+    want = [open_facets(nbr, m.ctype), open_facets(nbr, m.ctype, rank)]
+    assert want[0][0].size > 0 and want[0][2].tolist() == sorted({3, len(nbr) // 2})
+    monkeypatch.setattr(incidence, "COMPILED_MIN_CELLS", 0)
+    got = [open_facets(nbr, m.ctype), open_facets(nbr, m.ctype, rank)]
+    for w, gt in zip(want, got):
+        for a, b in zip(w, gt):
+            assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
+from numba import prange
 
+from .._jit import njit, njit_parallel
 from ..cells import facets
 from ..incidence import N_FACETS, NO_NEIGHBOUR, SHARED, facet_neighbours, facet_vertices, facet_width, use_compiled
 
@@ -17,17 +20,64 @@ def _facet_keys(f: np.ndarray, n_nodes: int):
     return [srt[:, 0] * n_nodes + srt[:, 1], srt[:, 2] * n_nodes + srt[:, 3]]
 
 
+@njit
+def _open_range(c0, c1, nbr, ctype, n_facets, cells, local, shared, start):
+    """The open facets and non-manifold cells of cells ``c0`` to ``c1``, into the rows
+    from ``start[0]`` (facets) and ``start[1]`` (cells) on; with ``start`` negative,
+    only their numbers."""
+    nf = 0
+    ns = 0
+    for c in range(c0, c1):
+        bad = False
+        for f in range(n_facets[ctype[c]]):
+            v = nbr[c, f]
+            if v == NO_NEIGHBOUR:
+                if start[0] >= 0:
+                    cells[start[0] + nf] = c
+                    local[start[0] + nf] = f
+                nf += 1
+            elif v == SHARED:
+                bad = True
+        if bad:
+            if start[1] >= 0:
+                shared[start[1] + ns] = c
+            ns += 1
+    return nf, ns
+
+
+@njit_parallel
+def _open_facets(nbr, ctype, n_facets, cells, local, shared, starts):
+    n = nbr.shape[0]
+    k = starts.shape[0]
+    for p in prange(k):
+        nf, ns = _open_range(p * n // k, (p + 1) * n // k, nbr, ctype, n_facets, cells, local, shared, starts[p])
+        starts[p, 2] = nf
+        starts[p, 3] = ns
+
+
 def open_facets(neighbours: np.ndarray, ctype: np.ndarray, cell_rank=None):
     """The facets of no other cell and the cells of non-manifold facets, read off the
     facet neighbours (:func:`localsmooth.incidence.facet_neighbours`): ``(cells, local,
     shared)``, facet ``local[i]`` of cell ``cells[i]`` (by cell, then facet) and the
     cells with a facet of several others (ascending). ``cell_rank``: new cell numbers
     of the cells of ``neighbours``, to give them in (the facets' local numbers are the
-    same)."""
-    cells, local = np.nonzero(neighbours == NO_NEIGHBOUR)
-    real = local < N_FACETS[np.asarray(ctype)[cells]]
-    cells, local = cells[real], local[real]
-    shared = np.unique(np.nonzero(neighbours == SHARED)[0])
+    same). Compiled (two parallel passes: count, then fill) for large meshes."""
+    ctype = np.ascontiguousarray(ctype, dtype=np.int64)
+    if use_compiled(neighbours.shape[0]):
+        k = max(1, min(4 * numba.get_num_threads(), neighbours.shape[0]))
+        starts = np.full((k, 4), -1, np.int64)
+        nothing = np.zeros(0, np.int64)
+        _open_facets(neighbours, ctype, N_FACETS, nothing, nothing, nothing, starts)
+        counts = starts[:, 2:].copy()
+        starts[:, :2] = np.cumsum(counts, axis=0) - counts
+        cells, local = np.empty(int(counts[:, 0].sum()), np.int64), np.empty(int(counts[:, 0].sum()), np.int64)
+        shared = np.empty(int(counts[:, 1].sum()), np.int64)
+        _open_facets(neighbours, ctype, N_FACETS, cells, local, shared, starts)
+    else:
+        cells, local = np.nonzero(neighbours == NO_NEIGHBOUR)
+        real = local < N_FACETS[ctype[cells]]
+        cells, local = cells[real], local[real]
+        shared = np.unique(np.nonzero(neighbours == SHARED)[0])
     if cell_rank is not None:
         cells = cell_rank[cells]
         order = np.lexsort((local, cells))
