@@ -16,6 +16,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from . import generate as g
+from . import incidence
 from .cells import (
     F_HEX,
     F_MIXED_2D,
@@ -27,14 +28,13 @@ from .cells import (
     TABLES,
 )
 from .driver import Smoother
-from .incidence import facet_neighbours
 from .metric.evaluate import SCAN_KERNELS, cell_params
 from .metric.quality import SELECT_BINS, order_statistics
+from .numbering import unframed_points
 from .solve.multilevel import coarse_scratch, coarse_sweep
 from .solve.newton import sweep_params
 from .solve.sweep import kernel_name, sweep_kernel
 from .solve.terms import term_buffers
-from .numbering import cell_order_by_counting
 
 #: the cell names ``localsmooth compile --cells`` takes, and the family of a mesh of that type alone
 CELL_FAMILIES = {"triangle": F_TRIANGLE, "quad": F_QUAD, "tetra": F_TETRA, "hexahedron": F_HEX,
@@ -154,19 +154,25 @@ def _run_variants(fam: int, report) -> list:
 
 def _run_large_setup(report) -> Step:
     """The set-up kernels that only meshes of at least
-    :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells use (smaller ones sort), and
-    the reports' percentile selection of as many cells
-    (:data:`localsmooth.metric.quality.SELECT_MIN_VALUES`)."""
+    :data:`localsmooth.incidence.COMPILED_MIN_CELLS` cells use (smaller ones sort or
+    take NumPy's forms): a small mesh set up as a large one is; and the reports'
+    percentile selection of as many cells (:data:`localsmooth.metric.quality.SELECT_MIN_VALUES`)."""
     p, tri = g.rectangle_triangles(4, 4)
-    sm = Smoother(p, {"triangle": tri})
 
     def call():
-        tp = sm.topology
-        facet_neighbours(tp.conn, tp.ctype, (tp.node_ptr, tp.node_cell, tp.node_corner))
-        cell_order_by_counting(tp.conn, np.arange(sm.model.n_points))
+        before = incidence.COMPILED_MIN_CELLS
+        incidence.COMPILED_MIN_CELLS = 0
+        try:
+            sm = Smoother(p, {"triangle": tri})
+            unframed_points(np.zeros((p.shape[0], 2)), np.arange(p.shape[0]), np.zeros(2), 1.0,
+                            np.empty((p.shape[0], 2)))
+        finally:
+            incidence.COMPILED_MIN_CELLS = before
         order_statistics(np.linspace(0.0, 1.0, 16), np.array([0, 5], np.int64), SELECT_BINS)
+        return sm
 
-    return _timed("set-up of large meshes (facet neighbours, cell order, percentiles)", call, report)
+    return _timed("set-up of large meshes (model, incidence, facet neighbours, orders, colouring, percentiles)",
+                  call, report)
 
 
 #: the coarse family (``solve.multilevel.coarse.CF_NAMES``) of each cell family
