@@ -409,7 +409,8 @@ def _scan_kernel(fam: int):
         n_chunks = out.shape[0]
         n = conn.shape[0]
         rel = out.shape[1] > 5
-        per_cell = q_theta.shape[0] > 0
+        per_cell = det_sum.shape[0] > 0  # det_sum and n_inv; the others too if not empty
+        full = q_theta.shape[0] > 0
         scatter = dest.shape[0] > 0
         by_cell = cp.by_cell
         th_all = cp.theta[0] if n > 0 else 0.0
@@ -433,12 +434,13 @@ def _scan_kernel(fam: int):
                 emax, bmax, dc, nc, ec, dsum = _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v)
                 if per_cell:
                     k = dest[c] if scatter else c
-                    det_min[k] = dc
                     n_inv[k] = nc
                     det_sum[k] = dsum
-                    energy[k] = ec
-                    q_theta[k] = 0.0 if nc > 0 else 1.0 / emax
-                    q_0[k] = 0.0 if nc > 0 else 1.0 / bmax
+                    if full:
+                        det_min[k] = dc
+                        energy[k] = ec
+                        q_theta[k] = 0.0 if nc > 0 else 1.0 / emax
+                        q_0[k] = 0.0 if nc > 0 else 1.0 / bmax
                 dmin = min(dmin, dc)
                 if rel:
                     dvmin = min(dvmin, dc / v)
@@ -461,7 +463,7 @@ def _scan_kernel(fam: int):
     scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``; chunk ``k`` holds cells
     ``bounds[k, 0]`` to ``bounds[k, 1]``) and, where the per-cell arrays are not empty,
     every cell's values (:func:`evaluate_cells`), cell ``c``'s at ``dest[c]`` if ``dest``
-    is not empty."""
+    is not empty (with ``q_theta`` empty, only ``n_inv`` and ``det_sum``)."""
     return njit_parallel(scan_cells)
 
 
@@ -548,11 +550,12 @@ def measure_params(ctype) -> CellParams:
 
 
 def evaluate_measures(points, conn, ctype, dim, fam=None) -> CellValues:
-    """:func:`evaluate` at ``theta = 0``, ``v = 1`` without a penalty, without building
-    per-cell parameters: the cells' signed measures (``det_sum``), inverted points and
-    shape quality."""
+    """The cells' signed measures (``det_sum``) and inverted points (``n_inverted``),
+    without building per-cell parameters (:func:`measure_params`); the other arrays of
+    the :class:`CellValues` are empty."""
     m = conn.shape[0]
-    out = CellValues(np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.int64), np.empty(m), np.empty(m))
+    none = np.empty(0)
+    out = CellValues(none, none, none, np.empty(m, np.int64), none, np.empty(m))
     evaluate_cells(points, conn, ctype, TABLES, dim, measure_params(ctype), 0.0, *out, fam=fam)
     return out
 
