@@ -1297,3 +1297,39 @@ def test_percentiles_of_large_arrays_and_the_fallbacks():
         assert all(got[p] == ref[p] or (np.isnan(got[p]) and np.isnan(ref[p])) for p in ref)
     stats, ok = quality.order_statistics(np.full(10, 2.0), np.array([0, 9]), 16)
     assert not ok  # no width: the caller sorts
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "mixed2d", "tet", "hex", "hybrid"])
+def test_measures_without_per_cell_parameters_are_evaluate_s(kind):
+    """The orientation's evaluation (theta 0, v 1 stored per type, two per-cell arrays)
+    gives evaluate's signed measures and inverted points, bit for bit, also with the
+    cells' values written in another order (dest)."""
+    from localsmooth import generate as g
+    from localsmooth.cells import TABLES
+    from localsmooth.mesh import build_model
+    from localsmooth.metric import evaluate as ev
+
+    if kind in ("tet", "hex", "hybrid"):
+        p, cells = g.box_mesh(3, kind)
+    elif kind == "mixed2d":
+        d = g.demo_mesh()
+        p, cells = d.points[:, :2], {b.type: b.data for b in d.cells}
+    else:
+        p, c = (g.rectangle_triangles if kind == "tri" else g.rectangle_quads)(6, 5)
+        p, cells = p, {"triangle" if kind == "tri" else "quad": c}
+    m = build_model(p, cells)
+    rng = np.random.default_rng(4)
+    x = m.points + rng.normal(size=m.points.shape) * 0.1 * np.ptp(m.points, axis=0)  # some cells inverted
+    n = m.n_cells
+    full = ev.evaluate(x, m.conn, m.ctype, m.dim, np.zeros(n), np.ones(n))
+    got = ev.evaluate_measures(x, m.conn, m.ctype, m.dim)
+    assert np.array_equal(got.det_sum, full.det_sum) and np.array_equal(got.n_inverted, full.n_inverted)
+    assert got.q_theta.size == 0 and full.n_inverted.any() and (full.n_inverted == 0).any()
+    perm = rng.permutation(n)
+    moved = ev.evaluate(x, m.conn, m.ctype, m.dim, np.zeros(n), np.ones(n), dest=perm)
+    for a, b in zip(moved, full):
+        assert np.array_equal(a[perm], b)
+    cp = ev.cell_params(np.zeros(n), np.ones(n), TABLES.sigma[m.ctype], ctype=m.ctype)
+    again = ev.evaluate(x, m.conn, m.ctype, m.dim, None, None, cp=cp)
+    for a, b in zip(again, full):
+        assert np.array_equal(a, b)
