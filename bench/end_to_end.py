@@ -124,7 +124,8 @@ WRITERS = (("vtu", "none"), ("vtu", "zlib"), ("vtu", "lzma"), ("vtk", "auto"), (
 
 def writer_rows(nodes, work, writers=WRITERS):
     """Seconds and megabytes of writing the smoothed random triangle mesh (one sweep, this
-    checkout, in this process) with each writer, and of reading it back with meshio."""
+    checkout, in this process) with each writer, and of reading it back with meshio and with
+    ``localsmooth.read`` (which reads uncompressed raw appended VTU files itself)."""
     import meshio
 
     sys.path.insert(0, ROOT)
@@ -139,12 +140,14 @@ def writer_rows(nodes, work, writers=WRITERS):
         t1 = time.perf_counter()
         meshio.read(path)
         t2 = time.perf_counter()
+        ls.read(path)
+        t3 = time.perf_counter()
         size = sum(os.path.getsize(os.path.join(work, f)) for f in os.listdir(work) if f.startswith("writer."))
         for f in os.listdir(work):
             if f.startswith("writer."):
                 os.remove(os.path.join(work, f))
         rows.append(dict(format=suffix, compression=compression, cells=int(sum(len(b.data) for b in res.mesh.cells)),
-                         write_s=t1 - t0, read_s=t2 - t1, megabytes=size / 1e6))
+                         write_s=t1 - t0, read_s=t2 - t1, ls_read_s=t3 - t2, megabytes=size / 1e6))
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -202,10 +205,11 @@ def write_report(rows, info, path_md, path_json, command, writers=(), relax=None
                      + " | ".join(ph) + " |")
     if writers:
         lines += ["", f"Writing the smoothed random triangle mesh ({writers[0]['cells']} cells, this checkout, "
-                  "`localsmooth.write`; read back with `meshio.read`):", "",
-                  "| format | compression | write s | size MB | read s |", "|---|---|---:|---:|---:|"]
+                  "`localsmooth.write`; read back with `meshio.read` and `localsmooth.read`):", "",
+                  "| format | compression | write s | size MB | meshio.read s | localsmooth.read s |",
+                  "|---|---|---:|---:|---:|---:|"]
         lines += [f"| {w['format']} | {w['compression']} | {w['write_s']:.2f} | {w['megabytes']:.0f} | "
-                  f"{w['read_s']:.2f} |" for w in writers]
+                  f"{w['read_s']:.2f} | {w['ls_read_s']:.2f} |" for w in writers]
     if relax:
         t = relax["localsmooth_s"]
         lines += ["", f"The quick relaxation ({relax['nodes']} random triangles of bench/compare.py, this checkout, "

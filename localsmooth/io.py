@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._files import replacing, unwritable  # noqa: F401 (used by the CLI)
+from . import vtu
 from .errors import MeshReadError, MeshWriteError
 from .mesh import OWN_PREFIX, QUALITY_DATA, keep_input_cell_data  # noqa: F401 (used by the CLI)
 
@@ -21,7 +22,9 @@ from .mesh import OWN_PREFIX, QUALITY_DATA, keep_input_cell_data  # noqa: F401 (
 def read(path, file_format: str | None = None):
     """Read a mesh file into a :class:`meshio.Mesh`; errors name the file.
 
-    ``.msh`` files are read as Gmsh files, then as ANSYS files.
+    ``.msh`` files are read as Gmsh files, then as ANSYS files. Uncompressed VTU files
+    with raw appended data are read directly (:func:`localsmooth.vtu.read`), every other
+    file by meshio.
     """
     import meshio
 
@@ -34,6 +37,13 @@ def read(path, file_format: str | None = None):
     if file_format is None and path.lower().endswith(".msh"):
         formats = ["gmsh", "ansys"]  # .msh is Gmsh's far more often than ANSYS's
     errors = []
+    if (file_format or ("vtu" if path.lower().endswith(".vtu") else None)) == "vtu":
+        try:
+            mesh = vtu.read(path)  # an uncompressed file with raw appended data, read directly
+        except (OSError, ValueError) as exc:
+            raise MeshReadError(f"{path}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from exc
+        if mesh is not None:
+            return mesh
     for fmt in formats:
         try:
             return meshio.read(path, file_format=fmt)
@@ -103,7 +113,8 @@ def write(path, mesh, file_format: str | None = None, *, overwrite_input: str | 
     ``compression`` (VTU: ``'none'``, ``'zlib'``, ``'lzma'``; XDMF: ``'none'``,
     ``'zlib'``): ``'auto'`` compresses meshes up to :data:`AUTO_COMPRESS_MAX_CELLS` cells
     and writes larger ones uncompressed, which is several times faster and a few times
-    larger (see :func:`compression_options`).
+    larger (see :func:`compression_options`). An uncompressed VTU file is written with
+    its arrays as raw appended data (:mod:`localsmooth.vtu`), where the mesh allows.
     """
     name = os.fspath(path)
     fmt = target_format(path, mesh, file_format)
@@ -117,9 +128,13 @@ def write(path, mesh, file_format: str | None = None, *, overwrite_input: str | 
     if file_format is None and path.lower().endswith(".msh"):
         # Gmsh 4.1 needs entity information; without it write the 2.2 format
         file_format = "gmsh" if "gmsh:dim_tags" in mesh.point_data else "gmsh22"
+    raw_vtu = fmt == "vtu" and kwargs == {"compression": None} and vtu.writable(mesh)
     try:
         with replacing(path) as tmp:
-            meshio.write(tmp, mesh, file_format=file_format, **kwargs)
+            if raw_vtu:  # meshio's uncompressed VTU is base64 text: this is several times faster
+                vtu.write(tmp, mesh)
+            else:
+                meshio.write(tmp, mesh, file_format=file_format, **kwargs)
     except Exception as exc:
         raise MeshWriteError(f"{path}: cannot be written ({type(exc).__name__}: {exc})") from exc
 

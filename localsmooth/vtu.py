@@ -1,0 +1,245 @@
+"""Uncompressed VTU files with raw appended data: the fast writer for large meshes.
+
+meshio writes the arrays of an uncompressed VTU file inline, base64-encoded, through
+an XML tree: about one second for 10^6 triangles with their quality data, longer than
+one sweep over them. The VTK XML format also lets each array's bytes follow the XML
+as they lie in memory (``<AppendedData encoding="raw">``, each array preceded by its
+length in bytes as a ``UInt64``), which VTK and ParaView read directly and meshio
+reads too. :func:`write` writes that form in a few hundredths of a second per 10^6
+cells; :func:`writable` says which meshes it takes (every other mesh goes to meshio's
+writer, see :func:`localsmooth.io.write`). meshio reads such files by encoding their
+data in base64 first, twice as slowly as its own; :func:`read` reads them directly,
+and hands every other file back to meshio.
+
+What is written is what meshio's VTU writer writes: the points (a zero third
+coordinate added to 2D points), the cells in meshio's order of blocks (the wedge's
+nodes reordered to VTK's order, as meshio does), the point data and the cell data
+(each name's blocks joined). meshio's VTU writer keeps no field data, and neither does
+this one. tests/test_vtu.py reads both writers' files back with meshio and VTK, and
+:func:`read`'s meshes against meshio's.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from xml.etree import ElementTree
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+#: VTK's cell type numbers of the meshio cell types this writer takes (VTK's
+#: vtkCellType.h); other types go to meshio's writer
+VTK_CELL_TYPES = {
+    "vertex": 1, "line": 3, "triangle": 5, "quad": 9, "tetra": 10, "hexahedron": 12, "wedge": 13,
+    "pyramid": 14, "line3": 21, "triangle6": 22, "quad8": 23, "tetra10": 24, "hexahedron20": 25,
+    "quad9": 28, "hexahedron27": 29,
+}
+#: node orders that differ between meshio and VTK: VTK's node k is meshio's node order[k]
+VTK_NODE_ORDER = {"wedge": np.array([0, 2, 1, 3, 5, 4])}
+
+#: the meshio cell type of each VTK cell type number of :data:`VTK_CELL_TYPES`
+MESHIO_CELL_TYPES = {v: k for k, v in VTK_CELL_TYPES.items()}
+#: nodes per cell of each VTK cell type number of :data:`VTK_CELL_TYPES`
+_NODES = {1: 1, 3: 2, 5: 3, 9: 4, 10: 4, 12: 8, 13: 6, 14: 5, 21: 3, 22: 6, 23: 8, 24: 10, 25: 20, 28: 9, 29: 27}
+
+#: VTK's names of the array types this writer takes
+_VTK_TYPES = {
+    np.dtype(t): n for t, n in [
+        (np.float32, "Float32"), (np.float64, "Float64"), (np.int8, "Int8"), (np.int16, "Int16"),
+        (np.int32, "Int32"), (np.int64, "Int64"), (np.uint8, "UInt8"), (np.uint16, "UInt16"),
+        (np.uint32, "UInt32"), (np.uint64, "UInt64"),
+    ]
+}
+
+
+def _array_ok(a) -> bool:
+    a = np.asarray(a)
+    return a.dtype.newbyteorder("=") in _VTK_TYPES and a.ndim in (1, 2)
+
+
+def writable(mesh) -> bool:
+    """Whether :func:`write` takes ``mesh``: cells of the types in
+    :data:`VTK_CELL_TYPES` only, point and cell data of plain numeric arrays of one or two
+    dimensions, and no point or cell sets (meshio turns those into data arrays by its
+    own rule)."""
+    if getattr(mesh, "point_sets", None) or getattr(mesh, "cell_sets", None):
+        return False
+    if np.asarray(mesh.points).ndim != 2 or np.asarray(mesh.points).shape[1] not in (2, 3):
+        return False
+    if not _array_ok(mesh.points) or np.asarray(mesh.points).dtype.kind != "f":
+        return False
+    for b in mesh.cells:
+        d = np.asarray(b.data)
+        if b.type not in VTK_CELL_TYPES or d.ndim != 2 or d.dtype.kind not in "iu":
+            return False
+    if not all(_array_ok(v) for v in mesh.point_data.values()):
+        return False
+    return all(_array_ok(a) for v in mesh.cell_data.values() for a in v)
+
+
+def _cell_arrays(mesh):
+    """(connectivity, offsets, types) of meshio's VTU writer for ``mesh``'s blocks."""
+    blocks = [np.asarray(b.data) for b in mesh.cells]
+    dtype = np.result_type(*[d.dtype for d in blocks]) if blocks else np.dtype(np.int64)
+    n = [len(d) for d in blocks]
+    conn = np.empty(sum(d.size for d in blocks), dtype)
+    offsets = np.empty(sum(n), dtype)
+    types = np.empty(sum(n), np.uint8)
+    at = c0 = 0
+    for b, d in zip(mesh.cells, blocks):
+        order = VTK_NODE_ORDER.get(b.type)
+        conn[at:at + d.size].reshape(d.shape)[...] = d if order is None else d[:, order]
+        offsets[c0:c0 + len(d)] = at + d.shape[1] * np.arange(1, len(d) + 1, dtype=dtype)
+        types[c0:c0 + len(d)] = VTK_CELL_TYPES[b.type]
+        at += d.size
+        c0 += len(d)
+    return conn, offsets, types
+
+
+def write(path, mesh) -> None:
+    """Write ``mesh`` (a :class:`meshio.Mesh` that :func:`writable` takes) to ``path`` as
+    an uncompressed VTU file with raw appended data (``header_type="UInt64"``, the
+    machine's byte order)."""
+    points = np.asarray(mesh.points)
+    if points.shape[1] == 2:
+        points = np.column_stack([points, np.zeros(len(points), points.dtype)])
+    conn, offsets, types = _cell_arrays(mesh)
+
+    arrays = []  # the appended arrays in file order
+    lines = []
+
+    def data_array(name, a):
+        a = np.ascontiguousarray(a, dtype=np.asarray(a).dtype.newbyteorder("="))
+        offset = sum(8 + x.nbytes for x in arrays)
+        comps = f' NumberOfComponents="{a.shape[1]}"' if a.ndim == 2 else ""
+        lines.append(f'      <DataArray type="{_VTK_TYPES[a.dtype]}" Name={quoteattr(str(name))}{comps} '
+                     f'format="appended" offset="{offset}"/>')
+        arrays.append(a)
+
+    lines.append(f'    <Piece NumberOfPoints="{len(points)}" NumberOfCells="{len(types)}">')
+    lines.append("     <Points>")
+    data_array("Points", points)
+    lines.append("     </Points>")
+    lines.append("     <Cells>")
+    data_array("connectivity", conn)
+    data_array("offsets", offsets)
+    data_array("types", types)
+    lines.append("     </Cells>")
+    if mesh.point_data:
+        lines.append("     <PointData>")
+        for name, a in mesh.point_data.items():
+            data_array(name, a)
+        lines.append("     </PointData>")
+    if mesh.cell_data:
+        lines.append("     <CellData>")
+        for name, blocks in mesh.cell_data.items():
+            data_array(name, np.concatenate([np.asarray(b) for b in blocks]))
+        lines.append("     </CellData>")
+    lines.append("    </Piece>")
+    order = "LittleEndian" if sys.byteorder == "little" else "BigEndian"
+    head = ('<?xml version="1.0"?>\n'
+            f'<VTKFile type="UnstructuredGrid" version="1.0" byte_order="{order}" header_type="UInt64">\n'
+            "  <UnstructuredGrid>\n" + "\n".join(lines) + "\n  </UnstructuredGrid>\n"
+            '  <AppendedData encoding="raw">\n   _')
+    with open(path, "wb") as f:
+        f.write(head.encode())
+        for a in arrays:
+            f.write(np.uint64(a.nbytes).tobytes())
+            if a.nbytes:
+                f.write(memoryview(a.reshape(-1)).cast("B"))
+        f.write(b"\n  </AppendedData>\n</VTKFile>\n")
+
+
+_APPENDED = b"<AppendedData"
+
+
+def read(path):
+    """The :class:`meshio.Mesh` that ``meshio.read`` gives for ``path``, or ``None`` where
+    this reader leaves the file to meshio: anything but one piece of an unstructured
+    grid whose arrays all lie uncompressed in raw appended data, with cells of the types
+    of :data:`VTK_CELL_TYPES` (the files :func:`write` writes, and VTK's own with
+    compression off). The arrays are views of one buffer holding the file, writable."""
+    import meshio
+
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(min(size, 1 << 16))
+        at = head.find(_APPENDED)
+        if at < 0:
+            return None
+        end = head.find(b">", at)
+        start = head.find(b"_", end)
+        if end < 0 or start < 0:
+            return None
+        buf = bytearray(size - start - 1)
+        f.seek(start + 1)
+        if f.readinto(buf) != len(buf):
+            return None
+    try:
+        root = ElementTree.fromstring(head[:end + 1] + b"</AppendedData></VTKFile>")
+    except ElementTree.ParseError:
+        return None
+    grid = root.find("UnstructuredGrid")
+    app = root.find("AppendedData")
+    if (root.get("type") != "UnstructuredGrid" or root.get("compressor") or grid is None
+            or app is None or app.get("encoding") != "raw" or [c.tag for c in grid] != ["Piece"]):
+        return None
+    order = {"LittleEndian": "<", "BigEndian": ">"}.get(root.get("byte_order", "LittleEndian"))
+    header = {"UInt32": np.uint32, "UInt64": np.uint64}.get(root.get("header_type", "UInt32"))
+    types_by_name = {n: t for t, n in _VTK_TYPES.items()}
+    if order is None or header is None:
+        return None
+    header = np.dtype(header).newbyteorder(order)
+
+    def data(da):
+        t = types_by_name.get(da.get("type"))
+        if da.tag != "DataArray" or da.get("format") != "appended" or t is None:
+            raise LookupError
+        offset = int(da.get("offset"))
+        nbytes = int(np.frombuffer(buf, header, 1, offset)[0])
+        a = np.frombuffer(buf, t.newbyteorder(order), nbytes // t.itemsize, offset + header.itemsize)
+        if not a.dtype.isnative:
+            a = a.astype(a.dtype.newbyteorder("="))
+        if "NumberOfComponents" in da.attrib:
+            a = a.reshape(-1, int(da.get("NumberOfComponents")))
+        return a
+
+    piece = grid[0]
+    try:
+        sections = {c.tag: c for c in piece}
+        if set(sections) - {"Points", "Cells", "PointData", "CellData"} or len(sections) != len(piece):
+            return None
+        n_points = int(piece.get("NumberOfPoints"))
+        points = data(sections["Points"][0]).reshape(n_points, -1)
+        cell_arrays = {da.get("Name"): data(da) for da in sections["Cells"]}
+        point_data = {da.get("Name"): data(da) for da in sections.get("PointData", [])}
+        cell_raw = {da.get("Name"): data(da) for da in sections.get("CellData", [])}
+    except (LookupError, ValueError, TypeError):
+        return None
+    if set(cell_arrays) != {"connectivity", "offsets", "types"}:
+        return None
+    conn, offsets, types = cell_arrays["connectivity"], cell_arrays["offsets"], cell_arrays["types"]
+    if len(offsets) != len(types):
+        return None
+    breaks = np.flatnonzero(types[1:] != types[:-1]) + 1
+    starts, stops = np.r_[0, breaks], np.r_[breaks, len(types)]
+    cells, cell_data = [], {k: [] for k in cell_raw}
+    for s0, s1 in zip(starts, stops):
+        t = int(types[s0])
+        if t not in MESHIO_CELL_TYPES:
+            return None
+        m = _NODES[t]
+        first = int(offsets[s0 - 1]) if s0 else 0
+        expect = first + m * np.arange(1, s1 - s0 + 1)
+        if not np.array_equal(offsets[s0:s1], expect):
+            return None
+        block = conn[first:first + m * (s1 - s0)].reshape(-1, m)
+        name = MESHIO_CELL_TYPES[t]
+        order = VTK_NODE_ORDER.get(name)
+        if order is not None:
+            block = block[:, np.argsort(order)]
+        cells.append(meshio.CellBlock(name, block))
+        for k, a in cell_raw.items():
+            cell_data[k].append(a[s0:s1])
+    return meshio.Mesh(points, cells, point_data=point_data, cell_data=cell_data)
