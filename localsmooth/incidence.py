@@ -78,19 +78,69 @@ def _node_cells(conn, ctype, n_verts, ptr, fill, cell, corner):
             fill[conn[c, j]] = k + 1
 
 
-def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int):
+@njit_parallel
+def _node_cells_parallel(conn, ctype, n_verts, bounds, pos, ptr, cell, corner):
+    """:func:`_node_cells` in ``bounds.shape[0] - 1`` runs of cells at once: each run
+    counts its incidences per node (``pos[run]``), the counts become each run's first
+    position in every node's row (runs in order), and each run fills its positions. The
+    rows hold the runs' cells in order, so the arrays do not depend on the runs."""
+    n_runs = bounds.shape[0] - 1
+    n_nodes = ptr.shape[0] - 1
+    for r in prange(n_runs):
+        cnt = pos[r]
+        for i in range(n_nodes):
+            cnt[i] = 0
+        for c in range(bounds[r], bounds[r + 1]):
+            for j in range(n_verts[ctype[c]]):
+                cnt[conn[c, j]] += 1
+    at = 0
+    for i in range(n_nodes):
+        ptr[i] = at
+        for r in range(n_runs):
+            k = pos[r, i]
+            pos[r, i] = at
+            at += k
+    ptr[n_nodes] = at
+    for r in prange(n_runs):
+        nxt = pos[r]
+        for c in range(bounds[r], bounds[r + 1]):
+            for j in range(n_verts[ctype[c]]):
+                v = conn[c, j]
+                k = nxt[v]
+                cell[k] = c
+                corner[k] = j
+                nxt[v] = k + 1
+
+
+#: most runs of cells that :func:`node_cells` counts at once (each holds a count per node)
+NODE_CELL_RUNS = 8
+
+
+def node_cells(conn: np.ndarray, ctype: np.ndarray, n_nodes: int, runs: int | None = None):
     """CSR arrays ``(node_ptr, node_cell, node_corner)``: for node ``i``,
     ``node_cell[node_ptr[i]:node_ptr[i+1]]`` are the cells that use it, ascending, and
     ``node_corner`` its local vertex in each (a cell that lists a node twice appears
-    twice, corners ascending). Node ids must lie in ``[0, n_nodes)``."""
+    twice, corners ascending). Node ids must lie in ``[0, n_nodes)``.
+
+    Large meshes (:func:`use_compiled`) are counted in ``runs`` runs of cells at once
+    (default: one per thread, at most :data:`NODE_CELL_RUNS`); the arrays are the same
+    for any number of runs."""
     ctype = np.ascontiguousarray(ctype, dtype=np.int64)
+    conn = np.ascontiguousarray(conn, dtype=np.int64)
     n_verts = TABLES.n_verts
     nnz = int(np.bincount(ctype, minlength=n_verts.size) @ n_verts) if ctype.size else 0
     # the arrays are NumPy's (large ones on huge pages), not the kernel's: a kernel's own
     # allocation of large arrays pays a page fault per 4 KiB when first written
-    ptr, fill = np.empty(int(n_nodes) + 1, np.int64), np.empty(int(n_nodes), np.int64)
+    ptr = np.empty(int(n_nodes) + 1, np.int64)
     cell, corner = np.empty(nnz, np.int64), np.empty(nnz, np.int64)
-    _node_cells(np.ascontiguousarray(conn, dtype=np.int64), ctype, n_verts, ptr, fill, cell, corner)
+    if runs is None:
+        runs = min(numba.get_num_threads(), NODE_CELL_RUNS) if use_compiled(conn.shape[0]) else 1
+    if runs > 1:
+        bounds = np.linspace(0, conn.shape[0], runs + 1).astype(np.int64)
+        pos = np.empty((runs, int(n_nodes)), np.int64)
+        _node_cells_parallel(conn, ctype, n_verts, bounds, pos, ptr, cell, corner)
+    else:
+        _node_cells(conn, ctype, n_verts, ptr, np.empty(int(n_nodes), np.int64), cell, corner)
     return ptr, cell, corner
 
 

@@ -148,12 +148,17 @@ def test_boundary_facets_with_non_manifold_faces():
         assert np.array_equal(x, y)
 
 
-@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)))
-def test_node_cells_are_the_stable_sort_of_the_incidences(seed, name):
+@given(st.integers(0, 2**32 - 1), st.sampled_from(sorted(MESHES)), st.sampled_from([None, 1, 2, 3, 7, 500]))
+def test_node_cells_are_the_stable_sort_of_the_incidences(seed, name, runs):
+    """By one run of the cells or by several at once (more runs than cells included)."""
     m = _model(name)
     conn, ctype = _shuffled(m.conn, m.ctype, seed)
+    if seed % 3 == 0:  # a cell that lists a node twice
+        conn = np.vstack([conn, conn[:1]])
+        conn[-1, 1] = conn[-1, 0]
+        ctype = np.r_[ctype, ctype[:1]]
     n = m.n_points
-    ptr, cell, corner = node_cells(conn, ctype, n)
+    ptr, cell, corner = node_cells(conn, ctype, n, runs=runs)
     nv = TABLES.n_verts[ctype]
     mask = np.arange(conn.shape[1])[None, :] < nv[:, None]
     nodes = conn[mask]
