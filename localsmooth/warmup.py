@@ -166,6 +166,8 @@ def _run_large_setup(report) -> Step:
             sm = Smoother(p, {"triangle": tri})
             unframed_points(np.zeros((p.shape[0], 2)), np.arange(p.shape[0]), np.zeros(2), 1.0,
                             np.empty((p.shape[0], 2)))
+            # by runs of cells, whatever the number of threads here
+            incidence.node_cells(sm.topology.conn, sm.topology.ctype, p.shape[0], runs=2)
         finally:
             incidence.COMPILED_MIN_CELLS = before
         order_statistics(np.linspace(0.0, 1.0, 16), np.array([0, 5], np.int64), SELECT_BINS)
