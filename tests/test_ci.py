@@ -52,7 +52,7 @@ def test_ci_runs_pytest_with_a_fresh_numba_cache(tmp_path, pytest_rc, expected):
     assert p.returncode == expected
     assert ("pytest collected no tests" in p.stderr) == (pytest_rc == 5)
     assert lines[0] == "pip install .[test]"
-    assert lines[1] == "python -m pytest"
+    assert lines[1] == "python -m pytest -n 2 --dist loadfile"
     cache = Path(lines[2].removeprefix("cache="))
     assert lines[3] == "fresh"
     # a new directory (not the caller's NUMBA_CACHE_DIR), gone after the run
