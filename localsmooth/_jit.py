@@ -12,6 +12,20 @@ import numba
 
 FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
+#: meshes (or a process's piece of one) of fewer cells run the serial variants of the
+#: kernels that have two, the sweep and the scan of the cells: the same loops, their
+#: chunks one after another, which numba compiles in well under half the time (its
+#: parallel transforms and the threads' function are most of a parallel kernel's), and
+#: which give the same bits, the chunks being independent; below this size a sweep takes
+#: about a millisecond on one thread
+PARALLEL_MIN_CELLS = 10_000
+
+
+def runs_parallel(n_cells: int) -> bool:
+    """Whether a mesh of ``n_cells`` cells takes the parallel variant of a kernel."""
+    return n_cells >= PARALLEL_MIN_CELLS
+
+
 #: decorator for serial kernels
 njit = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy")
 

@@ -150,9 +150,11 @@ def _components(n, a, b, differ):
     whether their orientations must differ. Returns each cell's
     root and its parity relative to the root, and the number of pairs that contradict
     the others (a non-orientable component)."""
-    parent = np.arange(n)
+    parent = np.empty(n, np.int64)
     parity = np.zeros(n, np.int64)
     size = np.ones(n, np.int64)
+    for i in range(n):  # a loop, not np.arange: numba's arange compiles for longer
+        parent[i] = i
     conflicts = 0
     for e in range(a.size):
         ra, pa = _find(parent, parity, a[e])

@@ -1,8 +1,24 @@
 """Small meshes shared by the tests."""
 
+from contextlib import contextmanager
+
 import numpy as np
 
+from localsmooth import _jit
 from localsmooth import generate as g
+
+
+@contextmanager
+def parallel_kernels(on: bool = True):
+    """Meshes of any size take the parallel variants of the sweep and the cells' scan
+    (``on``), or the serial ones (``on=False``): the thread-count tests' meshes are
+    smaller than :data:`localsmooth._jit.PARALLEL_MIN_CELLS`, which takes the serial."""
+    before = _jit.PARALLEL_MIN_CELLS
+    _jit.PARALLEL_MIN_CELLS = 0 if on else 2**62
+    try:
+        yield
+    finally:
+        _jit.PARALLEL_MIN_CELLS = before
 
 
 def perturbed(kind: str, n: int = 8, amplitude: float = 0.2, seed: int = 0):

@@ -21,7 +21,7 @@ from localsmooth import generate as g
 from localsmooth.cells import TABLES
 from localsmooth.metric.evaluate import cell_params, chunk_bounds, monitor_cells, monitor_chunks
 from localsmooth.solve.newton import sweep_params
-from localsmooth.solve.sweep import sweep_kernel
+from localsmooth.solve.sweep import parallel_sweep, sweep_kernel
 from localsmooth.solve.terms import term_buffers
 from localsmooth.topology.adjacency import Topology
 from localsmooth.topology.partition import block_graph, geometry_nodes, local_constraints, partition
@@ -125,7 +125,7 @@ def _emulated_sweeps(sm, n_parts, n_sweeps, exchange=True, chunks=None, method="
     v = np.full(t.conn.shape[0], 1.0 / t.conn.shape[0])
     cp = cell_params(th, v, TABLES.sigma[t.ctype], ctype=t.ctype)
     prm = sweep_params(0.9)
-    kern = sweep_kernel(sm.family, sm.plan.slide)
+    kern = sweep_kernel(sm.family, sm.plan.slide, parallel_sweep(t.conn.shape[0]))  # the variant a run takes
     scratch, moved = term_buffers(sm._max_pts, 4), np.zeros(4, np.int64)
     # the single process
     x = x0.copy()

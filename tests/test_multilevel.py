@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from meshes import perturbed
+from meshes import parallel_kernels, perturbed
 
 import localsmooth as ls
 from localsmooth import generate as g
@@ -501,9 +501,13 @@ def test_smooth_history_monotone_and_fixed_nodes_with_levels():
 def test_thread_count_independence(kind):
     pts, cells = square(kind, 16) if kind == "tri" else box(kind, 5)
     sm = ls.Smoother(pts, cells)
-    out = [sm.smooth(levels=20, cycle=cy, threads=t, max_iterations=5, tol=0).points
-           for cy in ("full", "adaptive") for t in (1, 2)]
+    with parallel_kernels():
+        out = [sm.smooth(levels=20, cycle=cy, threads=t, max_iterations=5, tol=0).points
+               for cy in ("full", "adaptive") for t in (1, 2)]
+    with parallel_kernels(False):  # the serial variants of the sweep and the scan: the same bits
+        out += [sm.smooth(levels=20, cycle=cy, max_iterations=5, tol=0).points for cy in ("full", "adaptive")]
     assert np.array_equal(out[0], out[1]) and np.array_equal(out[2], out[3])
+    assert np.array_equal(out[0], out[4]) and np.array_equal(out[2], out[5])
 
 
 def test_sliding_nodes_take_no_part_in_coarse_moves():

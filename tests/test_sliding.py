@@ -6,6 +6,7 @@ import meshio
 import numba
 import numpy as np
 import pytest
+from meshes import parallel_kernels
 
 import localsmooth as ls
 from localsmooth import generate as g
@@ -186,9 +187,12 @@ def test_3d_analytic_sphere_and_plane():
 def test_sliding_is_thread_count_independent():
     x, c, _ = box_with_slid_surface("hybrid", 5, 3)
     sm = ls.Smoother(x, c, boundary="slide")
-    a = sm.smooth(max_iterations=6, tol=0, threads=1)
-    b = sm.smooth(max_iterations=6, tol=0, threads=2)
-    assert np.array_equal(a.points, b.points)
+    with parallel_kernels():
+        a = sm.smooth(max_iterations=6, tol=0, threads=1)
+        b = sm.smooth(max_iterations=6, tol=0, threads=2)
+    with parallel_kernels(False):  # the serial variants: the same bits
+        s = sm.smooth(max_iterations=6, tol=0)
+    assert np.array_equal(a.points, b.points) and np.array_equal(a.points, s.points)
 
 
 def test_material_interfaces_are_kept():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from meshes import perturbed
+from meshes import parallel_kernels, perturbed
 
 from localsmooth import InvertedCellsError, Smoother, smooth
 from localsmooth import generate as g
@@ -103,10 +103,13 @@ def test_user_fixed_nodes_do_not_move(seed, n_fixed):
 def test_result_does_not_depend_on_thread_count(kind, seed, theta):
     pts, cells, _ = perturbed(kind, 16, 0.24, seed)
     sm = Smoother(pts, cells)
-    r1 = sm.smooth(theta=theta, max_iterations=6, tol=0, threads=1)
-    r2 = sm.smooth(theta=theta, max_iterations=6, tol=0, threads=2)
-    assert np.array_equal(r1.points, r2.points)
-    assert [h.energy for h in r1.history] == [h.energy for h in r2.history]
+    with parallel_kernels():
+        r1 = sm.smooth(theta=theta, max_iterations=6, tol=0, threads=1)
+        r2 = sm.smooth(theta=theta, max_iterations=6, tol=0, threads=2)
+    with parallel_kernels(False):  # the serial variants: the same bits
+        r3 = sm.smooth(theta=theta, max_iterations=6, tol=0)
+    assert np.array_equal(r1.points, r2.points) and np.array_equal(r1.points, r3.points)
+    assert [h.energy for h in r1.history] == [h.energy for h in r2.history] == [h.energy for h in r3.history]
 
 
 def test_tol_zero_runs_exactly_max_iterations():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from meshes import parallel_kernels
 
 import localsmooth as ls
 from localsmooth import generate as g
@@ -88,9 +89,12 @@ def test_hex_rules_both_smooth_a_twisted_block():
 def test_thread_count_independence_3d(kind):
     pts, cells, _ = perturbed_box(kind, 5, 0.3, 4)
     sm = ls.Smoother(pts, cells)
-    r1 = sm.smooth(max_iterations=4, tol=0, threads=1)
-    r2 = sm.smooth(max_iterations=4, tol=0, threads=2)
-    assert np.array_equal(r1.points, r2.points)
+    with parallel_kernels():
+        r1 = sm.smooth(max_iterations=4, tol=0, threads=1)
+        r2 = sm.smooth(max_iterations=4, tol=0, threads=2)
+    with parallel_kernels(False):  # the serial variants: the same bits
+        r3 = sm.smooth(max_iterations=4, tol=0)
+    assert np.array_equal(r1.points, r2.points) and np.array_equal(r1.points, r3.points)
 
 
 def test_volume_mesh_with_surface_cells_round_trip(tmp_path):

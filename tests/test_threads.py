@@ -1,6 +1,7 @@
 """Results do not depend on the number of threads: 1, 2, 3 and 4 threads give the same
 bits, for single-level sweeps, multilevel cycles (whose partial sums and wide updates
-are chunked), sliding boundaries and untangling. Runs in a fresh process with
+are chunked), sliding boundaries and untangling, and so do the serial variants of the
+sweep and the scan that small meshes take. Runs in a fresh process with
 ``NUMBA_NUM_THREADS=4``, whatever the machine's core count."""
 
 import json
@@ -14,8 +15,11 @@ SCRIPT = textwrap.dedent("""
     import json, sys
     import numpy as np
     import localsmooth as ls
+    from localsmooth import _jit
     from localsmooth import generate as g
     from localsmooth.solve import iteration
+
+    _jit.PARALLEL_MIN_CELLS = 0  # these small meshes too take the parallel kernels
 
     gains = []  # every coarse sweep's decrease of I_h, a sum over chunks, and its chunk count
     _coarse_sweep = iteration.coarse_sweep
@@ -55,7 +59,12 @@ SCRIPT = textwrap.dedent("""
             gains.clear()
             res.append(sm.smooth(threads=k, **run))
             seen.append(list(gains))
+        _jit.PARALLEL_MIN_CELLS = 2**62  # and the serial variants of the sweep and the scan
+        serial = sm.smooth(**run)
+        _jit.PARALLEL_MIN_CELLS = 0
         out[name] = {
+            "same_serial": np.array_equal(serial.points, res[0].points)
+            and [h.energy for h in serial.history] == [h.energy for h in res[0].history],
             "same_points": all(np.array_equal(r.points, res[0].points) for r in res),
             "same_history": all([(h.energy, h.q_min, h.moved, h.levels) for h in r.history]
                                 == [(h.energy, h.q_min, h.moved, h.levels) for h in res[0].history] for r in res),
@@ -79,5 +88,6 @@ def test_results_do_not_depend_on_the_thread_count():
         assert r["same_points"], name
         assert r["same_history"], name
         assert r["same_gains"], name
+        assert r["same_serial"], name
     assert out["tri_cycles"]["levels"] > 1 and out["hex_cycles"]["levels"] > 1
     assert out["tri_sweeps"]["levels"] == 1

@@ -27,7 +27,7 @@ from ..cells import TABLES
 from ..metric.evaluate import monitor_cells
 from ..result import IterationRecord
 from .newton import sweep_params
-from .sweep import sweep_kernel
+from .sweep import parallel_sweep, sweep_kernel
 from .terms import term_buffers
 
 
@@ -125,7 +125,7 @@ class DistributedIterations:
         plan, x, cp, con = self.plan, self.x, self.cp, self.con
         topo = plan.topology
         prm = sweep_params(self.safety, eps)
-        sweep = sweep_kernel(plan.family, plan.slide)
+        sweep = sweep_kernel(plan.family, plan.slide, parallel_sweep(plan.topology.conn.shape[0]))
         moved = self.moved
         n_moved = 0
         t_fine = time.perf_counter()

@@ -20,7 +20,7 @@ from .extrapolation import CYCLE_EXTRAPOLATION, extrapolate_cycle
 from .multilevel import coarse_scratch, coarse_sweep
 from .newton import sweep_params
 from .sliding import callable_sweep
-from .sweep import sweep_kernel
+from .sweep import parallel_sweep, sweep_kernel
 from .terms import term_buffers
 
 #: fine sweeps after the coarse levels of a multilevel cycle: the fine sweep is cheap
@@ -102,7 +102,7 @@ class Iterations:
         t_fine = time.perf_counter()
         n_fine = CYCLE_FINE_SWEEPS if visited else 1
         moved = self.moved
-        sweep = sweep_kernel(plan.family, plan.slide)
+        sweep = sweep_kernel(plan.family, plan.slide, parallel_sweep(topo.conn.shape[0]))
         for _ in range(n_fine):
             sweep(x, topo, TABLES, plan.colour_ptr, plan.block_ptr, plan.colour_nodes, cp, prm, self.con,
                   self.scratch, moved)

@@ -1,10 +1,16 @@
 """The parallel Gauss-Seidel sweep: colour by colour, free and sliding nodes.
 
 The sweep is compiled per *variant*: the cell family of the mesh
-(:data:`localsmooth.cells.FAMILY_NAMES`) and whether any swept node slides. Each
-variant is a kernel of its own, compiled the first time a mesh needs it and cached on
-disk under its own name (``sweep_<family>[_slide]``), so a triangle mesh never compiles
-the quadrilateral, 3D, hexahedron or sliding paths. The variants share one source
+(:data:`localsmooth.cells.FAMILY_NAMES`), whether any swept node slides, and whether
+the chunks of a colour run in parallel. Each variant is a kernel of its own, compiled
+the first time a mesh needs it and cached on disk under its own name
+(``sweep_<family>[_slide][_serial]``), so a triangle mesh never compiles the
+quadrilateral, 3D, hexahedron or sliding paths. Meshes of fewer than
+:data:`localsmooth._jit.PARALLEL_MIN_CELLS` cells take the serial variant: the same
+loops, the chunks one after another, which numba compiles in well under half the time
+of the parallel one, for sweeps of a few milliseconds at most; the chunks of one colour
+share no cell, so both variants give the same points, bit for bit
+(tests/test_sweep_oracle.py). The variants share one source
 (:func:`_sweep_kernel`): the family, the dimension and the flag are constants of the
 compiled code, and numba leaves out the branches they rule out before it types the
 code. Both functional forms (barrier, and penalised while untangling: ``prm.eps > 0``)
@@ -17,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._jit import njit_parallel
+from .._jit import njit, njit_parallel, runs_parallel
 from ..cells import F_HEX, F_MIXED_3D, F_TETRA, FAMILY_NAMES, HEX
 from ..cells import family as cell_family
 from ..topology.constraints import CALLABLE, UNCONSTRAINED
@@ -33,13 +39,20 @@ from .terms import (
 )
 
 
-def kernel_name(fam: int, slide: bool) -> str:
+def parallel_sweep(n_cells: int) -> bool:
+    """Whether a mesh (or a process's piece) of ``n_cells`` cells sweeps in parallel
+    (:func:`localsmooth._jit.runs_parallel`)."""
+    return runs_parallel(n_cells)
+
+
+def kernel_name(fam: int, slide: bool, parallel: bool = True) -> str:
     """The name of a sweep variant (and of its files in the numba cache)."""
-    return "sweep_" + FAMILY_NAMES[fam] + ("_slide" if slide else "")
+    return "sweep_" + FAMILY_NAMES[fam] + ("_slide" if slide else "") + ("" if parallel else "_serial")
 
 
-def _sweep_kernel(fam: int, slide: bool):
-    """The sweep variant for cell family ``fam``, with sliding nodes or not."""
+def _sweep_kernel(fam: int, slide: bool, parallel: bool = True):
+    """The sweep variant for cell family ``fam``, with sliding nodes or not, parallel
+    over the chunks of a colour or not."""
     dim = 2 if fam < F_TETRA else 3
     # the hexahedron corner rule's vector path: in meshes that may have such cells
     hex_path = fam == F_HEX or fam == F_MIXED_3D
@@ -102,9 +115,9 @@ def _sweep_kernel(fam: int, slide: bool):
                     k += line_search(i, x, b, m, dim, e0, g0, g1, g2, p0, p1, p2, prm, eps)
                 moved[ch] += k
 
-    sweep.__name__ = sweep.__qualname__ = kernel_name(fam, slide)
+    sweep.__name__ = sweep.__qualname__ = kernel_name(fam, slide, parallel)
     sweep.__doc__ = SWEEP_DOC
-    return njit_parallel(sweep)
+    return njit_parallel(sweep) if parallel else njit(sweep)
 
 
 SWEEP_DOC = """One Gauss-Seidel sweep over all colours; ``moved[chunk]`` counts moved nodes.
@@ -125,9 +138,9 @@ sliding node's in the sliding step (:mod:`localsmooth.solve.sliding`). A node in
 _KERNELS: dict = {}
 
 
-def sweep_kernel(fam: int, slide: bool):
+def sweep_kernel(fam: int, slide: bool, parallel: bool = True):
     """The compiled sweep variant (made on first use; compiled at its first call)."""
-    key = (int(fam), bool(slide))
+    key = (int(fam), bool(slide), bool(parallel))
     k = _KERNELS.get(key)
     if k is None:
         k = _KERNELS[key] = _sweep_kernel(*key)
@@ -140,12 +153,16 @@ def slides(con, nodes) -> bool:
     return bool(np.any(con.kind[nodes] != UNCONSTRAINED))
 
 
-def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved, *, fam=None, slide=None):
+def sweep(x, topo, tab, dim, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved, *, fam=None, slide=None,
+          parallel=None):
     """One sweep by the variant that the mesh and ``prm`` need (:func:`sweep_kernel`).
-    ``fam`` (the cell family) and ``slide`` (:func:`slides`) are found from the
-    arrays unless given; a caller that sweeps many times gives them."""
+    ``fam`` (the cell family), ``slide`` (:func:`slides`) and ``parallel``
+    (:func:`parallel_sweep`) are found from the arrays unless given; a caller that
+    sweeps many times gives them."""
     if fam is None:
         fam = cell_family(dim, topo.ctype)
     if slide is None:
         slide = slides(con, nodes)
-    sweep_kernel(fam, slide)(x, topo, tab, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved)
+    if parallel is None:
+        parallel = parallel_sweep(topo.conn.shape[0])
+    sweep_kernel(fam, slide, parallel)(x, topo, tab, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved)

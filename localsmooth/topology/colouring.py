@@ -86,7 +86,10 @@ def _greedy_block_colours(nbr, count):
     none of its already coloured neighbours has."""
     n = count.shape[0]
     colour = np.full(n, -1, np.int64)
-    forbidden = np.full((count.max() if n else 0) + 2, -1, np.int64)
+    most = 0  # a loop, not count.max(): numba's max compiles for longer than this kernel
+    for b in range(n):
+        most = max(most, count[b])
+    forbidden = np.full(most + 2, -1, np.int64)
     for b in range(n):
         for q in range(count[b]):
             o = nbr[b, q]
