@@ -40,6 +40,8 @@ def read(path, file_format: str | None = None):
     if (file_format or ("vtu" if path.lower().endswith(".vtu") else None)) == "vtu":
         try:
             mesh = vtu.read(path)  # an uncompressed file with raw appended data, read directly
+        except vtu.TruncatedError as exc:
+            raise MeshReadError(f"{path}: cannot be read as a mesh ({exc})") from exc
         except (OSError, ValueError) as exc:
             raise MeshReadError(f"{path}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from exc
         if mesh is not None:

@@ -154,12 +154,17 @@ def write(path, mesh) -> None:
 _APPENDED = b"<AppendedData"
 
 
+class TruncatedError(ValueError):
+    """A raw appended VTU file whose arrays run past its end (a cut-off copy or write)."""
+
+
 def read(path):
     """The :class:`meshio.Mesh` that ``meshio.read`` gives for ``path``, or ``None`` where
     this reader leaves the file to meshio: anything but one piece of an unstructured
     grid whose arrays all lie uncompressed in raw appended data, with cells of the types
     of :data:`VTK_CELL_TYPES` (the files :func:`write` writes, and VTK's own with
-    compression off). The arrays are views of one buffer holding the file, writable."""
+    compression off). The arrays are views of one buffer holding the file, writable.
+    Raises :class:`TruncatedError` if such a file's arrays run past its end."""
     import meshio
 
     size = os.path.getsize(path)
@@ -197,7 +202,15 @@ def read(path):
         if da.tag != "DataArray" or da.get("format") != "appended" or t is None:
             raise LookupError
         offset = int(da.get("offset"))
+        if offset < 0:
+            raise ValueError
+        if offset + header.itemsize > len(buf):
+            raise TruncatedError(f"array {da.get('Name')!r} starts at byte {offset} of the appended data, "
+                                 f"which has {len(buf)}: the file is truncated")
         nbytes = int(np.frombuffer(buf, header, 1, offset)[0])
+        if offset + header.itemsize + nbytes > len(buf):
+            raise TruncatedError(f"array {da.get('Name')!r} ({nbytes} bytes at byte {offset}) runs past the end "
+                                 f"of the appended data ({len(buf)} bytes): the file is truncated")
         a = np.frombuffer(buf, t.newbyteorder(order), nbytes // t.itemsize, offset + header.itemsize)
         if not a.dtype.isnative:
             a = a.astype(a.dtype.newbyteorder("="))
@@ -215,6 +228,8 @@ def read(path):
         cell_arrays = {da.get("Name"): data(da) for da in sections["Cells"]}
         point_data = {da.get("Name"): data(da) for da in sections.get("PointData", [])}
         cell_raw = {da.get("Name"): data(da) for da in sections.get("CellData", [])}
+    except TruncatedError:
+        raise
     except (LookupError, ValueError, TypeError):
         return None
     if set(cell_arrays) != {"connectivity", "offsets", "types"}:

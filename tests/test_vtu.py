@@ -7,6 +7,7 @@ import pytest
 import meshio
 
 from localsmooth import io, vtu
+from localsmooth.errors import MeshReadError
 
 #: nodes per cell of every type the writer takes
 NODES = {"vertex": 1, "line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8, "wedge": 6,
@@ -194,3 +195,15 @@ def test_the_reader_reads_what_vtk_writes(tmp_path):
     assert np.array_equal(got.points[:, :2], p) and np.array_equal(got.cells[0].data, tri)
     assert np.array_equal(got.cell_data["q"][0], np.arange(len(tri)) / 10)
     _same(got, meshio.read(tmp_path / "vtk.vtu"))
+
+
+def test_a_truncated_file_is_refused_by_name(tmp_path):
+    p, tri = _triangles(5)
+    mesh = meshio.Mesh(p, [("triangle", tri)], cell_data={"q": [np.linspace(0, 1, len(tri))]})
+    vtu.write(tmp_path / "whole.vtu", mesh)
+    data = (tmp_path / "whole.vtu").read_bytes()
+    (tmp_path / "cut.vtu").write_bytes(data[: len(data) - 200])  # the last arrays cut short
+    with pytest.raises(vtu.TruncatedError, match="'q'.*runs past the end"):
+        vtu.read(tmp_path / "cut.vtu")
+    with pytest.raises(MeshReadError, match=r"cut\.vtu.*truncated"):
+        io.read(tmp_path / "cut.vtu")
