@@ -8,9 +8,10 @@ the first time a mesh needs it and cached on disk under its own name
 quadrilateral, 3D, hexahedron or sliding paths. Meshes of fewer than
 :data:`localsmooth._jit.PARALLEL_MIN_CELLS` cells take the serial variant: the same
 loops, the chunks one after another, which numba compiles in well under half the time
-of the parallel one, for sweeps of a few milliseconds at most; the chunks of one colour
-share no cell, so both variants give the same points, bit for bit
-(tests/test_sweep_oracle.py). The variants share one source
+of the parallel one, for sweeps of about a millisecond; the chunks of one colour share
+no cell, so both variants give the same points, bit for bit (the thread-count tests
+compare them: tests/test_threads.py, test_smooth.py, test_smooth3d.py,
+test_sliding.py, test_multilevel.py). The variants share one source
 (:func:`_sweep_kernel`): the family, the dimension and the flag are constants of the
 compiled code, and numba leaves out the branches they rule out before it types the
 code. Both functional forms (barrier, and penalised while untangling: ``prm.eps > 0``)
