@@ -265,11 +265,23 @@ def node_graph(topo):
 def coarse_graph(ptr, adj, agg, na):
     """The graph of the next level: aggregates joined when an edge joins their members
     (rows sorted, no loops)."""
-    order = np.argsort(agg, kind="stable")  # members of each aggregate, ascending
     m_ptr = np.zeros(na + 1, np.int64)
     np.cumsum(np.bincount(agg, minlength=na), out=m_ptr[1:])
     return _two_passes(na, na, True, _NONE2, _NONE, _NONE, _NONE, _NONE, _NONE2, _NONE3, ptr, adj, agg, m_ptr,
-                       order.astype(np.int64))
+                       _members(agg, m_ptr))
+
+
+@njit
+def _members(agg, m_ptr):
+    """The nodes of each aggregate, ascending, at ``m_ptr[a]:m_ptr[a + 1]`` (a counting
+    sort of ``agg``: the stable argsort)."""
+    fill = m_ptr[:-1].copy()
+    out = np.empty(agg.size, np.int64)
+    for i in range(agg.size):
+        a = agg[i]
+        out[fill[a]] = i
+        fill[a] += 1
+    return out
 
 
 @njit
@@ -512,6 +524,8 @@ def _cell_pass(phi_ptr, phi_dof, renum, size, conn, ctype, n_verts, n_q, dstamp,
         bs = bstamp[ch]
         bl = blist[ch]
         pts = points[ch]
+        prev = np.empty(bl.size, np.int64)
+        n_prev = -1
         for c in range((n_cells * ch) // n_ch, (n_cells * (ch + 1)) // n_ch):
             t = ctype[c]
             nq = n_q[t]
@@ -529,9 +543,21 @@ def _cell_pass(phi_ptr, phi_dof, renum, size, conn, ctype, n_verts, n_q, dstamp,
                         bs[b] = c
                         bl[nb] = b
                         nb += 1
+            # the cells of a piece come in a local order, so a cell mostly touches the very
+            # blocks of the cell before it: then its pairs are marked already
+            same = nb == n_prev
             for p in range(nb):
+                if same and bl[p] != prev[p]:
+                    same = False
+                prev[p] = bl[p]
+            n_prev = nb
+            if same:
+                continue
+            for p in range(nb):
+                row = conflict[bl[p]]
                 for q in range(nb):
-                    conflict[bl[p], bl[q]] = 1
+                    if row[bl[q]] == 0:  # read first: no write to a line another piece may read
+                        row[bl[q]] = 1
 
 
 def support_and_conflicts(phi_ptr, phi_dof, n_dofs, size, topo, renum=None):
@@ -556,6 +582,32 @@ def block_size(n_dofs: int, n_free: int) -> int:
     nodes: about :data:`COARSE_BLOCK_NODES` fine nodes' worth of aggregates, and at
     least 64 blocks (so that every colour has blocks to share among threads)."""
     return max(1, min(COARSE_BLOCK_NODES * n_dofs // max(1, n_free), n_dofs // 64))
+
+
+@njit
+def _kept_rows(ptr, col, val, keep, drop):
+    """CSR ``ptr, col, val`` with the rows not in ``keep`` emptied and the entries below
+    ``drop`` removed (order kept)."""
+    n = ptr.size - 1
+    out_ptr = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        m = 0
+        if keep[i]:
+            for e in range(ptr[i], ptr[i + 1]):
+                if val[e] >= drop:
+                    m += 1
+        out_ptr[i + 1] = out_ptr[i] + m
+    out_col = np.empty(out_ptr[n], col.dtype)
+    out_val = np.empty(out_ptr[n], val.dtype)
+    q = 0
+    for i in range(n):
+        if keep[i]:
+            for e in range(ptr[i], ptr[i + 1]):
+                if val[e] >= drop:
+                    out_col[q] = col[e]
+                    out_val[q] = val[e]
+                    q += 1
+    return out_ptr, out_col, out_val
 
 
 def _level(phi_ptr, phi_dof, phi_val, renum, n_dofs, n_free, topo) -> Level:
@@ -584,14 +636,9 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
     ``max_levels`` levels in all (the fine one included).
     """
     t0 = time.perf_counter()
-    n = topo.node_ptr.size - 1
     ptr, adj = node_graph(topo)
     held = ~np.asarray(movable, dtype=bool)
-    # Phi_0: identity on the movable nodes
-    phi_ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(~held, out=phi_ptr[1:])
-    phi_col = np.flatnonzero(~held).astype(np.int64)
-    phi_val = np.ones(phi_col.size)
+    phi_ptr = phi_col = phi_val = None  # Phi_0: the identity on the movable nodes
     n_free = int((~held).sum())
     n_fine = n_free
     levels = []
@@ -603,16 +650,22 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
         if na_free == 0 or na_free > MIN_COARSENING * n_free:
             break
         p_ptr, p_col, p_val = _prolongator(ptr, adj, agg, held_agg, OMEGA)
-        for _ in range(SMOOTHING_STEPS - 1):
-            # one more damped Jacobi step on the level's graph (held rows stay zero)
+        if SMOOTHING_STEPS > 1:
+            # more damped Jacobi steps on the level's graph (held rows stay zero)
             j_ptr, j_col, j_val = _jacobi(ptr, adj, held, OMEGA)
-            p_ptr, p_col, p_val = compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
-        phi_ptr, phi_col, phi_val = compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
+            for _ in range(SMOOTHING_STEPS - 1):
+                p_ptr, p_col, p_val = compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
+        if levels:
+            phi_ptr, phi_col, phi_val = compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
+        else:
+            # Phi_0 is the identity on the movable nodes: Phi_1 is P with the rows of held
+            # nodes emptied and the entries below DROP removed (what the product gives)
+            phi_ptr, phi_col, phi_val = _kept_rows(p_ptr, p_col, p_val, ~held, DROP)
         # dofs numbered among the movable aggregates only
         renum = np.cumsum(~held_agg) - 1
         levels.append(_level(phi_ptr, phi_col, phi_val, renum, na_free, n_fine, topo))
         # graph of the next level
         ptr, adj = coarse_graph(ptr, adj, agg, na)
         held = held_agg
-        n, n_free = na, na_free
+        n_free = na_free
     return Hierarchy(tuple(levels), time.perf_counter() - t0)
