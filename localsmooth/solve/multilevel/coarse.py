@@ -758,7 +758,7 @@ def _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, 
         _apply(a_dof, x, lev, dim, t, d0, d1, d2)
         return e0 - et
     n_tr = de.shape[0]
-    s_min = 0
+    s_min = np.int64(0)  # not the literal 0: the trial kernels would compile a second time for it
     for lo in range(0, N_TRIALS, n_tr):
         if s_min >= lo + n_tr:
             continue
@@ -834,7 +834,7 @@ def _wide_line_search(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, part, 
     if not gp < 0.0:
         return 0.0
     n_tr = de.shape[1]
-    s_min = 0
+    s_min = np.int64(0)  # not the literal 0: the trial kernels would compile a second time for it
     for lo in range(0, N_TRIALS, n_tr):
         if s_min >= lo + n_tr:
             continue
