@@ -90,7 +90,7 @@ njit_reduce = numba.njit(cache=True, fastmath=FASTMATH | {"reassoc"}, nogil=True
 # on the number of threads.
 
 _POOLS: dict = {}
-_NO_PARFOR = r"(?s).*.parallel=True. was specified but no transformation"  # after numba's markup
+_NO_PARFOR = r"\s*The keyword argument .parallel=True. was specified but no transformation"
 
 
 def _pool(n: int) -> ThreadPoolExecutor:

@@ -29,7 +29,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from ..._jit import njit, njit_inline, njit_leaf, njit_parallel, run_shared, runs_parallel, workers_for
+from ..._jit import njit, njit_inline, njit_leaf, njit_parallel
 from ...cells import MAX_Q, QUAD, TRIANGLE
 from ...metric.evaluate import coef, jacobian_2d, jacobian_3d, quad_corner, quad_edges
 from ...metric.local import (
@@ -882,9 +882,7 @@ def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
 
 
 def _colour_update_kernel(cf: int):
-    # numba's parallel options over a plain loop (as the fine sweep, solve/sweep.py): the
-    # chunks are shared out over Python threads, and no parallel region is compiled
-    def colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count, first, step):
+    def colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
         n_chunks = wk.shape[0]
         cap = scratch.shape[2]
         block_ptr = lev.block_ptr
@@ -892,16 +890,16 @@ def _colour_update_kernel(cf: int):
         # with fewer blocks than chunks, a chunk holds one block or none, spread evenly over
         # the chunks (and so over the threads), and the wide dofs have moved already
         few = count < n_chunks
-        row = dense[first]
-        buf = scratch[first]
-        for ch in range((n_chunks * first) // step, (n_chunks * (first + 1)) // step):
+        for ch in prange(n_chunks):
             lo = start + (count * ch) // n_chunks
             hi = start + (count * (ch + 1)) // n_chunks
+            tid = numba.get_thread_id()
+            row = dense[tid]
             for jj in range(block_ptr[lo], block_ptr[hi]):
                 a = dofs[jj]
                 if few and lev.dof_points[a] > cap:
                     continue
-                g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], buf, row)
+                g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
                 if g > 0.0:
                     gain[ch, 0] += g
                     gain[ch, 1] += 1.0
@@ -911,14 +909,13 @@ def _colour_update_kernel(cf: int):
     return njit_parallel(colour_update)
 
 
-COLOUR_UPDATE_DOC = """Moves of the dofs of the blocks ``start:start + count`` (one colour) in the chunks
-    ``first * n // step`` to ``(first + 1) * n // step`` of the ``n = wk.shape[0]`` fixed
-    chunks (share ``first`` of ``step``: :func:`localsmooth._jit.run_shared`), the dofs of
-    a block one after another, adding each chunk's energy decrease and number of moved
-    dofs to ``gain[chunk]``; with ``count`` below the number of chunks, at most one block
-    per chunk, spread evenly over the chunks, skipping dofs whose support does not fit
-    the buffer (see :func:`coarse_sweep`). ``dense`` has a zero row and ``scratch`` a
-    buffer for each share (row ``first``)."""
+COLOUR_UPDATE_DOC = """Moves of the dofs of the blocks ``start:start + count`` (one colour): the blocks in
+    parallel over ``wk.shape[0]`` fixed chunks, the dofs of a block one after another,
+    adding each chunk's energy decrease and number of moved dofs to ``gain[chunk]``;
+    with ``count`` below the number of chunks, at most one block per chunk, spread
+    evenly over the chunks, skipping dofs whose support does not fit the buffer (see
+    :func:`coarse_sweep`). ``dense`` has one zero
+    row per thread, ``scratch`` one buffer per thread."""
 
 # the parallel kernels of each coarse family (called from Python by coarse_sweep)
 WIDE_UPDATE = tuple(_wide_update_kernel(cf) for cf in range(len(CF_NAMES)))
@@ -935,15 +932,12 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
     points)``: a buffer serves one update at a time) run first, one after another,
     each over parallel chunks of its nodes (:func:`wide_update`, with ``part``
     ``(chunks, 11)``). Either way the result does not depend on the number of threads
-    (the decreases are summed per chunk and then in chunk order). A colour's chunks are
-    shared out over Python threads on meshes of at least
-    :data:`localsmooth._jit.PARALLEL_MIN_CELLS` cells (:func:`localsmooth._jit.run_shared`).
-    ``dense`` is ``(threads, nodes)`` of zeros (:func:`dense_scratch`), ``gain``
-    ``(chunks, 2)`` scratch; :func:`coarse_scratch` makes them all."""
+    (the decreases are summed per chunk and then in chunk order). ``dense`` is
+    ``(threads, nodes)`` of zeros (:func:`dense_scratch`), ``gain`` ``(chunks, 2)``
+    scratch; :func:`coarse_scratch` makes them all."""
     n_chunks = wk.shape[0]
     cf = _cf_of(dim, cp)
     wide_update, colour_update = WIDE_UPDATE[cf], COLOUR_UPDATE[cf]
-    workers = workers_for(min(n_chunks, dense.shape[0], scratch.shape[0])) if runs_parallel(topo.conn.shape[0]) else 1
     gain[:] = 0.0
     for col in range(lev.colour_ptr.size - 1):
         start = int(lev.colour_ptr[col])
@@ -955,7 +949,7 @@ def coarse_sweep(x, topo, tab, dim, lev, cp, prm, wk, de, scratch, dense, gain, 
                     if g > 0.0:
                         gain[0, 0] += g
                         gain[0, 1] += 1.0
-        run_shared(colour_update, (x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count), workers)
+        colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count)
     return float(gain[:, 0].sum()), int(gain[:, 1].sum())
 
 
