@@ -8,11 +8,7 @@ machine pays for compilation.
 
 from __future__ import annotations
 
-import warnings
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
-from numba.core.errors import NumbaPerformanceWarning
 
 FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
@@ -77,75 +73,3 @@ njit_leaf = numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="n
 #: so results do not depend on threads, nor on the cache
 njit_reduce = numba.njit(cache=True, fastmath=FASTMATH | {"reassoc"}, nogil=True, error_model="numpy",
                          forceinline=True)
-
-
-# ----------------------------------------------------------------------------
-# kernels run by Python threads
-#
-# A kernel compiled without a parallel region (no ``prange``) and called from several
-# Python threads at once runs in parallel: the kernels release the GIL (``nogil``).
-# numba then compiles no parallel region for it, which took more than half of the
-# compile time of the parallel kernels. The work is cut into fixed chunks; each thread
-# takes every ``workers``-th chunk, so a result defined chunk by chunk does not depend
-# on the number of threads.
-
-_POOLS: dict = {}
-_NO_PARFOR = r"\s*The keyword argument .parallel=True. was specified but no transformation"
-
-
-def _pool(n: int) -> ThreadPoolExecutor:
-    pool = _POOLS.get(n)
-    if pool is None:
-        pool = _POOLS[n] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="localsmooth")
-    return pool
-
-
-def workers_for(n_chunks: int) -> int:
-    """Threads that share ``n_chunks`` chunks: numba's thread count (``numba.set_num_threads``,
-    ``NUMBA_NUM_THREADS``), at most one per chunk."""
-    return max(1, min(numba.get_num_threads(), int(n_chunks)))
-
-
-def _wait(futures) -> None:
-    """Wait for every one of ``futures``, also when interrupted (Ctrl-C), so that no
-    thread still writes to the arrays when the caller goes on; then raise the first
-    error, or the interruption."""
-    interrupted = False
-    error = None
-    for f in futures:
-        while True:
-            try:
-                f.result()
-                break
-            except KeyboardInterrupt:
-                interrupted = True
-            except BaseException as exc:  # noqa: BLE001 - raised below, after every thread is done
-                error = error or exc
-                break
-    if error is not None:
-        raise error
-    if interrupted:
-        raise KeyboardInterrupt
-
-
-def run_shared(kernel, args: tuple, workers: int, *extra) -> None:
-    """``kernel(*args, *extra, w, workers)`` for ``w = 0 .. workers - 1`` at once, ``w = 0``
-    in the calling thread: each call does its share of the chunks. A kernel's first call
-    in a process (which compiles it, or loads it from the cache) runs in the calling
-    thread, without numba's notice that its parallel options found no parallel loop:
-    these kernels take the options for the code they give, not for a parallel region."""
-    if not kernel.signatures:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=_NO_PARFOR, category=NumbaPerformanceWarning)
-            for w in range(workers):
-                kernel(*args, *extra, w, workers)
-        return
-    if workers <= 1:
-        kernel(*args, *extra, 0, 1)
-        return
-    pool = _pool(workers - 1)
-    futures = [pool.submit(kernel, *args, *extra, w, workers) for w in range(1, workers)]
-    try:
-        kernel(*args, *extra, 0, workers)
-    finally:
-        _wait(futures)

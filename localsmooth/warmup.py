@@ -15,6 +15,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from . import _jit
 from . import generate as g
 from . import incidence
 from .cells import (
@@ -128,27 +129,34 @@ def _run_variants(fam: int, report) -> list:
     holder = {}
 
     def setup():
-        holder["free"] = Smoother(p, cells)  # and the scan of the quality report
+        holder["free"] = Smoother(p, cells)  # the small mesh's serial scan
         holder["slide"] = Smoother(p, cells, boundary="slide")
+        before = _jit.PARALLEL_MIN_CELLS
+        _jit.PARALLEL_MIN_CELLS = 0
+        try:
+            holder["free"].quality()  # and the parallel scan of large meshes
+        finally:
+            _jit.PARALLEL_MIN_CELLS = before
 
     steps.append(_timed(f"set-up and quality scans ({name})", setup, report))
     for slide in (False, True):
-        sm = holder["slide" if slide else "free"]
-        tp = sm.topology
-        x = _internal_points(sm)
-        n = tp.ctype.size
-        cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
-        chunks = 8
-        scratch = term_buffers(sm.plan.max_points, chunks)
-        moved = np.zeros(chunks, np.int64)
-        kernel = sweep_kernel(fam, slide, parallel=False)  # one compiled kernel, on any number of threads
+        for parallel in (False, True):  # small meshes take the serial variant, large ones the parallel
+            sm = holder["slide" if slide else "free"]
+            tp = sm.topology
+            x = _internal_points(sm)
+            n = tp.ctype.size
+            cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
+            chunks = 8
+            scratch = term_buffers(sm.plan.max_points, chunks)
+            moved = np.zeros(chunks, np.int64)
+            kernel = sweep_kernel(fam, slide, parallel)
 
-        def call(kernel=kernel, x=x, sm=sm, tp=tp, cp=cp, scratch=scratch, moved=moved):
-            for eps in (0.0, 1e-3):  # the barrier and the penalised form
-                kernel(x.copy(), tp, TABLES, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp,
-                       sweep_params(0.9, eps), sm.constraints, scratch, moved)
+            def call(kernel=kernel, x=x, sm=sm, tp=tp, cp=cp, scratch=scratch, moved=moved):
+                for eps in (0.0, 1e-3):  # the barrier and the penalised form
+                    kernel(x.copy(), tp, TABLES, sm.colour_ptr, sm.block_ptr, sm.colour_nodes, cp,
+                           sweep_params(0.9, eps), sm.constraints, scratch, moved)
 
-        steps.append(_timed(kernel_name(fam, slide), call, report))
+            steps.append(_timed(kernel_name(fam, slide, parallel), call, report))
     return steps
 
 

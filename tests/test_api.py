@@ -80,9 +80,9 @@ def test_repeated_calls_reuse_topology_and_compiled_kernels(monkeypatch):
     monkeypatch.setattr(driver, "node_adjacency", lambda *a: built.append(1) or real(*a))
     sm = ls.Smoother(pts, cells)
     sm.smooth(max_iterations=2)
-    kernels_used = (sweep_module.sweep_kernel(sm.family, False), evaluate_mod.SCAN_KERNELS[sm.family])
+    kernels_used = (sweep_module.sweep_kernel(sm.family, False, False), evaluate_mod.SERIAL_SCAN_KERNELS[sm.family])
     compiled = [len(k.signatures) for k in kernels_used]
-    assert min(compiled) > 0
+    assert min(compiled) > 0  # the small mesh's variants, the serial ones
     for seed in range(3):
         p2, _, _ = perturbed("mixed", 10, 0.2, 10 + seed)
         r = sm.smooth(p2, max_iterations=2)

@@ -78,17 +78,18 @@ def test_runs_compile_only_their_family_and_the_cache_works_without_a_writable_p
     assert compiled > 0
     cache = home / "numba"
     names = _entries(cache)
-    # the fallback cache holds the kernels (one of each: any mesh and thread count runs it)
-    assert any(n.endswith("sweep.sweep_triangle") for n in names), names
-    assert any(n.endswith("scan_cells_triangle") for n in names), names
+    # the fallback cache holds the kernels, the small mesh's serial variants
+    assert any(n.endswith("sweep.sweep_triangle_serial") for n in names), names
+    assert any(n.endswith("scan_cells_triangle_serial") for n in names), names
+    assert not [n for n in names if n.endswith("sweep.sweep_triangle")], names  # not the parallel one
     for word in ("3d", "tetra", "hex", "quad", "mixed", "slide", "coarse", "hierarchy", "multilevel"):
         assert not [n for n in names if word in n.lower()], (word, names)
     assert run("tri") == (0, tri_points)  # everything loaded from the cache, and the same bits
     compiled, tet_points = run("tet")
     assert compiled > 0
     names = _entries(cache)
-    assert any(n.endswith("sweep.sweep_tetra") for n in names)
-    assert any(n.endswith("scan_cells_tetra") for n in names)
+    assert any(n.endswith("sweep.sweep_tetra_serial") for n in names)
+    assert any(n.endswith("scan_cells_tetra_serial") for n in names)
     assert not [n for n in names if "hex" in n.lower()], names
     # kernels compiled in the process and the same kernels loaded from the cache give the
     # same bits (a sum compiled with reassociation and called, not inlined, did not)
@@ -107,8 +108,8 @@ def test_families_for_cell_names():
 
 def test_compile_command(capsys):
     """``localsmooth compile --cells triangle``: a line per kernel (the set-up of large
-    meshes, the set-up and the scan, then the two sweep variants of triangles: sliding or
-    not) and the total; nothing of other families. A second call
+    meshes, the set-up and both scans, then the four sweep variants of triangles: sliding
+    or not, serial or parallel) and the total; nothing of other families. A second call
     finds everything in the cache."""
     import io
 
@@ -117,13 +118,14 @@ def test_compile_command(capsys):
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("compiling the kernels into ")
     steps = [ln.split()[0] for ln in lines[1:-1]]
-    assert steps == ["set-up", "set-up", "sweep_triangle", "sweep_triangle_slide"], lines
+    assert steps == ["set-up", "set-up", "sweep_triangle_serial", "sweep_triangle", "sweep_triangle_slide_serial",
+                     "sweep_triangle_slide"], lines
     assert "large meshes" in lines[1]
-    assert lines[-1].startswith("done in ") and "of 4 step(s) compiled" in lines[-1]
+    assert lines[-1].startswith("done in ") and "of 6 step(s) compiled" in lines[-1]
     out = io.StringIO()
     assert main(["compile", "--cells", "triangle", "--no-multilevel", "-q"], out=out) == EXIT_OK
     lines = out.getvalue().splitlines()
-    assert len(lines) == 2 and "0 of 4 step(s) compiled" in lines[-1], lines
+    assert len(lines) == 2 and "0 of 6 step(s) compiled" in lines[-1], lines
     err = io.StringIO()
     assert main(["compile", "--cells", "hexagon"], out=io.StringIO(), err=err) == EXIT_USAGE
     assert "unknown cell type 'hexagon'" in err.getvalue()

@@ -18,8 +18,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import prange
 
-from .._jit import njit_inline, njit_leaf, njit_parallel, run_shared, runs_parallel, workers_for
+from .._jit import njit, njit_inline, njit_leaf, njit_parallel, runs_parallel
 from ..cells import F_HEX, F_MIXED_3D, F_QUAD, F_TETRA, F_TRIANGLE, FAMILY_NAMES, HEX, QUAD, TABLES, TETRA, TRIANGLE
 from ..cells import family as cell_family
 from ..cells import types_present
@@ -401,11 +402,10 @@ def _cell_values(x, conn, ctype, tab, dim, cp, eps, c, fam, th, v):
     return emax, bmax, dmin, ninv, esum, dsum
 
 
-def _scan_kernel(fam: int):
+def _scan_kernel(fam: int, parallel: bool = True):
     dim = 2 if fam < F_TETRA else 3
 
-    def scan_cells(x, conn, ctype, tab, cp, eps, bounds, out, dest, q_theta, q_0, det_min, n_inv, energy, det_sum,
-                   first, step):
+    def scan_cells(x, conn, ctype, tab, cp, eps, bounds, out, dest, q_theta, q_0, det_min, n_inv, energy, det_sum):
         n_chunks = out.shape[0]
         n = conn.shape[0]
         rel = out.shape[1] > 5
@@ -415,7 +415,7 @@ def _scan_kernel(fam: int):
         by_cell = cp.by_cell
         th_all = cp.theta[0] if n > 0 else 0.0
         v_all = cp.v[0] if n > 0 else 1.0
-        for ch in range((n_chunks * first) // step, (n_chunks * (first + 1)) // step):
+        for ch in prange(n_chunks):
             # the chunk's worst E and beta of the cells without inverted points: its min Q is
             # their reciprocal (1/x is monotone under rounding, so this is the min of the cells' Q)
             emax_all = 0.0
@@ -459,36 +459,27 @@ def _scan_kernel(fam: int):
             if rel:
                 out[ch, 5] = dvmin
 
-    scan_cells.__name__ = scan_cells.__qualname__ = "scan_cells_" + FAMILY_NAMES[fam]
+    scan_cells.__name__ = scan_cells.__qualname__ = "scan_cells_" + FAMILY_NAMES[fam] + ("" if parallel else "_serial")
     scan_cells.__doc__ = """The monitor's chunk values of the cells (``out``; chunk ``k`` holds cells
-    ``bounds[k, 0]`` to ``bounds[k, 1]``) of the chunks ``first * n // step`` to ``(first + 1) *
-    n // step`` of the ``n`` (a share of them: :func:`localsmooth._jit.run_shared`) and, where
-    the per-cell arrays are not empty, every cell's values (:func:`evaluate_cells`), cell
-    ``c``'s at ``dest[c]`` if ``dest`` is not empty (with ``q_theta`` empty, only ``n_inv``
-    and ``det_sum``)."""
-    # numba's parallel options over a plain loop: the code they give ran faster (as the
-    # sweep's, solve/sweep.py); the chunks are shared out over Python threads
-    return njit_parallel(scan_cells)
+    ``bounds[k, 0]`` to ``bounds[k, 1]``) and, where the per-cell arrays are not empty,
+    every cell's values (:func:`evaluate_cells`), cell ``c``'s at ``dest[c]`` if ``dest``
+    is not empty (with ``q_theta`` empty, only ``n_inv`` and ``det_sum``)."""
+    return njit_parallel(scan_cells) if parallel else njit(scan_cells)
 
 
 # one compiled kernel per cell family, for the monitor and the per-cell values alike: a
 # triangle mesh compiles no quadrilateral, 3D or hexahedron code, and a run compiles one
-# scan kernel, not two; meshes of fewer than PARALLEL_MIN_CELLS cells scan their chunks in
-# the calling thread, larger ones share them out over threads (the same sums of the same
-# chunks)
+# scan kernel, not two; meshes of fewer than PARALLEL_MIN_CELLS cells take the serial
+# variant (SERIAL_SCAN_KERNELS), the same sums of the same chunks
 SCAN_KERNELS = tuple(_scan_kernel(f) for f in range(len(FAMILY_NAMES)))
+SERIAL_SCAN_KERNELS = tuple(_scan_kernel(f, False) for f in range(len(FAMILY_NAMES)))
 
 
-def scan_kernel(dim: int, ctype, fam=None):
+def scan_kernel(dim: int, ctype, fam=None, parallel: bool = True):
     """The scan kernel of a mesh of dimension ``dim`` with cell types ``ctype`` (``fam``:
-    its cell family, :func:`localsmooth.cells.family`, if known)."""
-    return SCAN_KERNELS[cell_family(dim, ctype) if fam is None else fam]
-
-
-def _scan(kernel, n_cells: int, n_chunks: int, *args) -> None:
-    """``kernel(*args)`` over its ``n_chunks`` chunks: shared out over threads for a mesh of
-    at least PARALLEL_MIN_CELLS cells (:func:`localsmooth._jit.runs_parallel`)."""
-    run_shared(kernel, args, workers_for(n_chunks) if runs_parallel(n_cells) else 1)
+    its cell family, :func:`localsmooth.cells.family`, if known), parallel over its
+    chunks or not."""
+    return (SCAN_KERNELS if parallel else SERIAL_SCAN_KERNELS)[cell_family(dim, ctype) if fam is None else fam]
 
 
 _NO_DEST = np.empty(0, np.int64)
@@ -506,9 +497,9 @@ def evaluate_cells(x, conn, ctype, tab, dim, cp, eps, q_theta, q_0, det_min, n_i
     ``Q`` is 0 at a point with ``det S <= 0``; a cell's value is its minimum over points.
     """
     dest = _NO_DEST if dest is None else np.ascontiguousarray(dest, dtype=np.int64)
-    _scan(scan_kernel(dim, ctype, fam), conn.shape[0], MONITOR_CHUNKS, x, conn, ctype, tab, cp, eps,
-          chunk_bounds(conn.shape[0], MONITOR_CHUNKS), np.empty((MONITOR_CHUNKS, 5)), dest, q_theta, q_0, det_min,
-          n_inv, energy, det_sum)
+    kernel = scan_kernel(dim, ctype, fam, runs_parallel(conn.shape[0]))
+    kernel(x, conn, ctype, tab, cp, eps, chunk_bounds(conn.shape[0], MONITOR_CHUNKS), np.empty((MONITOR_CHUNKS, 5)),
+           dest, q_theta, q_0, det_min, n_inv, energy, det_sum)
 
 
 def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None, bounds=None):
@@ -523,8 +514,7 @@ def monitor_cells(x, conn, ctype, tab, dim, cp, eps, out, fam=None, bounds=None)
     caller that monitors many times gives it)."""
     if bounds is None:
         bounds = chunk_bounds(conn.shape[0], out.shape[0])
-    _scan(scan_kernel(dim, ctype, fam), conn.shape[0], out.shape[0], x, conn, ctype, tab, cp, eps, bounds, out,
-          *_NO_CELLS)
+    scan_kernel(dim, ctype, fam, runs_parallel(conn.shape[0]))(x, conn, ctype, tab, cp, eps, bounds, out, *_NO_CELLS)
 
 
 class CellValues(NamedTuple):
