@@ -8,10 +8,7 @@ machine pays for compilation.
 
 from __future__ import annotations
 
-import warnings
-
 import numba
-from numba.core.errors import NumbaPerformanceWarning
 
 FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
@@ -42,28 +39,6 @@ PARALLEL = {"prange": True, "fusion": False, "comprehension": False, "reduction"
 def njit_parallel(fn):
     """Decorator for kernels whose outer loop is a ``numba.prange``."""
     return numba.njit(cache=True, fastmath=FASTMATH, nogil=True, error_model="numpy", parallel=PARALLEL)(fn)
-
-
-_NO_PARFOR = r"(?s).*.parallel=True. was specified but no transformation"  # after numba's markup
-
-
-def njit_parallel_serial(fn):
-    """:func:`njit_parallel` for a kernel without a parallel loop: the code numba's parallel
-    options give ran about 3.5 times faster than without them (solve/sweep.py's serial
-    variant). numba's notice that it found no parallel loop is not shown when such a
-    kernel compiles (it is set through the dispatcher's compiler; should that move, the
-    notice shows)."""
-    disp = njit_parallel(fn)
-    compiler = getattr(disp, "_compiler", None)
-    inner = getattr(compiler, "compile", None)
-    if inner is not None:
-        def compile_quietly(*args, **kwargs):
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=_NO_PARFOR, category=NumbaPerformanceWarning)
-                return inner(*args, **kwargs)
-
-        compiler.compile = compile_quietly
-    return disp
 
 
 def njit_parallel_exact(fn):

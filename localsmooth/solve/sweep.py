@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._jit import njit_parallel, njit_parallel_serial, runs_parallel
+from .._jit import njit_parallel, runs_parallel
 from ..cells import F_HEX, F_MIXED_3D, F_TETRA, FAMILY_NAMES, HEX
 from ..cells import family as cell_family
 from ..topology.constraints import CALLABLE, UNCONSTRAINED
@@ -126,7 +126,7 @@ def _sweep_kernel(fam: int, slide: bool, parallel: bool = True):
 
     sweep.__name__ = sweep.__qualname__ = kernel_name(fam, slide, parallel)
     sweep.__doc__ = SWEEP_DOC
-    return njit_parallel(sweep) if parallel else njit_parallel_serial(sweep)
+    return njit_parallel(sweep)
 
 
 SWEEP_DOC = """One Gauss-Seidel sweep over all colours; ``moved[chunk]`` counts moved nodes.
