@@ -8,9 +8,7 @@ the first time a mesh needs it and cached on disk under its own name
 quadrilateral, 3D, hexahedron or sliding paths. Meshes of fewer than
 :data:`localsmooth._jit.PARALLEL_MIN_CELLS` cells take the serial variant: the same
 loops, the chunks one after another, which numba compiles in well under half the time
-of the parallel one, for sweeps of about a millisecond (compiled with numba's parallel
-options over a plain loop, it runs as fast per thread as the parallel variant; without
-them the same code ran about 3.5 times slower); the chunks of one colour share
+of the parallel one, for sweeps of about a millisecond; the chunks of one colour share
 no cell, so both variants give the same points, bit for bit (the thread-count tests
 compare them: tests/test_threads.py, test_smooth.py, test_smooth3d.py,
 test_sliding.py, test_multilevel.py). The variants share one source
@@ -26,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._jit import njit_parallel, runs_parallel
+from .._jit import njit, njit_parallel, runs_parallel
 from ..cells import F_HEX, F_MIXED_3D, F_TETRA, FAMILY_NAMES, HEX
 from ..cells import family as cell_family
 from ..topology.constraints import CALLABLE, UNCONSTRAINED
@@ -60,12 +58,6 @@ def _sweep_kernel(fam: int, slide: bool, parallel: bool = True):
     # the hexahedron corner rule's vector path: in meshes that may have such cells
     hex_path = fam == F_HEX or fam == F_MIXED_3D
 
-    # the serial variant is compiled with numba's parallel options too, over a plain loop: its
-    # code then runs as fast per thread as the parallel variant's (about 3.5 times faster
-    # than the same loop compiled without them; tested on the triangle sweep at 10^6
-    # nodes), and it still compiles in well under half the time (no parallel region)
-    chunks = prange if parallel else range
-
     def sweep(x, topo, tab, colour_ptr, block_ptr, nodes, cp, prm, con, scratch, moved):
         eps = prm.eps
         n_chunks = scratch.shape[0]
@@ -77,7 +69,7 @@ def _sweep_kernel(fam: int, slide: bool, parallel: bool = True):
         for col in range(colour_ptr.shape[0] - 1):
             start = colour_ptr[col]
             count = colour_ptr[col + 1] - start
-            for ch in chunks(n_chunks):
+            for ch in prange(n_chunks):
                 b_lo = start + (count * ch) // n_chunks
                 b_hi = start + (count * (ch + 1)) // n_chunks
                 buf = scratch[ch]
@@ -126,7 +118,7 @@ def _sweep_kernel(fam: int, slide: bool, parallel: bool = True):
 
     sweep.__name__ = sweep.__qualname__ = kernel_name(fam, slide, parallel)
     sweep.__doc__ = SWEEP_DOC
-    return njit_parallel(sweep)
+    return njit_parallel(sweep) if parallel else njit(sweep)
 
 
 SWEEP_DOC = """One Gauss-Seidel sweep over all colours; ``moved[chunk]`` counts moved nodes.
