@@ -468,6 +468,8 @@ class Smoother:
     def _theta(self, theta) -> tuple[np.ndarray, float | None]:
         """``theta`` per cell in the internal cell order, and the scalar it was."""
         arr, scalar = theta_per_cell(theta, self.model.n_cells)
+        if scalar is not None:  # the same value in every cell: no reordering to do
+            return arr, scalar
         return np.ascontiguousarray(arr[self.cell_order]), scalar
 
     def target_sizes(self, points, target) -> np.ndarray:

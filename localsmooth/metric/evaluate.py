@@ -587,14 +587,15 @@ def theta_per_cell(theta, n_cells: int) -> tuple[np.ndarray, float | None]:
     """``theta`` as one value per cell, and the scalar it was (``None`` if per cell)."""
     th = np.asarray(theta, dtype=float)
     if th.ndim == 0:
-        arr, scalar = np.full(n_cells, float(th)), float(th)
-    elif th.shape == (n_cells,):
-        arr, scalar = np.ascontiguousarray(th), None
-    else:
+        if not 0.0 <= float(th) < 1.0:
+            raise InvalidMeshError("theta must lie in [0, 1)")
+        return np.full(n_cells, float(th)), float(th)
+    if th.shape != (n_cells,):
         raise InvalidMeshError(f"theta must be a scalar or have one value per cell ({n_cells}), got shape {th.shape}")
+    arr = np.ascontiguousarray(th)
     if not np.all((arr >= 0.0) & (arr < 1.0)):
         raise InvalidMeshError("theta must lie in [0, 1)")
-    return arr, scalar
+    return arr, None
 
 
 def target_sizes(x, conn, ctype, dim, target, measures=None) -> np.ndarray:
