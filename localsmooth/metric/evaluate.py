@@ -570,8 +570,9 @@ def cell_measures(points, conn, ctype, dim) -> np.ndarray:
 
 
 def cell_weights(ctype) -> np.ndarray:
-    """``sum_q sigma_q`` of every cell: the measure of its reference cell."""
-    return TABLES.sigma[ctype] * TABLES.n_q[ctype]
+    """``sum_q sigma_q`` of every cell: the measure of its reference cell (one value per
+    type, then one gather)."""
+    return (TABLES.sigma * TABLES.n_q)[ctype]
 
 
 def monitor(x, topo, dim, cp, eps: float = 0.0, out=None) -> np.ndarray:
