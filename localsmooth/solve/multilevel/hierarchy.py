@@ -655,12 +655,14 @@ def build_hierarchy(topo, movable: np.ndarray, max_levels: int = 30, min_dofs: i
             j_ptr, j_col, j_val = _jacobi(ptr, adj, held, OMEGA)
             for _ in range(SMOOTHING_STEPS - 1):
                 p_ptr, p_col, p_val = compose(j_ptr, j_col, j_val, p_ptr, p_col, p_val, na, 0.0)
+            del j_ptr, j_col, j_val  # the largest arrays of the set-up are freed as soon as done with
         if levels:
             phi_ptr, phi_col, phi_val = compose(phi_ptr, phi_col, phi_val, p_ptr, p_col, p_val, na, DROP)
         else:
             # Phi_0 is the identity on the movable nodes: Phi_1 is P with the rows of held
             # nodes emptied and the entries below DROP removed (what the product gives)
             phi_ptr, phi_col, phi_val = _kept_rows(p_ptr, p_col, p_val, ~held, DROP)
+        del p_ptr, p_col, p_val
         # dofs numbered among the movable aggregates only
         renum = np.cumsum(~held_agg) - 1
         levels.append(_level(phi_ptr, phi_col, phi_val, renum, na_free, n_fine, topo))
