@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_leaf
 from ..cells import TABLES
 from .evaluate import CellValues
 
@@ -25,12 +25,11 @@ SELECT_BINS = 4096
 
 
 @njit
-def order_statistics(a, ranks, bins):
-    """``sort(a)[ranks]`` (``ranks`` ascending) of an array without NaN, exactly: a
-    histogram of ``a`` over ``bins`` equal bins between its extremes (the bin of a value
-    is monotone in the value), then a sort of the values of the bins that hold the
-    ranks only. Returns ``None`` if the extremes are equal or their distance is not
-    finite (the caller falls back to a sort)."""
+def _histogram(a, bins):
+    """``(lo, hi, scale, count)``: the extremes of ``a`` and, if their distance is
+    positive and finite, ``scale`` (bins per unit) and ``count[b]`` the number of values
+    in the bins before ``b`` of ``bins`` equal bins between them (:func:`_bin_of`;
+    ``count`` has ``bins + 1`` entries)."""
     n = a.size
     lo = a[0]
     hi = a[0]
@@ -38,40 +37,63 @@ def order_statistics(a, ranks, bins):
         v = a[i]
         lo = min(lo, v)
         hi = max(hi, v)
-    width = hi - lo
-    out = np.empty(ranks.size)
-    if not (width > 0.0 and width < np.inf):
-        return out, False
-    scale = bins / width
     count = np.zeros(bins + 1, np.int64)
+    width = hi - lo
+    if not (width > 0.0 and width < np.inf):
+        return lo, hi, 0.0, count
+    scale = bins / width
     for i in range(n):
-        count[min(bins - 1, int((a[i] - lo) * scale)) + 1] += 1
+        count[_bin_of(a[i], lo, scale, bins) + 1] += 1
     for b in range(bins):
-        count[b + 1] += count[b]  # count[b]: values in the bins before b
-    # the bins that hold the ranks, and where their values go
-    need = np.full(bins, -1, np.int64)
-    start = np.zeros(ranks.size + 1, np.int64)
-    k = 0
-    for r in range(ranks.size):
-        b = np.searchsorted(count, ranks[r], side="right") - 1
-        if need[b] < 0:
-            need[b] = start[k]
-            start[k + 1] = start[k] + count[b + 1] - count[b]
-            k += 1
-    vals = np.empty(start[k])
-    fill = need.copy()
-    for i in range(n):
-        b = min(bins - 1, int((a[i] - lo) * scale))
+        count[b + 1] += count[b]
+    return lo, hi, scale, count
+
+
+@njit_leaf
+def _bin_of(v, lo, scale, bins):
+    return min(bins - 1, int((v - lo) * scale))
+
+
+@njit
+def _collect(a, lo, scale, bins, fill, n_vals):
+    """The values of the bins ``b`` with ``fill[b] >= 0``, each bin's from ``fill[b]`` on
+    in the order of ``a`` (``fill`` is advanced past them); ``lo``, ``scale`` of
+    :func:`_histogram`."""
+    vals = np.empty(n_vals)
+    for i in range(a.size):
+        b = _bin_of(a[i], lo, scale, bins)
         if fill[b] >= 0:
             vals[fill[b]] = a[i]
             fill[b] += 1
-    for b in range(bins):
-        if need[b] >= 0:
-            vals[need[b]:need[b] + count[b + 1] - count[b]].sort()
-    for r in range(ranks.size):
-        b = np.searchsorted(count, ranks[r], side="right") - 1
-        out[r] = vals[need[b] + ranks[r] - count[b]]
-    return out, True
+    return vals
+
+
+def order_statistics(a, ranks, bins):
+    """``sort(a)[ranks]`` (``ranks`` ascending) of an array without NaN, exactly: a
+    histogram of ``a`` over ``bins`` equal bins between its extremes (the bin of a value
+    is monotone in the value), then a sort of the values of the bins that hold the
+    ranks only. Returns ``(values, True)``, or ``(undefined, False)`` if the extremes
+    are equal or their distance is not finite (the caller falls back to a sort). The
+    two passes over ``a`` are compiled; the few values of the bins that hold the ranks
+    are sorted by NumPy."""
+    ranks = np.asarray(ranks, dtype=np.int64)
+    lo, hi, scale, count = _histogram(a, int(bins))
+    width = hi - lo
+    if not (width > 0.0 and width < np.inf):
+        return np.empty(ranks.size), False
+    rank_bin = np.searchsorted(count, ranks, side="right") - 1
+    held = np.unique(rank_bin)
+    sizes = count[held + 1] - count[held]
+    start = np.zeros(held.size + 1, np.int64)
+    np.cumsum(sizes, out=start[1:])
+    fill = np.full(int(bins), -1, np.int64)
+    fill[held] = start[:-1]
+    vals = _collect(a, lo, scale, int(bins), fill, int(start[-1]))
+    for k in range(held.size):
+        vals[start[k]:start[k + 1]].sort()
+    offset = np.full(int(bins), -1, np.int64)
+    offset[held] = start[:-1]
+    return vals[offset[rank_bin] + ranks - count[rank_bin]], True
 
 
 def percentiles(a, ps=PERCENTILES) -> dict:
