@@ -552,13 +552,16 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
     """Counted with one fine sweep per cycle, so that the count measures the coarse
     levels: with the default's three the fine sweeps do more of the work on the small
     meshes, whose counts then rise to the bound from below (quads 3, 5, 5). The
-    default is checked not to need more cycles than that on the largest mesh."""
+    default is checked not to need more cycles than that on the largest mesh. The runs
+    stop once a cycle lowers ``I_h`` by less than 1e-10 of itself (the minimum then
+    known to about 1e-11 relative, far inside the 1e-6 the counts use)."""
     counts, single = [], []
     for n in sizes:
         pts, cells = square(kind, n) if kind in ("tri", "quad") else box(kind, n)
         sm = ls.Smoother(pts, cells)
         monkeypatch.setattr(iteration, "CYCLE_FINE_SWEEPS", 1)
-        ref = sm.smooth(levels=30, cycle="full", max_iterations=60, tol=0)
+        ref = sm.smooth(levels=30, cycle="full", max_iterations=60, criterion="energy", energy_tol=1e-10)
+        assert ref.reason == "energy"
         e_final = ref.history[-1].energy
         counts.append(cycles_to(ref, e_final))
         one = sm.smooth(levels=1, max_iterations=counts[-1], tol=0)
@@ -569,7 +572,7 @@ def test_cycle_count_does_not_grow_with_the_mesh(kind, sizes, monkeypatch):
     # while as many single-level sweeps leave the larger meshes ever further from the minimum
     assert single[-1] > single[0] and single[-1] > 1e-4, single
     monkeypatch.undo()
-    default = sm.smooth(levels=30, cycle="full", max_iterations=60, tol=0)
+    default = sm.smooth(levels=30, cycle="full", max_iterations=60, criterion="energy", energy_tol=1e-10)
     assert cycles_to(default, min(e_final, default.history[-1].energy)) <= counts[-1]
 
 
