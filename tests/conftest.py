@@ -1,7 +1,14 @@
 import os
 
-import numpy as np
-import pytest
+# Before numba starts its OpenMP threads: idle threads sleep instead of spinning. The
+# suite runs in two pytest-xdist workers on two cores, each with two threads in its
+# parallel kernels; spinning threads of one worker took the cores from the other's
+# (two concurrent 10^4-node tetrahedral runs: 31 s each, against 8.4 s with sleeping
+# threads and 8.0 s with one thread each). The results do not depend on it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
