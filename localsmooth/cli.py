@@ -254,10 +254,11 @@ class _SlowStart:
     progress when the notice came is named with it), so that an iteration that waits
     for the multilevel kernels says so too."""
 
-    def __init__(self, out):
+    def __init__(self, out, ahead=None):
         import threading
 
         self._out = out
+        self._ahead = ahead  # the second process compiling the multilevel kernels, or None
         self._timer = threading.Timer(SLOW_START_S, self._say)
         self._timer.daemon = True
         self._lock = threading.Lock()
@@ -272,6 +273,9 @@ class _SlowStart:
                 return
             self._said = True
             print(f"({SLOW_START_TEXT})", file=self._out, flush=True)
+            if self._ahead is not None and self._ahead.running:
+                print(f"(the multilevel kernels of {self._ahead.family} cells compile in a second process meanwhile)",
+                      file=self._out, flush=True)
             if self._current is not None:
                 print(f"(compiling {self._current})", file=self._out, flush=True)
 
@@ -300,6 +304,12 @@ class _SlowStart:
         event.register("numba:compile", self._listener)
         self._timer.start()
         return self
+
+    def waiting(self):
+        """Say that the run now waits for the second process (if it still runs)."""
+        with self._lock:
+            if self._said and self._ahead is not None and self._ahead.running:
+                print("(waiting for the multilevel kernels from the second process)", file=self._out, flush=True)
 
     def first_iteration(self):
         self._timer.cancel()
@@ -498,12 +508,26 @@ def _smooth_file(args, out, err, stop=None) -> int:
     if stop.count:
         return _stopped_in_setup(err)
     t0 = time.perf_counter()
-    started = None if args.quiet else _SlowStart(err).start()
+    ahead = _compile_ahead(args, mesh)
+    started = None if args.quiet else _SlowStart(err, ahead).start()
     try:
-        return _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=t0 - t_read)
+        return _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=t0 - t_read, ahead=ahead)
     finally:
         if started is not None:
             started.cancel()
+        if ahead is not None:
+            ahead.close()
+
+
+def _compile_ahead(args, mesh):
+    """The second process compiling the multilevel kernels of this run, if it may need
+    them and the cache does not hold them (:mod:`localsmooth.ahead`), or ``None``."""
+    from . import ahead
+
+    types = [b.type for b in mesh.cells]
+    n = sum(len(b.data) for b in mesh.cells if b.type in ahead.CELL_TYPES)
+    return ahead.start(types, n, getattr(args, "levels", "auto"), getattr(args, "target", "mean"),
+                       distributed=_WORLD.comm is not None)
 
 
 def _phase_line(timings) -> str:
@@ -514,7 +538,7 @@ def _phase_line(timings) -> str:
     return "time: " + ", ".join(parts) + f"; total {sum(timings.values()):.2f} s"
 
 
-def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
+def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0, ahead=None) -> int:
     from .driver import Smoother
 
     opts = Options(**{f: getattr(args, f) for f in FIELDS if hasattr(args, f)})
@@ -530,6 +554,13 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0) -> int:
     if stop.count:
         _WORLD.cancel("interrupted")
         return _stopped_in_setup(err)
+    if ahead is not None:
+        def before_hierarchy():
+            if started is not None:
+                started.waiting()
+            ahead.wait(stop=lambda: stop.count > 0)  # a Ctrl-C: stop waiting, finish the cycle
+
+        sm._before_hierarchy = before_hierarchy
     try:
         return _run_and_write(args, mesh, sm, opts, t0, started, out, err, stop, read_s)
     except BaseException as exc:

@@ -337,6 +337,8 @@ class Smoother:
         self.fixed = ~self.free
         self.colour = colour[self._node_rank]
         self._hierarchy = None
+        #: called once before the hierarchy is built (``localsmooth.ahead``), or None
+        self._before_hierarchy = None
         self._fine_cost_value = None
         self.family = cell_family(model.dim, ctype)
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
@@ -678,6 +680,8 @@ class Smoother:
         slide or are fixed take no part in coarse moves."""
         if self._hierarchy is None:
             t0 = time.perf_counter()
+            if self._before_hierarchy is not None:  # e.g. the command line's wait for its kernels
+                self._before_hierarchy()
             self._hierarchy = build_hierarchy(self.topology, self._unconstrained())
             self._hierarchy_seconds += time.perf_counter() - t0
         return self._hierarchy

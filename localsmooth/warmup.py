@@ -190,10 +190,11 @@ COARSE_FAMILY = {F_TRIANGLE: "triangle", F_QUAD: "quad", F_MIXED_2D: "2d", F_TET
                  F_MIXED_3D: "3d"}
 
 
-def _run_multilevel(fam: int, report) -> Step:
+def _run_multilevel(fam: int, report, wide: bool = True) -> Step:
     """The hierarchy's kernels and the coarse moves of the coarse family of ``fam``:
-    both functional forms, through the buffered supports and, with a buffer of a few
-    points (the supports of large meshes do not fit theirs), the wide updates."""
+    both functional forms, through the buffered supports and, with ``wide`` and a
+    buffer of a few points (the supports of large meshes do not fit theirs), the wide
+    updates."""
     p, cells = sample_mesh(fam, 10 if fam < F_TETRA else 6)
     sm = Smoother(p, cells)
 
@@ -206,7 +207,7 @@ def _run_multilevel(fam: int, report) -> Step:
         n = tp.ctype.size
         cp = cell_params(np.full(n, 0.5), np.ones(n), TABLES.sigma[tp.ctype], ctype=tp.ctype)
         rows = max(int(lev.dof_points.max(initial=1)) for lev in hier.levels)
-        for buffer in (rows, 4):
+        for buffer in (rows, 4) if wide else (rows,):
             scratch = coarse_scratch(16, x.shape[0], rows, buffer)
             for eps in (0.0, 1e-3):
                 coarse_sweep(x, tp, TABLES, sm.model.dim, hier.levels[-1], cp, sweep_params(0.9, eps), *scratch)
@@ -232,6 +233,19 @@ def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> l
                 done.add(COARSE_FAMILY[fam])
                 steps.append(_run_multilevel(fam, report))
     return steps
+
+
+#: a family whose sample mesh takes each coarse family's moves (``solve.multilevel.coarse.CF_NAMES``)
+COARSE_SAMPLE = {"triangle": F_TRIANGLE, "quad": F_QUAD, "2d": F_MIXED_2D, "3d": F_TETRA}
+
+
+def compile_cycle_kernels(coarse_family: str, report=None) -> Step:
+    """Compile (or load from the cache) what a run's multilevel cycles need in the coarse
+    family ``coarse_family`` (``'triangle'``, ``'quad'``, ``'2d'``, ``'3d'``): the
+    hierarchy's kernels and the coarse moves of supports that fit their buffer (the
+    wide updates, which only the coarsest levels of very large meshes take, are left
+    to the run)."""
+    return _run_multilevel(COARSE_SAMPLE[coarse_family], report, wide=False)
 
 
 def cache_location() -> str:

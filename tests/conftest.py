@@ -6,6 +6,10 @@ import os
 # (two concurrent 10^4-node tetrahedral runs: 31 s each, against 8.4 s with sleeping
 # threads and 8.0 s with one thread each). The results do not depend on it.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# The command line's second process compiling the multilevel kernels ahead
+# (localsmooth.ahead) would take a core from the other worker: off, except in the tests
+# of it (tests/test_compile.py), which clear this.
+os.environ.setdefault("LOCALSMOOTH_COMPILE_AHEAD", "0")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

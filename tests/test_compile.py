@@ -197,3 +197,119 @@ def test_bits_do_not_depend_on_what_the_process_loaded_first():
         assert r.returncode == 0, r.stderr[-3000:]
     digests = [r.stdout.split()[-1] for r in out]
     assert digests[0] == digests[1] == digests[2]
+
+
+# ----------------------------------------------------------------------------
+# the multilevel kernels compiled ahead, in a second process (localsmooth.ahead)
+
+
+def test_coarse_family_of_a_meshes_cell_types():
+    from localsmooth import ahead
+
+    assert ahead.coarse_family(["triangle", "line", "vertex"]) == "triangle"
+    assert ahead.coarse_family(["quad"], 0.25) == "quad"
+    assert ahead.coarse_family(["quad"], "initial") == "2d"  # a target size per cell: the general path
+    assert ahead.coarse_family(["triangle", "quad"]) == "2d"
+    assert ahead.coarse_family(["tetra", "triangle"]) == "3d"
+    assert ahead.coarse_family(["hexahedron"]) == "3d"
+    assert ahead.coarse_family(["line"]) is None
+
+
+def test_compiling_ahead_only_where_cycles_may_come_and_kernels_are_missing(monkeypatch):
+    from localsmooth import ahead
+    from localsmooth._jit import PARALLEL_MIN_CELLS
+
+    started = []
+    monkeypatch.setattr(ahead, "Ahead", lambda family: started.append(family) or family)
+    monkeypatch.setattr(ahead, "cached", lambda family: family == "quad")
+    monkeypatch.delenv(ahead.ENV, raising=False)
+    big = PARALLEL_MIN_CELLS
+    assert ahead.start(["triangle"], big, "auto") == "triangle"
+    assert ahead.start(["tetra"], big, 3) == "3d"
+    assert ahead.start(["quad"], big, "auto") is None  # in the cache
+    assert ahead.start(["triangle"], big - 1, "auto") is None  # small: serial kernels
+    assert ahead.start(["triangle"], big, 1) is None  # no cycles asked for
+    assert ahead.start(["triangle"], big, "auto", distributed=True) is None
+    assert ahead.start(["line"], big, "auto") is None
+    monkeypatch.setenv(ahead.ENV, "0")
+    assert ahead.start(["triangle"], big, "auto") is None
+    assert started == ["triangle", "3d"]
+
+
+def test_cli_waits_for_the_second_process_before_the_hierarchy(tmp_path, monkeypatch):
+    """``localsmooth smooth`` on a mesh that sweeps in parallel starts the second process
+    after reading it, waits for it before building the hierarchy (every cycle full), and
+    stops it at the end; a run that never builds one never waits."""
+    import io as _io
+
+    import meshio
+    import numpy as np
+
+    from localsmooth import ahead
+    from localsmooth import generate as g
+
+    p, c = g.rectangle_triangles(75, 75)  # 11 250 cells
+    p = g.perturb(p, 0.2 / 75, g.boundary_mask_rectangle(p), seed=2)
+    src = tmp_path / "in.vtu"
+    meshio.write(src, meshio.Mesh(np.column_stack([p, np.zeros(len(p))]), [("triangle", c)]))
+    events = []
+
+    class Fake:
+        family = "triangle"
+        running = False
+
+        def __init__(self, family):
+            events.append(("start", family))
+
+        def wait(self, stop=None):
+            assert stop is not None and not stop()  # a Ctrl-C would end the wait
+            events.append(("wait",))
+            return True
+
+        def close(self):
+            events.append(("close",))
+
+    from localsmooth import driver
+
+    real = driver.build_hierarchy
+
+    def build(*a, **k):
+        events.append(("build",))
+        return real(*a, **k)
+
+    monkeypatch.setattr(ahead, "Ahead", Fake)
+    monkeypatch.setattr(ahead, "cached", lambda family: False)
+    monkeypatch.setattr(driver, "build_hierarchy", build)
+    monkeypatch.delenv(ahead.ENV, raising=False)
+    args = ["smooth", str(src), str(tmp_path / "out.vtu"), "-q", "--cycle", "full", "--max-iterations", "2"]
+    assert main(args, out=_io.StringIO()) == EXIT_OK
+    assert events == [("start", "triangle"), ("wait",), ("build",), ("close",)]
+    events.clear()
+    assert main(args[:-4] + ["--levels", "1", "--overwrite"], out=_io.StringIO()) == EXIT_OK
+    assert events == []  # no cycles asked for: no second process
+
+
+def test_second_process_compiles_into_the_cache():
+    """``python -m localsmooth.ahead FAMILY`` exits 0 and leaves the coarse moves of the
+    family in the cache (the suite's cache: loaded if another test compiled them);
+    a wrong argument exits 2."""
+    from localsmooth import ahead
+
+    r = subprocess.run([sys.executable, "-m", "localsmooth.ahead", "triangle"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ahead.cached("triangle")
+    assert ahead.main(["hexagon"]) == 2
+
+
+def test_waiting_for_the_second_process_ends_on_its_exit_a_limit_or_a_stop(tmp_path, monkeypatch):
+    from localsmooth import ahead
+
+    a = ahead.Ahead("hexagon")  # exits 2 at once
+    assert not a.wait(limit=60.0) and not a.running
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # an empty cache: it compiles for many seconds
+    a = ahead.Ahead("triangle")
+    assert not a.wait(limit=0.3) and not a.running  # stopped at the limit
+    b = ahead.Ahead("triangle")
+    assert not b.wait(stop=lambda: True) and not b.running  # stopped at once (a Ctrl-C)
+    assert b.waited_s < 5.0
+    b.close()  # again: nothing to do

@@ -19,7 +19,7 @@ LAYERS = [
     {"topology"},
     {"solve"},
     {"driver", "distributed"},
-    {"global_newton", "io", "plot", "cli", "gmsh_model", "generate", "warmup", "vtu", "__init__", "__main__"},
+    {"global_newton", "io", "plot", "cli", "gmsh_model", "generate", "warmup", "ahead", "vtu", "__init__", "__main__"},
 ]
 
 
