@@ -274,8 +274,7 @@ class _SlowStart:
             self._said = True
             print(f"({SLOW_START_TEXT})", file=self._out, flush=True)
             if self._ahead is not None and self._ahead.running:
-                print(f"(the multilevel kernels of {self._ahead.family} cells compile in a second process meanwhile)",
-                      file=self._out, flush=True)
+                print("(a second process compiles the multilevel kernels meanwhile)", file=self._out, flush=True)
             if self._current is not None:
                 print(f"(compiling {self._current})", file=self._out, flush=True)
 
