@@ -248,7 +248,7 @@ def _triangle_point(dense, x, conn, c, k, wd):
             s11 * h0 - s10 * h1, s00 * h1 - s01 * h0)
 
 
-@njit
+@njit_inline
 def _gather_triangles(dense, x, topo, lev, cp, eps, wd, buf, store, e_lo, e_hi):
     """:func:`_gather` of an all-triangle mesh (``cp.one_type``), in the 2D layout
     ``(m, E, g0, g1, h00, h01, h11)``."""
@@ -292,7 +292,7 @@ def _gather_triangles(dense, x, topo, lev, cp, eps, wd, buf, store, e_lo, e_hi):
     return m, e0, g0, g1, h00, h01, h11
 
 
-@njit
+@njit_inline
 def _trials_triangles(dense, x, topo, lev, cp, prm, wd, de, lo, s_min, d0, d1, e_lo, e_hi):
     """:func:`_trials` of an all-triangle mesh (``cp.one_type``); the barrier and the
     penalised form each compile their own copy of the loop (``pen`` a constant)."""
@@ -379,7 +379,7 @@ def _quad_gather_point(acc, m, buf, store, eps, ca, ck, cl, ep, qe, dw, first, s
     return (acc[0], acc[1] + pe, acc[2] + p0, acc[3] + p1, acc[4] + q00, acc[5] + q01, acc[6] + q11), m + 1
 
 
-@njit
+@njit_inline
 def _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi):
     """:func:`_gather` of an all-quadrilateral mesh (``cp.one_type``), in the 2D layout
     ``(m, E, g0, g1, h00, h01, h11)``: the cell's edges and weight differences are read
@@ -410,7 +410,7 @@ def _gather_quads(dense, x, topo, lev, cp, eps, buf, store, e_lo, e_hi):
     return m, acc[1], acc[2], acc[3], acc[4], acc[5], acc[6]
 
 
-@njit
+@njit_inline
 def _trials_quads(dense, x, topo, lev, cp, prm, de, lo, s_min, d0, d1, e_lo, e_hi):
     """:func:`_trials` of an all-quadrilateral mesh (``cp.one_type``); the barrier and the
     penalised form each compile their own copy of the loop (``pen`` a constant)."""
@@ -711,20 +711,26 @@ def _apply(a_dof, x, lev, dim, t, d0, d1, d2):
             x[j, 2] += w * d2
 
 
+@njit_inline
+def _update(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
+    """:data:`COARSE_UPDATE_DOC` (of coarse family ``cf``, a constant of the caller)."""
+    e_lo = lev.dof_ptr[a_dof]
+    e_hi = lev.dof_ptr[a_dof + 1]
+    dof_node = lev.dof_node
+    dof_w = lev.dof_w
+    for e in range(e_lo, e_hi):
+        dense[dof_node[e]] = dof_w[e]
+    gain = _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi)
+    for e in range(e_lo, e_hi):
+        dense[dof_node[e]] = 0.0
+    return gain
+
+
 def _coarse_update_kernel(cf: int):
     dim = 3 if cf == CF_3D else 2
 
     def coarse_update(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense):
-        e_lo = lev.dof_ptr[a_dof]
-        e_hi = lev.dof_ptr[a_dof + 1]
-        dof_node = lev.dof_node
-        dof_w = lev.dof_w
-        for e in range(e_lo, e_hi):
-            dense[dof_node[e]] = dof_w[e]
-        gain = _move(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense, e_lo, e_hi)
-        for e in range(e_lo, e_hi):
-            dense[dof_node[e]] = 0.0
-        return gain
+        return _update(cf, a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense)
 
     coarse_update.__name__ = coarse_update.__qualname__ = "coarse_update_" + CF_NAMES[cf]
     coarse_update.__doc__ = COARSE_UPDATE_DOC
@@ -863,18 +869,6 @@ coarse_update_2d = _coarse_update_kernel(CF_2D)
 coarse_update_3d = _coarse_update_kernel(CF_3D)
 
 
-@njit_inline
-def _coarse_update_cf(cf, a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense):
-    """The dof move of coarse family ``cf`` (a constant of the caller)."""
-    if cf == CF_TRIANGLE:
-        return coarse_update_triangle(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
-    if cf == CF_QUAD:
-        return coarse_update_quad(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
-    if cf == CF_2D:
-        return coarse_update_2d(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
-    return coarse_update_3d(a_dof, x, topo, tab, lev, cp, prm, wk, de, buf, dense)
-
-
 def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
     """:data:`COARSE_UPDATE_DOC`, by the compiled move of the mesh's coarse family."""
     fn = (coarse_update_triangle, coarse_update_quad, coarse_update_2d, coarse_update_3d)[_cf_of(dim, cp)]
@@ -882,6 +876,8 @@ def coarse_update(a_dof, x, topo, tab, dim, lev, cp, prm, wk, de, buf, dense):
 
 
 def _colour_update_kernel(cf: int):
+    dim = 3 if cf == CF_3D else 2
+
     def colour_update(x, topo, tab, lev, cp, prm, wk, de, scratch, dense, gain, start, count):
         n_chunks = wk.shape[0]
         cap = scratch.shape[2]
@@ -899,7 +895,7 @@ def _colour_update_kernel(cf: int):
                 a = dofs[jj]
                 if few and lev.dof_points[a] > cap:
                     continue
-                g = _coarse_update_cf(cf, a, x, topo, tab, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
+                g = _update(cf, a, x, topo, tab, dim, lev, cp, prm, wk[ch], de[ch], scratch[tid], row)
                 if g > 0.0:
                     gain[ch, 0] += g
                     gain[ch, 1] += 1.0
