@@ -237,19 +237,21 @@ def test_compiling_ahead_only_where_cycles_may_come_and_kernels_are_missing(monk
 
 
 def test_cli_waits_for_the_second_process_before_the_hierarchy(tmp_path, monkeypatch):
-    """``localsmooth smooth`` on a mesh that sweeps in parallel starts the second process
-    after reading it, waits for it before building the hierarchy (every cycle full), and
-    stops it at the end; a run that never builds one never waits."""
+    """``localsmooth smooth`` asks for the second process after reading the mesh (with its
+    cell types and size, the levels and target options, one process), waits for it just
+    before the hierarchy is built (every cycle full here: at the first iteration), and
+    stops it when the run ends, here by an error raised in place of the hierarchy's
+    set-up (so that no coarse kernel is needed)."""
     import io as _io
 
     import meshio
     import numpy as np
 
-    from localsmooth import ahead
+    from localsmooth import ahead, driver
     from localsmooth import generate as g
 
-    p, c = g.rectangle_triangles(75, 75)  # 11 250 cells
-    p = g.perturb(p, 0.2 / 75, g.boundary_mask_rectangle(p), seed=2)
+    p, c = g.rectangle_triangles(12, 12)
+    p = g.perturb(p, 0.2 / 12, g.boundary_mask_rectangle(p), seed=2)
     src = tmp_path / "in.vtu"
     meshio.write(src, meshio.Mesh(np.column_stack([p, np.zeros(len(p))]), [("triangle", c)]))
     events = []
@@ -257,9 +259,6 @@ def test_cli_waits_for_the_second_process_before_the_hierarchy(tmp_path, monkeyp
     class Fake:
         family = "triangle"
         running = False
-
-        def __init__(self, family):
-            events.append(("start", family))
 
         def wait(self, stop=None):
             assert stop is not None and not stop()  # a Ctrl-C would end the wait
@@ -269,41 +268,36 @@ def test_cli_waits_for_the_second_process_before_the_hierarchy(tmp_path, monkeyp
         def close(self):
             events.append(("close",))
 
-    from localsmooth import driver
+    class Built(Exception):
+        pass
 
-    real = driver.build_hierarchy
+    def start(types, n, levels, target="mean", distributed=False):
+        events.append(("start", sorted(types), n, levels, target, distributed))
+        return Fake()
 
     def build(*a, **k):
         events.append(("build",))
-        return real(*a, **k)
+        raise Built
 
-    monkeypatch.setattr(ahead, "Ahead", Fake)
-    monkeypatch.setattr(ahead, "cached", lambda family: False)
+    monkeypatch.setattr(ahead, "start", start)
     monkeypatch.setattr(driver, "build_hierarchy", build)
-    monkeypatch.delenv(ahead.ENV, raising=False)
-    args = ["smooth", str(src), str(tmp_path / "out.vtu"), "-q", "--cycle", "full", "--max-iterations", "2"]
-    assert main(args, out=_io.StringIO()) == EXIT_OK
-    assert events == [("start", "triangle"), ("wait",), ("build",), ("close",)]
-    events.clear()
-    assert main(args[:-4] + ["--levels", "1", "--overwrite"], out=_io.StringIO()) == EXIT_OK
-    assert events == []  # no cycles asked for: no second process
+    args = ["smooth", str(src), str(tmp_path / "out.vtu"), "-q", "--cycle", "full", "--target", "0.01"]
+    from localsmooth.cli import EXIT_INTERNAL
 
-
-def test_second_process_compiles_into_the_cache():
-    """``python -m localsmooth.ahead FAMILY`` exits 0 and leaves the coarse moves of the
-    family in the cache (the suite's cache: loaded if another test compiled them);
-    a wrong argument exits 2."""
-    from localsmooth import ahead
-
-    r = subprocess.run([sys.executable, "-m", "localsmooth.ahead", "triangle"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert ahead.cached("triangle")
-    assert ahead.main(["hexagon"]) == 2
+    err = _io.StringIO()
+    assert main(args, out=_io.StringIO(), err=err) == EXIT_INTERNAL, err.getvalue()  # reported as a bug
+    assert events == [("start", ["triangle"], len(c), "auto", 0.01, False), ("wait",), ("build",), ("close",)]
+    assert not (tmp_path / "out.vtu").exists()
 
 
 def test_waiting_for_the_second_process_ends_on_its_exit_a_limit_or_a_stop(tmp_path, monkeypatch):
+    """The process itself: a wrong family exits 2 (``main`` says so too); a wait ends when
+    it exits, at the limit or when ``stop()`` is true, stopping it in the last two cases.
+    Its compiling into the cache is tested at the end of tests/test_multilevel.py, where
+    the kernels are cached already."""
     from localsmooth import ahead
 
+    assert ahead.main(["hexagon"]) == 2
     a = ahead.Ahead("hexagon")  # exits 2 at once
     assert not a.wait(limit=60.0) and not a.running
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # an empty cache: it compiles for many seconds

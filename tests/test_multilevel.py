@@ -778,3 +778,18 @@ def test_iterations_and_sweeps_are_counted_apart(tmp_path):
     cols = head[0].split(",")
     assert cols[0] == "iteration" and "sweeps" in cols and "levels" in cols
     assert [row.split(",")[cols.index("sweeps")] for row in head[1:]] == ["0", "3", "3"]
+
+
+def test_second_process_leaves_the_coarse_moves_in_the_cache():
+    """``python -m localsmooth.ahead triangle`` (the command line's second process,
+    localsmooth.ahead) exits 0 with the triangle family's hierarchy and coarse moves in
+    the cache. Last in this file, whose tests have compiled those kernels already: the
+    process loads them rather than compiling them again next to the test workers."""
+    import subprocess
+    import sys
+
+    from localsmooth import ahead
+
+    r = subprocess.run([sys.executable, "-m", "localsmooth.ahead", "triangle"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ahead.cached("triangle")
