@@ -232,7 +232,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="only what meshes of these cell types need: triangle, quad, tetra, hexahedron, wedge, "
                             "pyramid (two types of one dimension add the mixed kernels)")
     c.add_argument("--no-multilevel", action="store_true", help="leave out the multilevel kernels")
+    c.add_argument("-j", "--jobs", type=_positive_int, default=1,
+                   help="processes that compile at once, each a share of the steps (default 1; "
+                        "the cores of the machine pay, e.g. 2 on two cores)")
     c.add_argument("-q", "--quiet", action="store_true", help="only the total")
+    c.add_argument("--units", help=argparse.SUPPRESS)  # a process of --jobs: its share (warmup.work_units)
 
     d = sub.add_parser("demo", help="smooth the bundled demo mesh")
     d.add_argument("--out-dir", default="localsmooth-demo", help="where to write the results (default ./localsmooth-demo)")
@@ -693,6 +697,12 @@ def _compile(args, out, err, stop=None) -> int:
 
     from . import warmup
 
+    if args.units is not None:  # one process of --jobs: a line per step for the parent
+        def line(step):
+            print(f"STEP\t{step.name}\t{step.seconds!r}\t{step.compiled}", file=out, flush=True)
+
+        warmup.run_units(args.units.split(","), report=line)
+        return EXIT_OK
     fams = None if args.cells is None else warmup.families_for(args.cells)
 
     def report(step):
@@ -701,12 +711,72 @@ def _compile(args, out, err, stop=None) -> int:
             print(f"  {step.name:44s} {step.seconds:7.1f} s  {how}", file=out, flush=True)
 
     t0 = time.perf_counter()
-    print(f"compiling the kernels into {warmup.cache_location()}", file=out, flush=True)
-    steps = warmup.compile_kernels(fams, multilevel=not args.no_multilevel, report=report)
+    units = warmup.work_units(fams, multilevel=not args.no_multilevel)
+    groups = warmup.share_units(units, args.jobs) if units else []
+    how = f" ({len(groups)} processes)" if len(groups) > 1 else ""
+    print(f"compiling the kernels into {warmup.cache_location()}{how}", file=out, flush=True)
+    if len(groups) > 1:
+        steps = _compile_in_processes(groups, report, err)
+        if steps is None:
+            return EXIT_INTERNAL
+    else:
+        steps = warmup.run_units(units, report=report)
     n = sum(1 for s in steps if s.compiled)
     print(f"done in {time.perf_counter() - t0:.1f} s: {n} of {len(steps)} step(s) compiled, "
           f"the others loaded from the cache", file=out)
     return EXIT_OK
+
+
+def _compile_in_processes(groups, report, err):
+    """``localsmooth compile --jobs``: one process per group of units, their steps
+    reported as they finish; the steps, or ``None`` if a process failed (its error
+    printed)."""
+    import queue
+    import subprocess
+    import threading
+
+    from .warmup import Step
+
+    import tempfile
+
+    lines: queue.Queue = queue.Queue()
+    logs = [tempfile.TemporaryFile(mode="w+") for _ in groups]  # their errors (a pipe could fill up)
+    procs = [subprocess.Popen([sys.executable, "-m", "localsmooth", "compile", "--units", ",".join(g)],
+                              stdout=subprocess.PIPE, stderr=log, text=True) for g, log in zip(groups, logs)]
+
+    def pump(k, proc):
+        for ln in proc.stdout:
+            lines.put((k, ln))
+        lines.put((k, None))
+
+    threads = [threading.Thread(target=pump, args=(k, p), daemon=True) for k, p in enumerate(procs)]
+    for t in threads:
+        t.start()
+    steps, open_ = [], len(procs)
+    try:
+        while open_:
+            k, ln = lines.get()
+            if ln is None:
+                open_ -= 1
+            elif ln.startswith("STEP\t"):
+                _, name, seconds, compiled = ln.rstrip("\n").split("\t")
+                step = Step(name, float(seconds), int(compiled))
+                steps.append(step)
+                report(step)
+        failed = [(p, p.wait()) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    bad = False
+    for (p, code), log in zip(failed, logs):
+        if code != 0:
+            bad = True
+            log.seek(0)
+            print(f"localsmooth: error: a compiling process exited {code}: {log.read()[-2000:]}", file=err)
+        log.close()
+    return None if bad else steps
 
 
 #: the environment variables by which MPI launchers (MPICH's and Intel's Hydra, Open MPI,

@@ -215,6 +215,56 @@ def _run_multilevel(fam: int, report, wide: bool = True) -> Step:
     return _timed(f"multilevel, {COARSE_FAMILY[fam]} coarse moves (hierarchy and coarse levels)", call, report)
 
 
+def work_units(families=None, *, multilevel: bool = True) -> list:
+    """The units of :func:`compile_kernels`, in its order: ``'large'`` (the set-up of
+    large meshes), ``'f<code>'`` (the set-up, scans and sweeps of family ``code``) and
+    ``'m<code>'`` (the multilevel kernels of the coarse family of ``code``, on a mesh of
+    that family: the first family of each coarse family)."""
+    fams = sorted(set(range(len(FAMILY_NAMES)) if families is None else families))
+    units = (["large"] if fams else []) + [f"f{fam}" for fam in fams]
+    if multilevel:
+        done = set()
+        for fam in fams:
+            if COARSE_FAMILY[fam] not in done:
+                done.add(COARSE_FAMILY[fam])
+                units.append(f"m{fam}")
+    return units
+
+
+#: rough seconds of each unit from an empty cache (`localsmooth compile --all` on a
+#: 2-core AMD EPYC machine), to share the units out between processes
+UNIT_SECONDS = {"large": 17.0, "f0": 36.0, "f1": 35.0, "f2": 39.0, "f3": 40.0, "f4": 58.0, "f5": 62.0,
+                "m0": 29.0, "m1": 20.0, "m2": 18.0, "m3": 22.0, "m4": 22.0, "m5": 22.0}
+
+
+def share_units(units, jobs: int) -> list:
+    """``units`` in at most ``jobs`` groups of about equal :data:`UNIT_SECONDS` (the
+    longest first, each to the group with the least so far), each group in the order
+    of ``units``; no empty groups."""
+    groups = [[] for _ in range(max(1, min(int(jobs), len(units))))]
+    load = [0.0] * len(groups)
+    for u in sorted(units, key=lambda u: -UNIT_SECONDS.get(u, 30.0)):
+        g = load.index(min(load))
+        groups[g].append(u)
+        load[g] += UNIT_SECONDS.get(u, 30.0)
+    return [sorted(g, key=units.index) for g in groups if g]
+
+
+def run_units(units, report=None) -> list:
+    """Run the :func:`work_units` ``units``; returns the :class:`Step` list."""
+    steps = []
+    for u in units:
+        if u == "large":
+            steps.append(_run_large_setup(report))
+        elif u[0] == "f":
+            steps.extend(_run_variants(int(u[1:]), report))
+        elif u[0] == "m":
+            steps.append(_run_multilevel(int(u[1:]), report))
+        else:
+            raise ValueError(f"unknown unit {u!r}")
+    return steps
+
+
 def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> list:
     """Compile (or load from the cache) every kernel that meshes of ``families``
     (``F_*`` codes; default all) need: the set-up kernels of large meshes, the set-up
@@ -222,17 +272,7 @@ def compile_kernels(families=None, *, multilevel: bool = True, report=None) -> l
     ones), each sweep variant (with sliding nodes or not, serial or parallel) and, with
     ``multilevel``, the multilevel kernels.
     ``report(step)`` is called after each step; returns the :class:`Step` list."""
-    fams = sorted(set(range(len(FAMILY_NAMES)) if families is None else families))
-    steps = [_run_large_setup(report)] if fams else []
-    for fam in fams:
-        steps.extend(_run_variants(fam, report))
-    if multilevel:
-        done = set()
-        for fam in fams:
-            if COARSE_FAMILY[fam] not in done:
-                done.add(COARSE_FAMILY[fam])
-                steps.append(_run_multilevel(fam, report))
-    return steps
+    return run_units(work_units(families, multilevel=multilevel), report)
 
 
 #: a family whose sample mesh takes each coarse family's moves (``solve.multilevel.coarse.CF_NAMES``)

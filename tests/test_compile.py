@@ -132,6 +132,47 @@ def test_compile_command(capsys):
     assert main(["compile", "--all", "--cells", "quad"], out=io.StringIO(), err=err) == EXIT_USAGE
 
 
+def test_work_units_and_their_shares():
+    """The units ``localsmooth compile`` runs, in its order, and their shares between
+    processes: balanced by the units' rough costs, each in the order of the units, every
+    unit once."""
+    assert warmup.work_units([F_TRIANGLE], multilevel=False) == ["large", "f0"]
+    assert warmup.work_units([F_TETRA, F_HEX]) == ["large", "f3", "f4", "m3"]  # one 3D coarse family
+    units = warmup.work_units()
+    assert units == ["large", "f0", "f1", "f2", "f3", "f4", "f5", "m0", "m1", "m2", "m3"]
+    for jobs in (1, 2, 3, 20):
+        groups = warmup.share_units(units, jobs)
+        assert len(groups) == min(jobs, len(units))
+        assert sorted(u for g in groups for u in g) == sorted(units)
+        assert all(g == sorted(g, key=units.index) for g in groups)
+    loads = [sum(warmup.UNIT_SECONDS[u] for u in g) for g in warmup.share_units(units, 2)]
+    assert abs(loads[0] - loads[1]) <= max(warmup.UNIT_SECONDS.values())
+    with pytest.raises(ValueError, match="unknown unit"):
+        warmup.run_units(["x1"])
+
+
+def test_compile_command_in_two_processes(monkeypatch):
+    """``localsmooth compile --jobs 2``: the same steps as in one process (here loaded
+    from the cache that test_compile_command left), reported as the two processes finish
+    them, and the total; a failing process makes the command fail, with its error."""
+    import io
+
+    out = io.StringIO()
+    assert main(["compile", "--cells", "triangle", "--no-multilevel", "--jobs", "2"], out=out) == EXIT_OK
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("compiling the kernels into ") and lines[0].endswith("(2 processes)")
+    steps = sorted(ln.split()[0] for ln in lines[1:-1])
+    assert steps == sorted(["set-up", "set-up", "sweep_triangle_serial", "sweep_triangle", "sweep_triangle_slide_serial",
+                            "sweep_triangle_slide"]), lines
+    assert lines[-1].startswith("done in ") and "of 6 step(s) compiled" in lines[-1]
+    from localsmooth.cli import EXIT_INTERNAL
+
+    monkeypatch.setattr(warmup, "share_units", lambda units, jobs: [["x1"], ["large"]])
+    err = io.StringIO()
+    assert main(["compile", "--cells", "triangle", "--jobs", "2"], out=io.StringIO(), err=err) == EXIT_INTERNAL
+    assert "a compiling process exited 2" in err.getvalue() and "unknown unit 'x1'" in err.getvalue(), err.getvalue()
+
+
 def test_compile_warms_each_coarse_family_once(monkeypatch):
     """``compile_kernels`` runs the multilevel step once per coarse family of the
     families asked for (triangles, quadrilaterals, other 2D meshes, 3D meshes)."""
