@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import math
 import os
 import signal
@@ -938,12 +939,46 @@ def _stopped_at_once(err) -> int:
     return EXIT_INTERRUPTED
 
 
+#: ``mallopt`` parameters of glibc (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+def keep_freed_memory(environ=None) -> bool:
+    """Let the command's process keep the memory its arrays free, for its next arrays
+    (glibc only; true if set). By default glibc gives every block over 32 MiB its own
+    mapping and returns it to the system when freed, so each new large array is faulted
+    in and zeroed page by page again: on 10^6 triangles that is a tenth to a quarter of
+    the command's wall time (bench/end_to_end.py). With no blocks mapped apart and no
+    trimming of the heap below 2 GiB, freed arrays are reused; the peak memory can grow a
+    little by fragmentation (a few per cent). Left as it is where the caller set glibc's
+    malloc options (``GLIBC_TUNABLES``, ``MALLOC_*_``) or the library is not glibc."""
+    environ = os.environ if environ is None else environ
+    if not sys.platform.startswith("linux") or "malloc" in environ.get("GLIBC_TUNABLES", "") \
+            or any(k.startswith("MALLOC_") for k in environ):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        if not hasattr(libc, "gnu_get_libc_version"):  # musl & co.: mallopt differs or is absent
+            return False
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # pragma: no cover - no C library to ask
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return mallopt(_M_MMAP_MAX, 0) == 1 and mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1
+
+
 def main_entry() -> None:  # pragma: no cover - console script wrapper
     """Console-script entry point."""
+    keep_freed_memory()
     try:
         code = main()
         sys.stdout.flush()
     except BrokenPipeError:  # output piped into a command that stopped reading (head)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = EXIT_OK
+    # the interpreter's collections at exit would walk every object numba made while it
+    # loaded the kernels (about 0.2 s); the command has nothing of its own left to free
+    gc.freeze()
     sys.exit(code)

@@ -3,6 +3,8 @@
 import argparse
 import csv
 import io
+import os
+import sys
 
 import meshio
 import numpy as np
@@ -16,6 +18,7 @@ from localsmooth.cli import (
     EXIT_READ,
     EXIT_USAGE,
     EXIT_WRITE,
+    keep_freed_memory,
     main,
 )
 
@@ -385,3 +388,41 @@ def test_warnings_are_one_line(tmp_path):
     lines = [ln for ln in err.getvalue().splitlines() if "used by no cell" in ln]
     assert len(lines) == 1 and lines[0].startswith("localsmooth: warning: ") and "in.vtu" in lines[0]
     assert "LocalsmoothWarning" not in err.getvalue() and "from_meshio(" not in err.getvalue()
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+from localsmooth.cli import keep_freed_memory
+np._core.multiarray._set_madvise_hugepage(False)  # faults counted per 4 KiB page
+kept = keep_freed_memory()
+np.ones(2 ** 23)  # 64 MiB, freed at once
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+a = np.ones(2 ** 23)
+print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_the_command_keeps_freed_memory_for_its_next_arrays():
+    """The console entry's allocator setting: a second 64 MiB array reuses the first's
+    freed memory instead of faulting in 16384 fresh pages; the caller's own malloc
+    settings are left alone."""
+    import subprocess
+
+    def faults(**env):
+        p = subprocess.run([sys.executable, "-c", _FAULTS], env={**os.environ, **env}, capture_output=True,
+                           text=True, timeout=120, check=True)
+        kept, n = p.stdout.split()
+        return kept == "True", int(n)
+
+    import ctypes
+
+    if not hasattr(ctypes.CDLL(None), "gnu_get_libc_version"):
+        pytest.skip("not glibc")
+    kept, n_kept = faults()
+    left, n_left = faults(MALLOC_ARENA_MAX="2")  # a caller's setting: nothing changed
+    assert kept and not left
+    assert n_left >= 2 ** 14 - 64  # every page of the new array faulted in
+    assert n_kept < 2 ** 14 // 8
+    assert not keep_freed_memory({"GLIBC_TUNABLES": "glibc.malloc.mmap_threshold=1048576"})
