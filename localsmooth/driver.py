@@ -340,6 +340,7 @@ class Smoother:
         #: called once before the hierarchy is built (``localsmooth.ahead``), or None
         self._before_hierarchy = None
         self._fine_cost_value = None
+        self._n_quadrature = None  # the quadrature points of the cells, counted on first report
         self.family = cell_family(model.dim, ctype)
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                               tuple(self._projectors), self._max_pts, self._unconstrained, self.family,
@@ -489,8 +490,14 @@ class Smoother:
             if target.ndim == 1 and len(target) == self.model.n_cells:
                 target = target[self.cell_order]
         measures = None
-        if own_points and isinstance(target, str) and self.model.cell_measures is not None:
-            measures = self.model.cell_measures[self.cell_order]  # the same frame: shift, scale = frame(points)
+        m = self.model
+        if own_points and isinstance(target, str) and m.cell_measures is not None:
+            # the same frame: shift, scale = frame(points); the model's in its internal order
+            measures = m.cell_measures
+            if self.cell_order is not m.cell_order:
+                by_cell = np.empty_like(measures)
+                by_cell[m.cell_order] = measures
+                measures = by_cell[self.cell_order]
         return np.ascontiguousarray(target_sizes(x, t.conn, t.ctype, self.model.dim, target, measures))
 
     def _evaluate(self, x, th, v, eps=0.0):
@@ -509,7 +516,10 @@ class Smoother:
         user = vals
         if self._unit != 1.0:  # determinants in the caller's units
             user = user._replace(det_min=user.det_min * self._unit, det_sum=user.det_sum * self._unit)
-        return QualityReport.from_values(user, m.ctype, th_scalar, self.class_counts()), vals
+        if self._n_quadrature is None:  # one type per block
+            self._n_quadrature = sum((b.stop - b.start) * int(TABLES.n_q[m.ctype[b.start]]) for b in m.blocks
+                                     if b.stop > b.start)
+        return QualityReport.from_values(user, m.ctype, th_scalar, self.class_counts(), self._n_quadrature), vals
 
     def quality(self, points=None, *, theta=DEFAULTS.theta, target=DEFAULTS.target) -> QualityReport:
         """Quality report of ``points`` (default: the model's own points)."""

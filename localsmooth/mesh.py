@@ -62,8 +62,9 @@ class MeshModel:
     #: NO_NEIGHBOUR / SHARED (:func:`localsmooth.incidence.facet_neighbours`); None for a
     #: mesh too small for the compiled form (``incidence.use_compiled``)
     facet_neighbours: np.ndarray | None = None
-    #: ``sum_q sigma_q det S_q`` of every cell, for the points in their frame
-    #: (:func:`frame`): each cell's signed measure, as the orientation found it
+    #: ``sum_q sigma_q det S_q`` of every cell in the internal numbering (row ``i``: cell
+    #: ``cell_order[i]``), for the points in their frame (:func:`frame`): each cell's
+    #: signed measure, as the orientation found it
     cell_measures: np.ndarray | None = None
     #: the internal numbering (:mod:`localsmooth.numbering`): the points sorted along a
     #: Z-order curve (:func:`localsmooth.numbering.morton_order`), and the cells by their
@@ -150,8 +151,9 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
         raise InvalidMeshError(f"{where}points must have shape (n, 2) or (n, 3), got {pts.shape}")
     if pts.shape[0] == 0:
         raise InvalidMeshError(f"{where}the mesh is empty: it has no points")
-    bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
-    if bad.size:
+    # if the sum is finite, every coordinate is (one pass, no mask); else the rows are checked
+    bad = () if np.isfinite(np.sum(pts)) else np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
+    if len(bad):
         raise InvalidMeshError(
             f"{where}{bad.size} point(s) have NaN or infinite coordinates, first: "
             + ", ".join(f"node {i} {pts[i].tolist()}" for i in bad[:5])
@@ -436,9 +438,10 @@ def _shared_coordinates(xy, idx, morton=None):
 def _planar(pts) -> bool:
     if pts.shape[1] == 2:
         return True
-    z = pts[:, 2]
-    extent = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 1e-300)
-    return float(np.ptp(z)) <= 1e-10 * extent
+    lo, hi = bounds(pts)  # one pass over the rows, not one per column
+    span = hi - lo
+    extent = max(float(span[0]), float(span[1]), 1e-300)
+    return float(span[2]) <= 1e-10 * extent
 
 
 def _plane_normal(pts):
@@ -495,7 +498,7 @@ def _orient(xy, conn, ctype, dim, node_order):
     connectivity (the model's cell order, the internal orientation), the names of the
     types with reversed cells, messages for the user, the cell order, the facet
     neighbours (internal numbering; ``None`` for a small mesh), the signed measures (in
-    the frame of ``xy``, the model's cell order) and the :class:`Internal` cells."""
+    the frame of ``xy``, the internal cell order) and the :class:`Internal` cells."""
     from .incidence import facet_neighbours, node_cells, use_compiled
     from .metric.evaluate import evaluate_measures
     from .numbering import cell_order_by_counting, cell_order_by_sorting, framed_points, renumbered_cells
@@ -542,9 +545,7 @@ def _orient(xy, conn, ctype, dim, node_order):
                     "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
                     "4-5-6-7 above them in the same order)")
     flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype_i[o.flip])})
-    measures = np.empty(m)
-    measures[cell_order] = vals.det_sum
-    return conn, flipped, msgs, cell_order, nbr, measures, Internal(conn_i, ctype_i, incidence)
+    return conn, flipped, msgs, cell_order, nbr, vals.det_sum, Internal(conn_i, ctype_i, incidence)
 
 
 def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep_internal: bool = False) -> MeshModel:

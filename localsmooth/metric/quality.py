@@ -151,13 +151,18 @@ class QualityReport:
     node_classes: dict | None = None  # number of nodes of each constraint class
 
     @classmethod
-    def from_values(cls, vals: CellValues, ctype, theta, node_classes=None) -> "QualityReport":
+    def from_values(cls, vals: CellValues, ctype, theta, node_classes=None,
+                    n_quadrature_points: int | None = None) -> "QualityReport":
+        """The report of the per-cell values ``vals`` of cells of types ``ctype``
+        (``n_quadrature_points``: their number of quadrature points, if known)."""
         qt, q0 = vals.q_theta, vals.q_0
         pct = percentiles
+        if n_quadrature_points is None:
+            n_quadrature_points = int(np.bincount(ctype, minlength=TABLES.n_q.size) @ TABLES.n_q)
         return cls(
             theta=theta,
             n_cells=int(qt.size),
-            n_quadrature_points=int(np.bincount(ctype, minlength=TABLES.n_q.size) @ TABLES.n_q),
+            n_quadrature_points=int(n_quadrature_points),
             q_theta_min=float(qt.min()),
             q_theta_mean=float(qt.mean()),
             q_theta_percentiles=pct(qt),
