@@ -22,9 +22,10 @@ from .mesh import OWN_PREFIX, QUALITY_DATA, keep_input_cell_data  # noqa: F401 (
 def read(path, file_format: str | None = None):
     """Read a mesh file into a :class:`meshio.Mesh`; errors name the file.
 
-    ``.msh`` files are read as Gmsh files, then as ANSYS files. Uncompressed VTU files
-    with raw appended data are read directly (:func:`localsmooth.vtu.read`), every other
-    file by meshio.
+    ``.msh`` files are read as Gmsh files, then as ANSYS files. VTU files of one piece
+    whose arrays lie uncompressed in raw appended data, or inline in base64 (zlib or
+    uncompressed: meshio's own), are read directly (:func:`localsmooth.vtu.read`, the
+    zlib blocks in several threads), every other file by meshio.
     """
     import meshio
 
@@ -39,7 +40,7 @@ def read(path, file_format: str | None = None):
     errors = []
     if (file_format or ("vtu" if path.lower().endswith(".vtu") else None)) == "vtu":
         try:
-            mesh = vtu.read(path)  # an uncompressed file with raw appended data, read directly
+            mesh = vtu.read(path)  # raw appended or inline base64 arrays, read directly
         except vtu.TruncatedError as exc:
             raise MeshReadError(f"{path}: cannot be read as a mesh ({exc})") from exc
         except (OSError, ValueError) as exc:

@@ -8,8 +8,11 @@ length in bytes as a ``UInt64``), which VTK and ParaView read directly and meshi
 reads too. :func:`write` writes that form in a few hundredths of a second per 10^6
 cells; :func:`writable` says which meshes it takes (every other mesh goes to meshio's
 writer, see :func:`localsmooth.io.write`). meshio reads such files by encoding their
-data in base64 first, twice as slowly as its own; :func:`read` reads them directly,
-and hands every other file back to meshio.
+data in base64 first, twice as slowly as its own; :func:`read` reads them directly. It
+also reads the inline base64 form of meshio's own writer (zlib-compressed by default):
+it parses only the XML around the arrays and decompresses the zlib blocks in several
+threads, where meshio parses the whole text as XML and decompresses block by block in
+one. Every other file it hands back to meshio.
 
 What is written is what meshio's VTU writer writes: the points (a zero third
 coordinate added to 2D points), the cells in meshio's order of blocks (the wedge's
@@ -21,8 +24,11 @@ this one. tests/test_vtu.py reads both writers' files back with meshio and VTK, 
 
 from __future__ import annotations
 
+import binascii
 import os
 import sys
+import threading
+import zlib
 from xml.etree import ElementTree
 from xml.sax.saxutils import quoteattr
 
@@ -160,19 +166,20 @@ class TruncatedError(ValueError):
 
 def read(path):
     """The :class:`meshio.Mesh` that ``meshio.read`` gives for ``path``, or ``None`` where
-    this reader leaves the file to meshio: anything but one piece of an unstructured
-    grid whose arrays all lie uncompressed in raw appended data, with cells of the types
-    of :data:`VTK_CELL_TYPES` (the files :func:`write` writes, and VTK's own with
-    compression off). The arrays are views of one buffer holding the file, writable.
-    Raises :class:`TruncatedError` if such a file's arrays run past its end."""
-    import meshio
-
+    this reader leaves the file to meshio. It reads one piece of an unstructured grid,
+    with cells of the types of :data:`VTK_CELL_TYPES`, whose arrays either all lie
+    uncompressed in raw appended data (the files :func:`write` writes, and VTK's own with
+    compression off) or all lie inline in base64, uncompressed or zlib-compressed
+    (meshio's own files, and VTK's with ``SetDataModeToBinary``); anything else, and any
+    file whose arrays do not decode as their headers say, goes to meshio. Raw appended
+    arrays are views of one buffer holding the file; every array is writable. Raises
+    :class:`TruncatedError` if a raw appended file's arrays run past its end."""
     size = os.path.getsize(path)
     with open(path, "rb") as f:
         head = f.read(min(size, 1 << 16))
         at = head.find(_APPENDED)
         if at < 0:
-            return None
+            return _read_inline(head + f.read())
         end = head.find(b">", at)
         start = head.find(b"_", end)
         if end < 0 or start < 0:
@@ -185,20 +192,15 @@ def read(path):
         root = ElementTree.fromstring(head[:end + 1] + b"</AppendedData></VTKFile>")
     except ElementTree.ParseError:
         return None
-    grid = root.find("UnstructuredGrid")
     app = root.find("AppendedData")
-    if (root.get("type") != "UnstructuredGrid" or root.get("compressor") or grid is None
-            or app is None or app.get("encoding") != "raw" or [c.tag for c in grid] != ["Piece"]):
+    if root.get("compressor") or app is None or app.get("encoding") != "raw":
         return None
-    order = {"LittleEndian": "<", "BigEndian": ">"}.get(root.get("byte_order", "LittleEndian"))
-    header = {"UInt32": np.uint32, "UInt64": np.uint64}.get(root.get("header_type", "UInt32"))
-    types_by_name = {n: t for t, n in _VTK_TYPES.items()}
-    if order is None or header is None:
+    header, order = _header_and_order(root)
+    if header is None:
         return None
-    header = np.dtype(header).newbyteorder(order)
 
     def data(da):
-        t = types_by_name.get(da.get("type"))
+        t = _TYPES_BY_NAME.get(da.get("type"))
         if da.tag != "DataArray" or da.get("format") != "appended" or t is None:
             raise LookupError
         offset = int(da.get("offset"))
@@ -212,11 +214,40 @@ def read(path):
             raise TruncatedError(f"array {da.get('Name')!r} ({nbytes} bytes at byte {offset}) runs past the end "
                                  f"of the appended data ({len(buf)} bytes): the file is truncated")
         a = np.frombuffer(buf, t.newbyteorder(order), nbytes // t.itemsize, offset + header.itemsize)
-        if not a.dtype.isnative:
-            a = a.astype(a.dtype.newbyteorder("="))
-        if "NumberOfComponents" in da.attrib:
-            a = a.reshape(-1, int(da.get("NumberOfComponents")))
-        return a
+        return a if a.dtype.isnative else a.astype(a.dtype.newbyteorder("="))
+
+    return _piece_mesh(root, data)
+
+
+#: VTK's array type names and their NumPy types
+_TYPES_BY_NAME = {n: t for t, n in _VTK_TYPES.items()}
+_DATA_ARRAY = b"<DataArray"
+_SPACE = b" \t\r\n"
+
+
+def _header_and_order(root):
+    """The header type (a NumPy type in the file's byte order) and the byte order
+    (``<`` or ``>``) of the VTK file ``root``, or ``(None, None)``."""
+    order = {"LittleEndian": "<", "BigEndian": ">"}.get(root.get("byte_order", "LittleEndian"))
+    header = {"UInt32": np.uint32, "UInt64": np.uint64}.get(root.get("header_type", "UInt32"))
+    if order is None or header is None:
+        return None, None
+    return np.dtype(header).newbyteorder(order), order
+
+
+def _piece_mesh(root, data, finish=None):
+    """The mesh of the one piece of the unstructured grid ``root``, its arrays by
+    ``data(DataArray element)`` (``finish()``, if given, called once all are asked for:
+    what fills them); ``None`` where the layout is not the one these readers take."""
+    import meshio
+
+    grid = root.find("UnstructuredGrid")
+    if root.get("type") != "UnstructuredGrid" or grid is None or [c.tag for c in grid] != ["Piece"]:
+        return None
+
+    def shaped(da):
+        a = data(da)
+        return a.reshape(-1, int(da.get("NumberOfComponents"))) if "NumberOfComponents" in da.attrib else a
 
     piece = grid[0]
     try:
@@ -224,10 +255,13 @@ def read(path):
         if set(sections) - {"Points", "Cells", "PointData", "CellData"} or len(sections) != len(piece):
             return None
         n_points = int(piece.get("NumberOfPoints"))
-        points = data(sections["Points"][0]).reshape(n_points, -1)
-        cell_arrays = {da.get("Name"): data(da) for da in sections["Cells"]}
-        point_data = {da.get("Name"): data(da) for da in sections.get("PointData", [])}
-        cell_raw = {da.get("Name"): data(da) for da in sections.get("CellData", [])}
+        points = shaped(sections["Points"][0])
+        cell_arrays = {da.get("Name"): shaped(da) for da in sections["Cells"]}
+        point_data = {da.get("Name"): shaped(da) for da in sections.get("PointData", [])}
+        cell_raw = {da.get("Name"): shaped(da) for da in sections.get("CellData", [])}
+        if finish is not None:
+            finish()
+        points = points.reshape(n_points, -1)
     except TruncatedError:
         raise
     except (LookupError, ValueError, TypeError):
@@ -258,3 +292,168 @@ def read(path):
         for k, a in cell_raw.items():
             cell_data[k].append(a[s0:s1])
     return meshio.Mesh(points, cells, point_data=point_data, cell_data=cell_data)
+
+
+def _inline_texts(data: bytes):
+    """``(skeleton, texts)``: the file ``data`` with the text of every ``DataArray``
+    element cut out (the XML left to parse is small), and those texts (memoryviews,
+    surrounding white space left out) in document order; ``None`` if an element is not
+    closed. An element's text is what precedes its first child or its end (base64 holds
+    no ``<``; VTK puts ``InformationKey`` elements after the data)."""
+    view = memoryview(data)
+    parts, texts = [], []
+    pos = cur = 0
+    while True:
+        i = data.find(_DATA_ARRAY, cur)
+        if i < 0:
+            break
+        j = data.find(b">", i)
+        if j < 0:
+            return None
+        cur = j + 1
+        if data[j - 1] == ord("/"):  # an empty element, <DataArray .../>
+            texts.append(view[0:0])
+            continue
+        k = data.find(b"<", j)  # the text ends at the element's end or at its first child element
+        if k < 0:
+            return None
+        a, b = j + 1, k
+        while a < b and data[a] in _SPACE:
+            a += 1
+        while b > a and data[b - 1] in _SPACE:
+            b -= 1
+        parts.append(view[pos:j + 1])
+        texts.append(view[a:b])
+        pos = cur = k
+    parts.append(view[pos:])
+    return b"".join(parts), texts
+
+
+def _b64_chars(n_bytes: int) -> int:
+    """Characters of ``n_bytes`` bytes in base64, padding included."""
+    return 4 * -(-n_bytes // 3)
+
+
+def _inflate(tasks) -> None:
+    """Decompress zlib blocks ``(source, start, stop, target, at, size)`` into
+    ``target[at:at + size]``; a block of another size raises ``ValueError``."""
+    for source, c0, c1, target, at, size in tasks:
+        block = zlib.decompress(source[c0:c1])
+        if len(block) != size:
+            raise ValueError("a block decompresses to a size its header does not give")
+        target[at:at + size] = block
+
+
+def _inflate_all(tasks, threads: int) -> None:
+    """:func:`_inflate` of every block, in up to ``threads`` threads (zlib releases the
+    interpreter while it decompresses) over runs of blocks of about equal compressed
+    size; the result does not depend on the number of threads."""
+    if not tasks:
+        return
+    weight = np.cumsum([t[2] - t[1] for t in tasks])
+    threads = max(1, min(threads, len(tasks) // 8))
+    cuts = [0] + [int(np.searchsorted(weight, weight[-1] * k / threads)) for k in range(1, threads)] + [len(tasks)]
+    runs = [tasks[a:b] for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    if len(runs) == 1:
+        _inflate(runs[0])
+        return
+    errors = []
+
+    def run(part):
+        try:
+            _inflate(part)
+        except Exception as exc:  # handed to the caller below
+            errors.append(exc)
+
+    workers = [threading.Thread(target=run, args=(part,)) for part in runs[1:]]
+    for w in workers:
+        w.start()
+    run(runs[0])
+    for w in workers:
+        w.join()
+    if errors:
+        raise ValueError(str(errors[0]))
+
+
+def _threads() -> int:
+    try:
+        return max(1, min(4, len(os.sched_getaffinity(0))))
+    except (AttributeError, OSError):  # pragma: no cover - no affinity on this system
+        return max(1, min(4, os.cpu_count() or 1))
+
+
+def _read_inline(data: bytes):
+    """:func:`read` of a file whose arrays lie inline in base64 (``format="binary"``),
+    zlib-compressed (``compressor="vtkZLibDataCompressor"``) or not."""
+    cut = _inline_texts(data)
+    if cut is None:
+        return None
+    skeleton, texts = cut
+    try:
+        root = ElementTree.fromstring(skeleton)
+    except ElementTree.ParseError:
+        return None
+    elements = list(root.iter("DataArray"))
+    compressor = root.get("compressor")
+    header, order = _header_and_order(root)
+    if len(elements) != len(texts) or compressor not in (None, "vtkZLibDataCompressor") or header is None:
+        return None
+    text_of = {id(e): t for e, t in zip(elements, texts)}
+    hs = header.itemsize
+    tasks = []
+    swapped = []  # arrays filled in the file's byte order, to be made native after
+
+    def data(da):
+        t = _TYPES_BY_NAME.get(da.get("type"))
+        if da.get("format") != "binary" or t is None:
+            raise LookupError
+        text = text_of[id(da)]
+        file_type = t.newbyteorder(order)
+        if compressor is None:  # the byte count, then the bytes: one base64 string or two
+            raw = binascii.a2b_base64(text)
+            if len(raw) < hs:
+                raise ValueError
+            nbytes = int(np.frombuffer(raw, header, 1)[0])
+            raw = binascii.a2b_base64(text[_b64_chars(hs):]) if len(raw) == hs and nbytes else raw[hs:]
+            if len(raw) < nbytes or nbytes % t.itemsize:
+                raise ValueError
+            a = np.frombuffer(bytearray(raw[:nbytes]), file_type)
+            return a if a.dtype.isnative else a.astype(a.dtype.newbyteorder("="))
+        first = binascii.a2b_base64(text[:_b64_chars(hs)])
+        if len(first) < hs:
+            raise ValueError
+        n_blocks = int(np.frombuffer(first, header, 1)[0])
+        chars = _b64_chars(hs * (3 + n_blocks))
+        head = np.frombuffer(binascii.a2b_base64(text[:chars]), header)
+        if head.size < 3 + n_blocks:
+            raise ValueError
+        full, last = int(head[1]), int(head[2])
+        sizes = head[3:3 + n_blocks].astype(np.int64)
+        blob = memoryview(binascii.a2b_base64(text[chars:]))
+        if int(sizes.sum()) != len(blob):
+            raise ValueError
+        nbytes = (n_blocks - 1) * full + (last or full) if n_blocks else 0
+        if nbytes % t.itemsize:
+            raise ValueError
+        a = np.empty(nbytes // t.itemsize, t)
+        target = memoryview(a).cast("B")
+        ends = np.cumsum(sizes)
+        for k in range(n_blocks):
+            size = full if k < n_blocks - 1 or not last else last
+            tasks.append((blob, int(ends[k] - sizes[k]), int(ends[k]), target, k * full, size))
+        if not file_type.isnative:
+            swapped.append(a)
+        return a
+
+    def finish():
+        try:
+            _inflate_all(tasks, _threads())
+        except zlib.error as exc:
+            raise ValueError(str(exc)) from None
+        for a in swapped:
+            a.byteswap(inplace=True)
+
+    try:
+        return _piece_mesh(root, data, finish)
+    except binascii.Error:
+        return None

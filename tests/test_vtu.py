@@ -162,10 +162,18 @@ def test_the_reader_gives_what_meshio_reads(tmp_path, dim):
     got.points[0, 0] = -1.0  # the arrays are the caller's to change
     # localsmooth.read takes it; files it does not read directly go to meshio
     _same(io.read(tmp_path / "m.vtu"), meshio.read(tmp_path / "m.vtu"))
-    meshio.write(tmp_path / "zlib.vtu", _mesh(dim, odd="x"))
-    meshio.write(tmp_path / "base64.vtu", _mesh(dim, odd="x"), compression=None)
-    assert vtu.read(tmp_path / "zlib.vtu") is None and vtu.read(tmp_path / "base64.vtu") is None
-    _same(io.read(tmp_path / "zlib.vtu"), meshio.read(tmp_path / "zlib.vtu"))
+    # meshio's own files: base64 inline, zlib-compressed (its default) or not; lzma is meshio's to read
+    for name, compression in (("zlib.vtu", "zlib"), ("base64.vtu", None), ("lzma.vtu", "lzma")):
+        meshio.write(tmp_path / name, _mesh(dim, odd="x"), compression=compression)
+        got = vtu.read(tmp_path / name)
+        assert (got is None) == (compression == "lzma")
+        _same(io.read(tmp_path / name), meshio.read(tmp_path / name))
+        if got is not None:
+            _same(got, meshio.read(tmp_path / name))
+            got.points[0, 0] = -1.0
+            got.cells[0].data[0, 0] = 7
+            for a in got.point_data.values():
+                a[0] = 0
 
 
 def test_the_reader_reads_what_vtk_writes(tmp_path):
@@ -207,3 +215,98 @@ def test_a_truncated_file_is_refused_by_name(tmp_path):
         vtu.read(tmp_path / "cut.vtu")
     with pytest.raises(MeshReadError, match=r"cut\.vtu.*truncated"):
         io.read(tmp_path / "cut.vtu")
+
+
+def _big_mesh(n=30000, seed=4):
+    """A mesh whose arrays span many compression blocks of meshio's 32 KiB."""
+    rng = np.random.default_rng(seed)
+    tri = rng.integers(0, n, (2 * n, 3))
+    return meshio.Mesh(rng.random((n, 3)), [("triangle", tri[: n]), ("quad", rng.integers(0, n, (n // 2, 4))),
+                                            ("triangle", tri[n:])],
+                       point_data={"u": rng.random(n)}, cell_data={"c": [rng.random(n), rng.random(n // 2),
+                                                                         rng.random(n)]})
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_the_compressed_reader_in_threads_gives_what_meshio_reads(tmp_path, monkeypatch, threads):
+    """The blocks of zlib-compressed arrays decompressed in 1, 2 or 3 threads: the same
+    mesh as meshio's reader gives, block boundaries and all."""
+    mesh = _big_mesh()
+    meshio.write(tmp_path / "big.vtu", mesh)
+    data = (tmp_path / "big.vtu").read_bytes()
+    assert b'compressor="vtkZLibDataCompressor"' in data[:500] and data.count(b"<DataArray") == 6
+    monkeypatch.setattr(vtu, "_threads", lambda: threads)
+    _same(vtu.read(tmp_path / "big.vtu"), meshio.read(tmp_path / "big.vtu"))
+
+
+def test_the_reader_reads_what_vtk_writes_inline(tmp_path):
+    """VTK's own inline (base64) files, zlib-compressed and not, with 64- and 32-bit
+    headers, blocks of 4 KiB and the InformationKey elements VTK adds: what meshio
+    reads."""
+    vtk = pytest.importorskip("vtk")
+    p, tri = _triangles(40)
+    grid = vtk.vtkUnstructuredGrid()
+    pts = vtk.vtkPoints()
+    pts.SetDataTypeToDouble()
+    for x, y in p:
+        pts.InsertNextPoint(x, y, 0.0)
+    grid.SetPoints(pts)
+    for t in tri:
+        grid.InsertNextCell(vtk.VTK_TRIANGLE, 3, [int(i) for i in t])
+    q = vtk.vtkDoubleArray()
+    q.SetName("q")
+    for k in range(len(tri)):
+        q.InsertNextValue(k / 10)
+    grid.GetCellData().AddArray(q)
+    for name, compressed, header in (("z.vtu", True, 64), ("n.vtu", False, 64), ("z32.vtu", True, 32)):
+        w = vtk.vtkXMLUnstructuredGridWriter()
+        w.SetFileName(str(tmp_path / name))
+        w.SetInputData(grid)
+        w.SetDataModeToBinary()
+        w.SetHeaderTypeToUInt64() if header == 64 else w.SetHeaderTypeToUInt32()
+        w.SetCompressorTypeToZLib() if compressed else w.SetCompressorTypeToNone()
+        w.SetBlockSize(4096)  # several blocks per array
+        w.Write()
+        got = vtu.read(tmp_path / name)
+        assert got is not None, name
+        assert np.array_equal(got.points[:, :2], p) and np.array_equal(got.cells[0].data, tri)
+        assert np.array_equal(got.cell_data["q"][0], np.arange(len(tri)) / 10)
+        _same(got, meshio.read(tmp_path / name))
+
+
+def test_a_corrupt_compressed_file_goes_to_meshio_and_is_refused_by_name(tmp_path):
+    """A file whose compressed bytes do not decompress as their header says is left to
+    meshio, whose error names the file; one cut short likewise."""
+    meshio.write(tmp_path / "good.vtu", _big_mesh(3000))
+    data = bytearray((tmp_path / "good.vtu").read_bytes())
+    at = data.find(b"<DataArray")
+    at = data.find(b">", at) + 400
+    data[at:at + 8] = b"AAAAAAAA" if data[at:at + 8] != b"AAAAAAAA" else b"BBBBBBBB"  # inside the first array's blocks
+    (tmp_path / "bad.vtu").write_bytes(bytes(data))
+    assert vtu.read(tmp_path / "bad.vtu") is None
+    with pytest.raises(MeshReadError, match=r"bad\.vtu"):
+        io.read(tmp_path / "bad.vtu")
+    (tmp_path / "cut.vtu").write_bytes(bytes(data[: len(data) // 2]))
+    assert vtu.read(tmp_path / "cut.vtu") is None
+    with pytest.raises(MeshReadError, match=r"cut\.vtu"):
+        io.read(tmp_path / "cut.vtu")
+
+
+def test_what_the_inline_reader_leaves_to_meshio(tmp_path):
+    """meshio files this reader does not take: field data, polygons; io.read gives
+    meshio's mesh for them. Point and cell sets, which meshio writes as cell data, it
+    reads as meshio does."""
+    p, tri = _triangles(6)
+    meshio.write(tmp_path / "polygon.vtu", meshio.Mesh(p, [("triangle", tri), ("polygon", np.array([[0, 1, 7, 6, 5]]))]))
+    meshio.write(tmp_path / "plain.vtu", meshio.Mesh(p, [("triangle", tri)]))
+    field = (b'<UnstructuredGrid>\n<FieldData>\n<DataArray type="Float64" Name="f" NumberOfTuples="2" '
+             b'format="ascii">1 2</DataArray>\n</FieldData>')  # meshio's writer writes none
+    (tmp_path / "field.vtu").write_bytes((tmp_path / "plain.vtu").read_bytes().replace(b"<UnstructuredGrid>", field))
+    assert list(meshio.read(tmp_path / "field.vtu").field_data) == ["f"]
+    for name in ("field.vtu", "polygon.vtu"):
+        assert vtu.read(tmp_path / name) is None, name
+        got, ref = io.read(tmp_path / name), meshio.read(tmp_path / name)
+        _same(got, ref)
+        assert list(got.field_data) == list(ref.field_data)
+    meshio.write(tmp_path / "sets.vtu", meshio.Mesh(p, [("triangle", tri)], cell_sets={"left": [np.arange(3)]}))
+    _same(vtu.read(tmp_path / "sets.vtu"), meshio.read(tmp_path / "sets.vtu"))
