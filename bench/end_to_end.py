@@ -8,6 +8,10 @@ per-phase times of the summary line (``time: read ..., set-up ..., ...``) where 
 checkout prints it; and the sum of the records' times in the history (the sweeps and
 cycles with their monitor), against which the wall time outside them is stated.
 
+Each checkout's modules are compiled to bytecode first (``python -m compileall``), as
+``pip install`` leaves them: a checkout run with ``PYTHONDONTWRITEBYTECODE`` set would
+compile its modules from source at every start.
+
 Cases: triangles and quads of about ``--nodes-2d`` nodes, tetrahedra and hexahedra of
 about ``--nodes-3d``, each with a random (uniform +-0.2 h per coordinate) and a smooth
 (bulge) distortion of the structured mesh, boundary fixed; and the one-sweep run
@@ -241,6 +245,10 @@ def main(argv=None):
     import meshio
 
     info = dict(machine(), meshio=meshio.__version__)
+    for root in roots:  # as pip installs a package: its modules' bytecode compiled, not compiled at each start
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        subprocess.run([sys.executable, "-m", "compileall", "-q", os.path.join(root, "localsmooth")], env=env,
+                       check=True)
     rows = []
     for name in args.cases:
         for root in roots:  # old and new back to back, case by case

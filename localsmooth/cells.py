@@ -249,10 +249,10 @@ def _build_tables() -> CellTables:
                 col_head[t, q, j] = hd
                 col_tail[t, q, j] = tl
             for k in range(nv):
-                g = np.array([(1.0 if hd == k else 0.0) - (1.0 if tl == k else 0.0) for tl, hd in cols])
-                hk = Wi.T @ g
+                gk = [(1.0 if hd == k else 0.0) - (1.0 if tl == k else 0.0) for tl, hd in cols]
+                hk = Wi.T @ np.array(gk)
                 h[t, q, k, :n] = hk
-                if np.any(g != 0):
+                if any(gk):
                     vq_list[t, k, vq_count[t, k]] = q
                     vq_count[t, k] += 1
     q_cols = np.zeros((N_TYPES * MAX_Q, 6), np.int64)
@@ -261,6 +261,8 @@ def _build_tables() -> CellTables:
     q_winv = w_inv.reshape(-1, 9).copy()
     inc_ptr = np.zeros(N_TYPES * MAX_V + 1, np.int64)
     inc_cols, inc_data = [], []
+    upper = np.triu_indices(3)
+    per_point = {}  # (t, q): det W_q^-1, det(W_q^-1) W_q^T and the upper triangle of W_q^-1 W_q^-T
     for t in range(N_TYPES):
         for k in range(MAX_V):
             for s in range(vq_count[t, k]):
@@ -268,15 +270,19 @@ def _build_tables() -> CellTables:
                 inc_cols.append(q_cols[t * MAX_Q + q])
                 n = DIM[t]
                 Wi = w_inv[t, q, :n, :n]
+                if (t, q) not in per_point:
+                    det_wi = np.linalg.det(Wi)
+                    M = np.zeros((3, 3))
+                    M[:n, :n] = Wi @ Wi.T
+                    per_point[t, q] = det_wi, det_wi * np.linalg.inv(Wi).T, M[upper]
+                det_wi, cof, m_upper = per_point[t, q]
                 hk = h[t, q, k, :n]
                 row = np.zeros(INC_WIDTH)
                 row[INC_GAM] = hk @ hk
-                row[INC_DETWI] = np.linalg.det(Wi)
+                row[INC_DETWI] = det_wi
                 row[INC_U:INC_U + n] = Wi @ hk
-                row[INC_W:INC_W + n] = (np.linalg.det(Wi) * np.linalg.inv(Wi).T) @ hk
-                M = np.zeros((3, 3))
-                M[:n, :n] = Wi @ Wi.T
-                row[INC_M:INC_M + 6] = M[np.triu_indices(3)]
+                row[INC_W:INC_W + n] = cof @ hk
+                row[INC_M:INC_M + 6] = m_upper
                 inc_data.append(row)
             inc_ptr[t * MAX_V + k + 1] = len(inc_cols)
     return CellTables(
