@@ -2,8 +2,8 @@
 
 For each case the CLI runs in a fresh process (``python -m localsmooth smooth IN OUT
 --history H.csv -q``, default options unless the case says otherwise) on a VTU input
-written as meshio writes it (zlib), with the numba kernels already in the cache (a small
-mesh of the same cell type is smoothed first). Measured: the process's wall time; the
+written as meshio writes it (zlib), with the numba kernels already in the cache
+(``localsmooth compile --cells TYPE``, then a small mesh of the same cell type smoothed). Measured: the process's wall time; the
 per-phase times of the summary line (``time: read ..., set-up ..., ...``) where the
 checkout prints it; and the sum of the records' times in the history (the sweeps and
 cycles with their monitor), against which the wall time outside them is stated.
@@ -104,7 +104,12 @@ def run_case(name, root, nodes_2d, nodes_3d, work):
     small = _input(kind, distortion, 2000, work)
     out = os.path.join(work, "out.vtu")
     hist = os.path.join(work, "history.csv")
-    _cli(root, [small, out, "-q", "--overwrite"] + extra, work)  # kernels into the cache
+    # every kernel the run may load into the cache first, the multilevel ones included: else the
+    # CLI compiles the missing multilevel kernels in a second process during the timed run
+    env = dict(os.environ, PYTHONPATH=root)
+    subprocess.run([sys.executable, "-m", "localsmooth", "compile", "--cells", MESHIO_TYPE[kind], "-q"], cwd=work,
+                   env=env, check=True, capture_output=True)
+    _cli(root, [small, out, "-q", "--overwrite"] + extra, work)
     wall, stdout = _cli(root, [src, out, "--history", hist, "-q", "--overwrite"] + extra, work)
     with open(hist, newline="") as fh:
         rows = list(csv.DictReader(fh))
