@@ -179,6 +179,8 @@ def read(path):
         head = f.read(min(size, 1 << 16))
         at = head.find(_APPENDED)
         if at < 0:
+            if not _inline_candidate(head):
+                return None
             return _read_inline(head + f.read())
         end = head.find(b">", at)
         start = head.find(b"_", end)
@@ -223,6 +225,23 @@ def read(path):
 _TYPES_BY_NAME = {n: t for t, n in _VTK_TYPES.items()}
 _DATA_ARRAY = b"<DataArray"
 _SPACE = b" \t\r\n"
+
+
+def _inline_candidate(head: bytes) -> bool:
+    """Whether a file whose first bytes are ``head`` may be one :func:`_read_inline`
+    takes: not compressed otherwise than by zlib, and its first array (if within
+    ``head``) in base64, so that an ASCII or LZMA file is not read whole twice."""
+    root_at = head.find(b"<VTKFile")
+    if root_at < 0:
+        return False
+    root_tag = head[root_at:head.find(b">", root_at) + 1]
+    if b"compressor=" in root_tag and b'compressor="vtkZLibDataCompressor"' not in root_tag:
+        return False
+    first = head.find(_DATA_ARRAY)
+    if first < 0:
+        return True
+    end = head.find(b">", first)
+    return end < 0 or b'format="binary"' in head[first:end]
 
 
 def _header_and_order(root):

@@ -3,6 +3,8 @@ meshio's own uncompressed VTU files do."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import meshio
 
@@ -293,8 +295,8 @@ def test_a_corrupt_compressed_file_goes_to_meshio_and_is_refused_by_name(tmp_pat
 
 
 def test_what_the_inline_reader_leaves_to_meshio(tmp_path):
-    """meshio files this reader does not take: field data, polygons; io.read gives
-    meshio's mesh for them. Point and cell sets, which meshio writes as cell data, it
+    """meshio files this reader does not take: field data, polygons, ASCII arrays; io.read
+    gives meshio's mesh for them. Point and cell sets, which meshio writes as cell data, it
     reads as meshio does."""
     p, tri = _triangles(6)
     meshio.write(tmp_path / "polygon.vtu", meshio.Mesh(p, [("triangle", tri), ("polygon", np.array([[0, 1, 7, 6, 5]]))]))
@@ -303,10 +305,49 @@ def test_what_the_inline_reader_leaves_to_meshio(tmp_path):
              b'format="ascii">1 2</DataArray>\n</FieldData>')  # meshio's writer writes none
     (tmp_path / "field.vtu").write_bytes((tmp_path / "plain.vtu").read_bytes().replace(b"<UnstructuredGrid>", field))
     assert list(meshio.read(tmp_path / "field.vtu").field_data) == ["f"]
-    for name in ("field.vtu", "polygon.vtu"):
+    meshio.write(tmp_path / "ascii.vtu", meshio.Mesh(p, [("triangle", tri)]), binary=False)
+    assert not vtu._inline_candidate((tmp_path / "ascii.vtu").read_bytes()[:65536])  # not read whole first
+    for name in ("field.vtu", "polygon.vtu", "ascii.vtu"):
         assert vtu.read(tmp_path / name) is None, name
         got, ref = io.read(tmp_path / name), meshio.read(tmp_path / name)
         _same(got, ref)
         assert list(got.field_data) == list(ref.field_data)
     meshio.write(tmp_path / "sets.vtu", meshio.Mesh(p, [("triangle", tri)], cell_sets={"left": [np.arange(3)]}))
     _same(vtu.read(tmp_path / "sets.vtu"), meshio.read(tmp_path / "sets.vtu"))
+
+
+_DTYPES = (np.float64, np.float32, np.int64, np.int32, np.uint8, np.int16)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_points=st.integers(1, 3000), n_blocks=st.integers(1, 4),
+       compression=st.sampled_from(["zlib", None]), big_endian=st.booleans())
+def test_the_inline_reader_reads_what_meshio_reads(tmp_path_factory, seed, n_points, n_blocks, compression,
+                                                   big_endian):
+    """Random meshes (points, blocks of random cell types and sizes, point and cell data
+    of several types and shapes, one array big-endian) written by meshio's writer, zlib or
+    uncompressed: the inline reader gives meshio's mesh, array for array."""
+    rng = np.random.default_rng(seed)
+    types = list(NODES)
+    cells = []
+    for _ in range(n_blocks):
+        t = types[rng.integers(len(types))]
+        cells.append((t, rng.integers(0, n_points, (int(rng.integers(1, 2000)), NODES[t]))))
+    sizes = [len(c) for _, c in cells]
+
+    def data(n):
+        dt = _DTYPES[rng.integers(len(_DTYPES))]
+        shape = (n,) if rng.random() < 0.5 else (n, int(rng.integers(1, 4)))
+        return (rng.random(shape) * 100).astype(dt)
+
+    point_data = {f"p{k}": data(n_points) for k in range(int(rng.integers(0, 3)))}
+    dt = _DTYPES[rng.integers(len(_DTYPES))]
+    cell_data = {f"c{k}": [(rng.random(s) * 100).astype(dt) for s in sizes] for k in range(int(rng.integers(0, 3)))}
+    if big_endian and point_data:
+        point_data["p0"] = point_data["p0"].astype(point_data["p0"].dtype.newbyteorder(">"))
+    path = tmp_path_factory.mktemp("inline") / "m.vtu"
+    meshio.write(path, meshio.Mesh(rng.random((n_points, 3)), cells, point_data=point_data, cell_data=cell_data),
+                 compression=compression)
+    got = vtu.read(path)
+    assert got is not None
+    _same(got, meshio.read(path))
