@@ -316,7 +316,9 @@ class Smoother:
             ids = np.flatnonzero(m_[self.node_order] & (kind == CALLABLE))
             if ids.size:
                 self._projectors.append((fn, ids))
-        moving = np.isin(cls, [CLASS_NAMES.index(c) for c in MOVING])
+        is_moving = np.zeros(len(CLASS_NAMES), bool)  # a table by class, not np.isin's sort
+        is_moving[[CLASS_NAMES.index(c) for c in MOVING]] = True
+        moving = is_moving[cls]
         lap("constraints")
         block_size = opts.block_size
         if block_size is None:
@@ -341,7 +343,8 @@ class Smoother:
         self._before_hierarchy = None
         self._fine_cost_value = None
         self._n_quadrature = None  # the quadrature points of the cells, counted on first report
-        self.family = cell_family(model.dim, ctype)
+        # one type code per block (the blocks of a hexahedron rule share one): no pass over the cells
+        self.family = cell_family(model.dim, [model.ctype[b.start] for b in model.blocks if b.stop > b.start])
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
                               tuple(self._projectors), self._max_pts, self._unconstrained, self.family,
                               slides(self.constraints, self.colour_nodes))
