@@ -947,11 +947,12 @@ def keep_freed_memory(environ=None) -> bool:
     """Let the command's process keep the memory its arrays free, for its next arrays
     (glibc only; true if set). By default glibc gives every block over 32 MiB its own
     mapping and returns it to the system when freed, so each new large array is faulted
-    in and zeroed page by page again: on 10^6 triangles that is a tenth to a quarter of
-    the command's wall time (bench/end_to_end.py). With no blocks mapped apart and no
-    trimming of the heap below 2 GiB, freed arrays are reused; the peak memory can grow a
-    little by fragmentation (a few per cent). Left as it is where the caller set glibc's
-    malloc options (``GLIBC_TUNABLES``, ``MALLOC_*_``) or the library is not glibc."""
+    in and zeroed page by page again (on 10^6 triangles, one sweep, zeroing fresh pages
+    took 15 to 23 % of the command's CPU time). With no blocks mapped apart and no
+    trimming of the heap below 2 GiB, freed arrays are reused: that run's page faults
+    fell from 96-99 k to 78-79 k; the peak memory can grow by fragmentation (1470 -> 1501
+    MB in an 8-record multilevel run). Left as it is where the caller set glibc's malloc
+    options (``GLIBC_TUNABLES``, ``MALLOC_*``) or the C library is not glibc."""
     environ = os.environ if environ is None else environ
     if not sys.platform.startswith("linux") or "malloc" in environ.get("GLIBC_TUNABLES", "") \
             or any(k.startswith("MALLOC_") for k in environ):
