@@ -175,7 +175,9 @@ def test_compose_is_the_sparse_product(drop, shape):
     fa, pa = (rand(300, 80, 0.05), rand(80, 40, 0.1)) if shape == "sparse" else (rand(300, 80, 0.02), rand(80, 40, 0.9))
     if shape == "wide":
         fa[np.arange(300), rng.integers(0, 80, 300)] = 0.5
-    ptr, col, val = hierarchy.compose(*_csr(fa), *_csr(pa), 40, drop, rows_per_chunk=7)
+    (f_ptr, f_col, f_val), (p_ptr, p_col, p_val) = _csr(fa), _csr(pa)
+    ptr, col, val = hierarchy.compose(f_ptr, f_col.astype(np.int32), f_val, p_ptr, p_col.astype(np.int32), p_val, 40,
+                                      drop, rows_per_chunk=7)  # int32 columns, as the set-up's
     out = _dense(ptr, col, val, (300, 40))
     ref = fa @ pa
     ref[ref < drop] = 0.0

@@ -352,7 +352,7 @@ def _prolongator(ptr, adj, agg, held_agg, omega):
     n = ptr.size - 1
     cap = n + adj.size
     p_ptr = np.zeros(n + 1, np.int64)
-    p_col = np.empty(cap, np.int64)
+    p_col = np.empty(cap, np.int32)  # column numbers below 2^31: half the memory of the products
     p_val = np.empty(cap)
     pos = 0
     for i in range(n):
@@ -390,7 +390,7 @@ def _jacobi(ptr, adj, held, omega):
     j_ptr = np.zeros(n + 1, np.int64)
     for i in range(n):
         j_ptr[i + 1] = j_ptr[i] + (0 if held[i] else 1 + ptr[i + 1] - ptr[i])
-    j_col = np.empty(j_ptr[n], np.int64)
+    j_col = np.empty(j_ptr[n], np.int32)
     j_val = np.empty(j_ptr[n])
     for i in range(n):
         if held[i]:
@@ -456,15 +456,15 @@ def compose(f_ptr, f_col, f_val, p_ptr, p_col, p_val, n_cols, drop, rows_per_chu
     Two passes of :func:`_product_pass`: the first counts each row's kept entries, the
     second writes them in place. A row's entries (in the order they are first reached)
     and sums depend on the row alone, so the result does not depend on the number of
-    threads."""
+    threads. The columns are ``int32`` (as the set-up's ``F`` and ``P`` give them)."""
     k = numba.config.NUMBA_NUM_THREADS
     n = f_ptr.size - 1
     acc, mark, cols = np.zeros((k, n_cols)), np.full((k, n_cols), -1, np.int64), np.empty((k, n_cols), np.int64)
     out_ptr = np.zeros(n + 1, np.int64)
     _product_pass(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols, out_ptr,
-                  np.zeros(0, np.int64), np.zeros(0))
+                  np.zeros(0, np.int32), np.zeros(0))
     np.cumsum(out_ptr, out=out_ptr)
-    out_col, out_val = np.empty(out_ptr[-1], np.int64), np.empty(out_ptr[-1])
+    out_col, out_val = np.empty(out_ptr[-1], np.int32), np.empty(out_ptr[-1])
     mark[:] = -1
     _product_pass(f_ptr, f_col, f_val, p_ptr, p_col, p_val, drop, rows_per_chunk, acc, mark, cols, out_ptr, out_col,
                   out_val)
