@@ -394,7 +394,7 @@ _FAULTS = """
 import resource, sys
 import numpy as np
 from localsmooth.cli import keep_freed_memory
-np._core.multiarray._set_madvise_hugepage(False)  # faults counted per 4 KiB page
+(getattr(np, "_core", None) or np.core).multiarray._set_madvise_hugepage(False)  # faults per 4 KiB page
 kept = keep_freed_memory()
 np.ones(2 ** 23)  # 64 MiB, freed at once
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
