@@ -558,6 +558,7 @@ def _smooth_mesh(args, mesh, t0, started, out, err, stop, read_s=0.0, ahead=None
     if stop.count:
         _WORLD.cancel("interrupted")
         return _stopped_in_setup(err)
+    sm._result_shares_input = True  # the input mesh is only read from here on
     if ahead is not None:
         def before_hierarchy():
             if started is not None:

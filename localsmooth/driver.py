@@ -343,6 +343,9 @@ class Smoother:
         self._before_hierarchy = None
         self._fine_cost_value = None
         self._n_quadrature = None  # the quadrature points of the cells, counted on first report
+        #: the result mesh shares the input mesh's cells and point data instead of copying them
+        #: (the command line, which has no further use for its input)
+        self._result_shares_input = False
         # one type code per block (the blocks of a hexahedron rule share one): no pass over the cells
         self.family = cell_family(model.dim, [model.ctype[b.start] for b in model.blocks if b.stop > b.start])
         self.plan = SweepPlan(self.topology, model.dim, self.colour_ptr, self.block_ptr, self.colour_nodes,
@@ -663,7 +666,7 @@ class Smoother:
         out_points = self._caller_points(x, points)
         mesh = None
         if m.source is not None and points is None:
-            mesh = result_mesh(m, out_points, after)
+            mesh = result_mesh(m, out_points, after, share=self._result_shares_input)
             keep_input_cell_data(mesh, m.source)  # the input's own 'quality' & co. stay
         start_points = m.points if points is None else np.asarray(points)
         inverted = self.describe_inverted(after, out_points) if after.n_inverted_points else ()

@@ -568,9 +568,11 @@ def cell_data_arrays(model: MeshModel, values: np.ndarray, fill=np.nan) -> list:
     return out
 
 
-def result_mesh(model: MeshModel, points, report):
+def result_mesh(model: MeshModel, points, report, share: bool = False):
     """The input's meshio mesh with new ``points`` and the quality cell data of ``report``
-    (everything else kept: cells, point, cell and field data, point and cell sets)."""
+    (everything else kept: cells, point, cell and field data, point and cell sets). The
+    cells and point data are copies, unless ``share`` (a caller that has no further use
+    for the input mesh, such as the command line: 2 x 10^6 triangles' cells are 48 MB)."""
     import meshio
 
     src = model.source
@@ -580,8 +582,8 @@ def result_mesh(model: MeshModel, points, report):
     cell_data["det_min"] = cell_data_arrays(model, report.cell_det_min)
     return meshio.Mesh(
         points,
-        [meshio.CellBlock(b.type, b.data.copy()) for b in src.cells],
-        point_data={k: np.array(v, copy=True) for k, v in src.point_data.items()},
+        [meshio.CellBlock(b.type, b.data if share else b.data.copy()) for b in src.cells],
+        point_data={k: np.asarray(v) if share else np.array(v, copy=True) for k, v in src.point_data.items()},
         cell_data=cell_data,
         field_data=dict(src.field_data),
         point_sets={k: np.array(v, copy=True) for k, v in getattr(src, "point_sets", {}).items()},

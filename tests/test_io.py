@@ -59,8 +59,16 @@ def test_result_mesh_keeps_everything(kind):
     # nodes of the pass-through line and vertex cells are held
     held = np.unique(np.concatenate([m.cells[-2].data.ravel(), m.cells[-1].data.ravel()]))
     assert np.array_equal(out.points[held], m.points[held])
-    # the source mesh object is untouched
+    # the source mesh object is untouched, and the result's cells and point data are its own
     assert np.array_equal(m.points, mesh_2d(kind, z=1.25).points)
+    assert not any(np.shares_memory(a.data, b.data) for a, b in zip(out.cells, m.cells))
+    assert not np.shares_memory(out.point_data["vec"], m.point_data["vec"])
+    # the command line's smoother shares them (its input is only read after the run)
+    sm = ls.Smoother(m, max_iterations=1)
+    sm._result_shares_input = True
+    shared = sm.smooth().mesh
+    assert all(a.data is b.data for a, b in zip(shared.cells, m.cells))
+    assert np.shares_memory(shared.point_data["vec"], m.point_data["vec"])
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
