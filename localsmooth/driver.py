@@ -517,7 +517,7 @@ class Smoother:
         gather of each array)."""
         m, t = self.model, self.topology
         if cp is None:
-            cp = cell_params(th, v, TABLES.sigma[t.ctype], ctype=t.ctype)
+            cp = cell_params(th, v, None, ctype=t.ctype)
         vals = evaluate(x, t.conn, t.ctype, m.dim, th, v, fam=self.family, cp=cp, dest=self.cell_order)
         user = vals
         if self._unit != 1.0:  # determinants in the caller's units
@@ -621,7 +621,7 @@ class Smoother:
         v = self._target(x, opts.target, own_points=points is None)
         v_mean = float(v.mean())
         es = v / v_mean  # the penalty of each cell relative to its own target size
-        cp = cell_params(th, v, TABLES.sigma[self.topology.ctype], es, ctype=self.topology.ctype)
+        cp = cell_params(th, v, None, es, ctype=self.topology.ctype)
         before, vals = self._report(x, th, v, th_scalar, cp)  # vals: per cell, the caller's order
         if before.n_inverted_points and opts.untangle == "never":
             raise self.inverted_error(before)

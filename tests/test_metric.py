@@ -1333,3 +1333,26 @@ def test_measures_without_per_cell_parameters_are_evaluate_s(kind):
     again = ev.evaluate(x, m.conn, m.ctype, m.dim, None, None, cp=cp)
     for a, b in zip(again, full):
         assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("per_cell", [False, True])
+@pytest.mark.parametrize("types", [[0], [1], [0, 1], [2], [3, 5, 6], [4]])
+def test_cell_params_from_the_types_are_those_from_per_cell_weights(types, per_cell):
+    """``sigma=None`` (each type's weight looked up per type) gives the parameters of the
+    per-cell weights ``TABLES.sigma[ctype]``, stored per type or per cell alike."""
+    from localsmooth.metric.evaluate import cell_params
+
+    rng = np.random.default_rng(len(types))
+    ctype = np.asarray(types, np.int64)[rng.integers(0, len(types), 200)]
+    theta = np.full(200, 0.3)
+    v = rng.uniform(0.5, 2.0, 200) if per_cell else np.full(200, 1.5)
+    es = v / v.mean()
+    a = cell_params(theta, v, TABLES.sigma[ctype], es, ctype=ctype)
+    b = cell_params(theta, v, None, es, ctype=ctype)
+    assert a.by_cell == b.by_cell == per_cell and a.one_type == b.one_type
+    for name in a._fields:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
+        else:
+            assert x == y, name

@@ -67,16 +67,19 @@ class CellParams(NamedTuple):
 
 def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
     """Per-cell parameters from ``theta``, ``v`` and the point weight ``sigma`` of each
-    cell; ``es`` (default 1) scales the penalty parameter per cell (the driver uses
-    ``v / mean(v)``, so that the penalty has the same meaning relative to every cell's
-    own target size).
+    cell (``None``: ``TABLES.sigma`` of each cell's type in ``ctype``, looked up per type
+    rather than gathered per cell where the coefficients are stored per type); ``es``
+    (default 1) scales the penalty parameter per cell (the driver uses ``v / mean(v)``, so
+    that the penalty has the same meaning relative to every cell's own target size).
 
     Given the cell types ``ctype``, and if ``theta`` and ``v`` are the same in every
     cell, the coefficients are stored once per type (``by_cell`` false), which the
     sweep then reads without a per-cell load; the values are the same."""
     theta = np.ascontiguousarray(theta, dtype=np.float64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(sigma))
+    if sigma is None and ctype is None:
+        raise ValueError("cell_params needs sigma or the cell types")
+    shape = np.broadcast_shapes(theta.shape, v.shape, np.shape(ctype if sigma is None else sigma))
     es = np.array(np.broadcast_to(1.0 if es is None else es, shape), dtype=np.float64)  # writable copy
     by_cell = not (
         ctype is not None and shape[0] > 0
@@ -84,12 +87,17 @@ def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
     )
     if not by_cell:
         ctype = np.asarray(ctype)
-        rows = np.zeros(int(ctype.max()) + 1)
-        rows[ctype] = np.broadcast_to(sigma, shape)
+        if sigma is None:  # each present type's weight, the others' rows zero as below
+            present = types_present(ctype)
+            rows = np.zeros(int(present[-1]) + 1)
+            rows[present] = TABLES.sigma[present]
+        else:
+            rows = np.zeros(int(ctype.max()) + 1)
+            rows[ctype] = np.broadcast_to(sigma, shape)
         theta_r = theta.flat[0]
         v_r = v.flat[0]
     else:
-        rows = np.broadcast_to(sigma, shape)
+        rows = np.broadcast_to(TABLES.sigma[ctype] if sigma is None else sigma, shape)
         theta_r = theta
         v_r = v
     # the three coefficients a kernel reads per cell share one row (one cache line). At
@@ -100,7 +108,12 @@ def cell_params(theta, v, sigma, es=None, ctype=None) -> CellParams:
     k[:n, 0] = rows * (1.0 - theta_r)
     k[:n, 1] = 0.5 * rows * theta_r * v_r
     k[:n, 2] = 0.5 * rows * theta_r / v_r
-    one = -1 if by_cell or np.any(ctype != ctype.flat[0]) else int(ctype.flat[0])
+    if by_cell:
+        one = -1
+    elif sigma is None:
+        one = int(present[0]) if present.size == 1 else -1
+    else:
+        one = -1 if np.any(ctype != ctype.flat[0]) else int(ctype.flat[0])
     return CellParams(theta, v, k[:, 0], k[:, 1], k[:, 2], es, by_cell, one)
 
 
