@@ -269,7 +269,7 @@ def _facet_neighbours(conn, ctype, ptr, cell, corner, at_corner, n_at_corner, fv
                          nbr, same)
 
 
-def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
+def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None, types=None):
     """For facet ``f`` of cell ``c`` (local facet numbers of :data:`localsmooth.cells.FACETS`):
     ``nbr[c, f]``, the one other cell with the same vertex set, :data:`NO_NEIGHBOUR`
     if there is none (a boundary facet) or :data:`SHARED` if there are two or more (a
@@ -277,7 +277,8 @@ def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
     facet in the same sense as ``c`` (the two disagree in orientation). There is a
     column for each facet of the types present with the most facets; entries past a
     type's facets are :data:`NO_NEIGHBOUR`. ``adjacency``: ``(node_ptr, node_cell,
-    node_corner)`` of :func:`node_cells` if already built."""
+    node_corner)`` of :func:`node_cells` if already built; ``types``: the type codes
+    present, if known."""
     conn = np.ascontiguousarray(conn, dtype=np.int64)
     ctype = np.ascontiguousarray(ctype, dtype=np.int64)
     n = conn.shape[0]
@@ -285,7 +286,7 @@ def facet_neighbours(conn: np.ndarray, ctype: np.ndarray, adjacency=None):
         n_nodes = int(conn.max()) + 1 if n else 0
         adjacency = node_cells(conn, ctype, n_nodes)
     ptr, cell, corner = adjacency
-    width = int(N_FACETS[types_present(ctype)].max()) if n else 1
+    width = int(N_FACETS[types_present(ctype) if types is None else np.asarray(types)].max()) if n else 1
     nbr = np.empty((n, width), np.int64)  # every entry written by the kernel
     same = np.zeros((n, width), np.bool_)
     if n:

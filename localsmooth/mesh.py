@@ -267,7 +267,8 @@ def build_model(points, cells, *, hex_rule: str = "corner", source=None, name: s
 
     keys = morton_keys(xy)
     node_order = morton_order(xy, keys)
-    conn, flipped, orient_msgs, cell_order, nbr, measures, internal = _orient(xy, conn, ctype, dim, node_order)
+    types = np.array(sorted({int(part[0]) for part in type_parts}), np.int64)  # one code per block
+    conn, flipped, orient_msgs, cell_order, nbr, measures, internal = _orient(xy, conn, ctype, dim, node_order, types)
     used = np.zeros(n, bool)  # the nodes of smoothed cells
     if internal.incidence is not None:
         used[node_order] = np.diff(internal.incidence[0]) > 0
@@ -490,7 +491,7 @@ class Internal(NamedTuple):
     incidence: tuple | None
 
 
-def _orient(xy, conn, ctype, dim, node_order):
+def _orient(xy, conn, ctype, dim, node_order, types=None):
     """Orient the cells consistently per connected component, each component with a
     positive signed measure (:mod:`localsmooth.orientation`), working in the internal
     numbering (the cells sorted by their nodes' places in ``node_order``, so that a
@@ -498,7 +499,8 @@ def _orient(xy, conn, ctype, dim, node_order):
     connectivity (the model's cell order, the internal orientation), the names of the
     types with reversed cells, messages for the user, the cell order, the facet
     neighbours (internal numbering; ``None`` for a small mesh), the signed measures (in
-    the frame of ``xy``, the internal cell order) and the :class:`Internal` cells."""
+    the frame of ``xy``, the internal cell order) and the :class:`Internal` cells.
+    ``types``: the type codes present, ascending, if known (else counted)."""
     from .incidence import facet_neighbours, node_cells, use_compiled
     from .metric.evaluate import evaluate_measures
     from .numbering import cell_order_by_counting, cell_order_by_sorting, framed_points, renumbered_cells
@@ -506,6 +508,9 @@ def _orient(xy, conn, ctype, dim, node_order):
 
     m = conn.shape[0]
     n = xy.shape[0]
+    if types is None:
+        types = ct.types_present(ctype)
+    fam = ct.family(dim, types)
     rank = np.empty_like(node_order)
     rank[node_order] = np.arange(n)
     large = use_compiled(m)
@@ -513,9 +518,9 @@ def _orient(xy, conn, ctype, dim, node_order):
     conn_i, ctype_i = renumbered_cells(conn, ctype, cell_order, rank)
     shift, scale = frame(xy)
     x_i = framed_points(xy, node_order, shift, scale, dim)  # signs of determinants at any scale
-    vals = evaluate_measures(x_i, conn_i, ctype_i, dim)
+    vals = evaluate_measures(x_i, conn_i, ctype_i, dim, fam, types)
     incidence = node_cells(conn_i, ctype_i, n) if large else None  # small meshes: by sorting
-    neighbours = None if incidence is None else facet_neighbours(conn_i, ctype_i, incidence)
+    neighbours = None if incidence is None else facet_neighbours(conn_i, ctype_i, incidence, types)
     o = orient(conn_i, ctype_i, vals.det_sum, neighbours=neighbours)
     nbr = None if neighbours is None else neighbours[0]
     msgs = []
@@ -528,24 +533,31 @@ def _orient(xy, conn, ctype, dim, node_order):
     if o.conflicts:
         msgs.append(f"the cells cannot all be oriented consistently ({o.conflicts} shared facet(s) disagree "
                     "whatever the orientation): the mesh is not orientable")
-    hexes = (ctype_i == ct.HEX) | (ctype_i == ct.HEX_BOUND)
     if o.flip.any():
         conn_i = apply(conn_i, ctype_i, o.flip)
         flip = np.zeros(m, bool)
         flip[cell_order[o.flip]] = True
         conn = apply(conn, ctype, flip)
-        vals = evaluate_measures(x_i, conn_i, ctype_i, dim)
+        vals = evaluate_measures(x_i, conn_i, ctype_i, dim, fam, types)
         if nbr is not None:  # the reversed cells' facets and corners are numbered anew
             incidence = node_cells(conn_i, ctype_i, n)
-            nbr = facet_neighbours(conn_i, ctype_i, incidence)[0]
-    q = ct.TABLES.n_q[ctype_i]
-    twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < q)
-    if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
-        msgs.append(f"{int(twisted.sum())} of {int(hexes.sum())} hexahedra have corners of both orientations: "
-                    "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
-                    "4-5-6-7 above them in the same order)")
+            nbr = facet_neighbours(conn_i, ctype_i, incidence, types)[0]
+    if ct.HEX in types or ct.HEX_BOUND in types:  # hexahedra written in another node order
+        msgs += _twisted_hexahedra(ctype_i, vals)
     flipped = sorted({ct.NAMES[int(t)] for t in np.unique(ctype_i[o.flip])})
     return conn, flipped, msgs, cell_order, nbr, vals.det_sum, Internal(conn_i, ctype_i, incidence)
+
+
+def _twisted_hexahedra(ctype, vals) -> list:
+    """The message on hexahedra with corners of both orientations, if more than half of
+    them have some: their nodes are probably in another order than VTK's."""
+    hexes = (ctype == ct.HEX) | (ctype == ct.HEX_BOUND)
+    twisted = hexes & (vals.n_inverted > 0) & (vals.n_inverted < ct.TABLES.n_q[ctype])
+    if hexes.any() and twisted.sum() > 0.5 * hexes.sum():
+        return [f"{int(twisted.sum())} of {int(hexes.sum())} hexahedra have corners of both orientations: "
+                "their nodes are probably not in VTK's order (nodes 0-1-2-3 around the bottom face, "
+                "4-5-6-7 above them in the same order)"]
+    return []
 
 
 def from_meshio(mesh, *, hex_rule: str = "corner", name: str | None = None, keep_internal: bool = False) -> MeshModel:

@@ -554,10 +554,11 @@ def evaluate(points, conn, ctype, dim, theta_c, v_c, eps: float = 0.0, fam=None,
     return out
 
 
-def measure_params(ctype) -> CellParams:
+def measure_params(ctype, types=None) -> CellParams:
     """The cell parameters of ``theta = 0``, ``v = 1`` in every cell, stored per type
-    (``theta``, ``v`` and ``es`` hold one value: for evaluations without a penalty)."""
-    types = types_present(ctype)
+    (``theta``, ``v`` and ``es`` hold one value: for evaluations without a penalty);
+    ``types``: the type codes present in ``ctype``, if known."""
+    types = types_present(ctype) if types is None else np.asarray(types)
     rows = np.zeros(max(2, TABLES.sigma.shape[0]))
     rows[: TABLES.sigma.shape[0]] = TABLES.sigma
     k = np.zeros((rows.shape[0], 3))
@@ -566,14 +567,15 @@ def measure_params(ctype) -> CellParams:
     return CellParams(np.zeros(1), np.ones(1), k[:, 0], k[:, 1], k[:, 2], np.ones(1), False, one)
 
 
-def evaluate_measures(points, conn, ctype, dim, fam=None) -> CellValues:
+def evaluate_measures(points, conn, ctype, dim, fam=None, types=None) -> CellValues:
     """The cells' signed measures (``det_sum``) and inverted points (``n_inverted``),
     without building per-cell parameters (:func:`measure_params`); the other arrays of
-    the :class:`CellValues` are empty."""
+    the :class:`CellValues` are empty. ``fam``, ``types``: the cell family and the type
+    codes present, if known."""
     m = conn.shape[0]
     none = np.empty(0)
     out = CellValues(none, none, none, np.empty(m, np.int64), none, np.empty(m))
-    evaluate_cells(points, conn, ctype, TABLES, dim, measure_params(ctype), 0.0, *out, fam=fam)
+    evaluate_cells(points, conn, ctype, TABLES, dim, measure_params(ctype, types), 0.0, *out, fam=fam)
     return out
 
 
